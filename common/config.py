@@ -1,0 +1,201 @@
+"""One TOML config for every hyperparameter, with documented defaults.
+
+Precedence, lowest first: the defaults below, a TOML file (`--config FILE`), environment
+variables `COLLOIDNAV_SET="section.key=value;..."`, then `--set section.key=value` flags.
+`colloidnav config` prints the defaults as a commented TOML file.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+
+def opt(default: Any, doc: str) -> Any:
+    """A config field whose one-line documentation travels with it."""
+    if isinstance(default, list | dict):
+        return field(default_factory=lambda: type(default)(default), metadata={"doc": doc})
+    return field(default=default, metadata={"doc": doc})
+
+
+@dataclass
+class EnvConfig:
+    physics: str = opt("default", "physics preset: 'default' (Dt = 4/3) or 'low-noise' (0.133)")
+    max_episode_steps: int = opt(500, "control steps before an episode is truncated (50 tau)")
+    sensor_width: int = opt(30, "W: body-frame image size in a, also the proxy-target radius")
+
+
+@dataclass
+class ActorConfig:
+    num_envs: int = opt(32, "particles simulated by one actor process")
+    epsilon: float = opt(0.4, "Ape-X base epsilon: eps_i = eps^(1 + alpha i / (N - 1))")
+    epsilon_alpha: float = opt(7.0, "Ape-X exponent alpha of the epsilon ladder")
+    ladder_size: int = opt(256, "N of the ladder: particles across all actors share it")
+    maps: list = opt(["FreeSpace", "TrainA", "TrainB"], "training maps (test maps never)")
+    map_weights: list = opt([0.4, 0.3, 0.3], "probability of each training map per episode")
+    curriculum_start: list = opt([5.0, 20.0], "start-target distance range (a) at the start")
+    curriculum_end: list = opt([10.0, 45.0], "distance range once the curriculum is done")
+    curriculum_env_steps: int = opt(200_000, "env steps (this actor) to go from start to end")
+    chunk_size: int = opt(256, "transitions per message to the replay server")
+    n_step: int = opt(1, "n-step returns accumulated in the actor (1 = one-step, as the paper)")
+    gamma: float = opt(0.99, "discount for n-step accumulation (same as the learner's)")
+    heartbeat_s: float = opt(5.0, "seconds between heartbeats to the replay server")
+
+
+@dataclass
+class ReplayConfig:
+    capacity: int = opt(500_000, "transitions kept (FIFO eviction)")
+    prioritized: bool = opt(True, "proportional prioritised sampling (else uniform)")
+    alpha: float = opt(0.6, "priority exponent")
+    beta: float = opt(0.4, "importance-weight exponent")
+    her_k: float = opt(4.0, "hindsight 'future' ratio: k relabelled per original")
+    min_size: int = opt(2_000, "transitions stored before any sample is served")
+    samples_per_insert: float = opt(4.0, "target ratio of sampled to inserted transitions")
+    error_buffer: float = opt(200_000.0, "tolerance of the ratio, in transitions")
+    snapshot_interval_s: float = opt(120.0, "seconds between snapshots to disk")
+
+
+@dataclass
+class LearnerConfig:
+    network: str = opt("fast", "Q-network: 'fast' (CPU-optimised) or 'paper'")
+    batch_size: int = opt(64, "transitions per update")
+    lr: float = opt(2.5e-4, "Adam learning rate")
+    gamma: float = opt(0.99, "discount")
+    loss: str = opt("mse", "'mse' (as the authors' code) or 'huber'")
+    grad_clip: float = opt(1.0, "gradient-norm clip")
+    target_update_period: int = opt(100, "updates between hard target-network copies")
+    publish_period: int = opt(20, "updates between weight broadcasts")
+    checkpoint_interval_s: float = opt(60.0, "seconds between checkpoints")
+    keep_checkpoints: int = opt(3, "newest checkpoints kept")
+    prefetch: int = opt(4, "sample requests kept in flight")
+    device: str = opt("cpu", "'cpu' or 'cuda'")
+    bf16: bool = opt(True, "bf16 autocast on CPU (AMX/AVX-512)")
+    seed: int = opt(0, "seed of network initialisation")
+
+
+@dataclass
+class EvaluatorConfig:
+    interval_s: float = opt(30.0, "seconds between evaluations")
+    episodes: int = opt(64, "greedy episodes per map per evaluation")
+    maps: list = opt(["FreeSpace", "Rectangles", "Reentrant", "Moon"], "evaluation maps")
+    distance_range: list = opt([20.0, 40.0], "start-target distance range (a)")
+    seed: int = opt(12345, "seed of the fixed evaluation tasks")
+
+
+@dataclass
+class Config:
+    env: EnvConfig = field(default_factory=EnvConfig)
+    actor: ActorConfig = field(default_factory=ActorConfig)
+    replay: ReplayConfig = field(default_factory=ReplayConfig)
+    learner: LearnerConfig = field(default_factory=LearnerConfig)
+    evaluator: EvaluatorConfig = field(default_factory=EvaluatorConfig)
+
+    def to_dict(self) -> dict[str, dict[str, Any]]:
+        return dataclasses.asdict(self)
+
+
+class ConfigError(ValueError):
+    pass
+
+
+def _coerce(section: str, key: str, current: Any, value: Any) -> Any:
+    if isinstance(current, bool):
+        if isinstance(value, str):
+            return value.strip().lower() in ("1", "true", "yes", "on")
+        return bool(value)
+    if isinstance(current, list) and isinstance(value, str):
+        return [type(current[0])(v) if current else v for v in value.split(",")]
+    try:
+        return type(current)(value)
+    except (TypeError, ValueError):
+        kind = type(current).__name__
+        raise ConfigError(f"{section}.{key}: cannot use {value!r} as {kind}") from None
+
+
+def apply(config: Config, overrides: dict[str, dict[str, Any]]) -> Config:
+    for section, values in overrides.items():
+        if not hasattr(config, section) or not isinstance(values, dict):
+            raise ConfigError(f"unknown config section [{section}]")
+        target = getattr(config, section)
+        for key, value in values.items():
+            if not hasattr(target, key):
+                names = ", ".join(f.name for f in dataclasses.fields(target))
+                raise ConfigError(f"unknown key {section}.{key}; [{section}] has: {names}")
+            setattr(target, key, _coerce(section, key, getattr(target, key), value))
+    return config
+
+
+def parse_assignments(items: list[str]) -> dict[str, dict[str, Any]]:
+    """`["learner.lr=1e-3", ...]` -> {"learner": {"lr": "1e-3"}}."""
+    out: dict[str, dict[str, Any]] = {}
+    for item in items:
+        if not item.strip():
+            continue
+        name, sep, value = item.partition("=")
+        section, dot, key = name.strip().partition(".")
+        if not sep or not dot:
+            raise ConfigError(f"override {item!r} is not of the form section.key=value")
+        out.setdefault(section, {})[key] = value.strip()
+    return out
+
+
+def load_config(path: str | Path | None = None, sets: list[str] | None = None) -> Config:
+    config = Config()
+    if path is not None:
+        try:
+            with open(path, "rb") as f:
+                apply(config, tomllib.load(f))
+        except tomllib.TOMLDecodeError as e:
+            raise ConfigError(f"{path}: not valid TOML: {e}") from None
+        except FileNotFoundError:
+            raise ConfigError(f"config file {path} does not exist") from None
+    env_sets = [s for s in os.environ.get("COLLOIDNAV_SET", "").split(";") if s.strip()]
+    apply(config, parse_assignments(env_sets))
+    apply(config, parse_assignments(sets or []))
+    return config
+
+
+def _toml_value(value: Any) -> str:
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, str):
+        return '"' + value.replace("\\", "\\\\").replace('"', '\\"') + '"'
+    if isinstance(value, list):
+        return "[" + ", ".join(_toml_value(v) for v in value) + "]"
+    return repr(value)
+
+
+def to_toml(config: Config, with_docs: bool = True) -> str:
+    lines: list[str] = []
+    for section in dataclasses.fields(config):
+        lines.append(f"[{section.name}]")
+        values = getattr(config, section.name)
+        for f in dataclasses.fields(values):
+            if with_docs:
+                lines.append(f"# {f.metadata.get('doc', '')}")
+            lines.append(f"{f.name} = {_toml_value(getattr(values, f.name))}")
+        lines.append("")
+    return "\n".join(lines)
+
+
+def save_config(config: Config, path: str | Path) -> None:
+    path = Path(path)
+    tmp = path.with_suffix(".tmp")
+    tmp.write_text(to_toml(config))
+    os.replace(tmp, path)
+
+
+def add_config_arguments(parser: Any) -> None:
+    """`--config FILE` and repeatable `--set section.key=value` for any service."""
+    parser.add_argument("--config", default=None, help="TOML config file")
+    parser.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="SECTION.KEY=VALUE",
+        help="override one config value (repeatable), e.g. --set learner.lr=1e-3",
+    )

@@ -1,0 +1,39 @@
+import tomllib
+
+import pytest
+
+from common.config import Config, ConfigError, load_config, save_config, to_toml
+
+
+def test_defaults_round_trip_through_toml(tmp_path):
+    path = tmp_path / "config.toml"
+    save_config(Config(), path)
+    assert load_config(path) == Config()
+    # Every field is documented in the printed defaults.
+    text = to_toml(Config())
+    assert text.count("# ") >= sum(len(v) for v in Config().to_dict().values())
+    tomllib.loads(text)
+
+
+def test_file_env_and_flag_precedence(tmp_path, monkeypatch):
+    path = tmp_path / "c.toml"
+    path.write_text("[learner]\nlr = 0.01\nbatch_size = 32\n[actor]\nmaps = ['FreeSpace']\n")
+    monkeypatch.setenv("COLLOIDNAV_SET", "learner.batch_size=16;replay.prioritized=false")
+    config = load_config(path, sets=["learner.lr=0.5"])
+    assert config.learner.lr == 0.5
+    assert config.learner.batch_size == 16
+    assert config.replay.prioritized is False
+    assert config.actor.maps == ["FreeSpace"]
+
+
+def test_unknown_keys_and_bad_values_are_clear_errors(tmp_path):
+    with pytest.raises(ConfigError, match=r"unknown key learner\.lrr"):
+        load_config(sets=["learner.lrr=1"])
+    with pytest.raises(ConfigError, match="unknown config section"):
+        load_config(sets=["nope.x=1"])
+    with pytest.raises(ConfigError, match="cannot use"):
+        load_config(sets=["learner.batch_size=many"])
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[learner\n")
+    with pytest.raises(ConfigError, match="not valid TOML"):
+        load_config(bad)

@@ -1,0 +1,182 @@
+"""Q-networks: observation (image, target) -> Q(OFF), Q(ON); plus batched greedy acting.
+
+Inputs, for every network:
+- `image` uint8 (B, W, W) of 0/1 (obstacle pixels), W = `SENSOR_WIDTH`;
+- `target` float32 (B, 2): body-frame (forward, left) offset of the (proxy) target, |t| <= W.
+  Each network divides it by W inside `forward`, so both branches see inputs of order 1 and
+  callers always pass raw observations.
+
+Networks:
+- `paper`: the authors' architecture (see `docs/paper-notes.md`), fp32, BatchNorm.
+- `fast` (the default): non-overlapping strided convolutions, no BatchNorm (train and eval
+  behave the same), bf16 autocast on the CPU and channels_last; many times faster.
+
+Acting always runs in eval mode under `torch.inference_mode` (`q_values`, `greedy_actions`):
+BatchNorm uses its running statistics and never updates them while acting.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from contextlib import contextmanager
+from typing import Any
+
+import numpy as np
+import torch
+from torch import nn
+
+from common.params import SENSOR_WIDTH
+
+N_ACTIONS = 2
+"""Q(OFF), Q(ON): action 0 switches propulsion off, 1 on."""
+
+
+class QNetwork(nn.Module):
+    """Shared input handling: image branch, target branch, concatenation, MLP head.
+
+    `bf16` runs the forward pass under bf16 autocast when on the CPU (AMX-BF16 makes
+    convolutions and matmuls several times faster there); Q-values come back float32.
+    """
+
+    def __init__(
+        self, *, image_net: nn.Module, image_features: int, target_features: int, hidden: int,
+        width: int, bf16: bool, channels_last: bool,
+    ) -> None:
+        super().__init__()
+        self.width = width
+        self.bf16 = bf16
+        self.channels_last = channels_last
+        self.image_net = image_net
+        self.target_net = nn.Sequential(nn.Linear(2, target_features), nn.ReLU())
+        self.head = nn.Sequential(
+            nn.Linear(image_features + target_features, hidden),
+            nn.ReLU(),
+            nn.Linear(hidden, N_ACTIONS),
+        )
+        for module in self.modules():
+            if isinstance(module, nn.Conv2d | nn.Linear):
+                nn.init.xavier_uniform_(module.weight)  # Glorot uniform, as the paper's code
+                nn.init.zeros_(module.bias)
+        if channels_last:
+            self.to(memory_format=torch.channels_last)
+
+    def forward(self, image: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+        """image (B, W, W) uint8 or float, target (B, 2) float -> q_BA float32 (B, 2)."""
+        image_B1WW = image.unsqueeze(1).float()
+        if self.channels_last:
+            image_B1WW = image_B1WW.contiguous(memory_format=torch.channels_last)
+        target_B2 = target.float() / self.width
+        use_bf16 = self.bf16 and image_B1WW.device.type == "cpu"
+        with torch.autocast("cpu", dtype=torch.bfloat16, enabled=use_bf16):
+            features_BF = torch.cat(
+                [self.image_net(image_B1WW).flatten(1), self.target_net(target_B2)], dim=1
+            )
+            q_BA = self.head(features_BF)
+        return q_BA.float()
+
+
+def _conv_out(size: int, kernel: int, stride: int, padding: int) -> int:
+    return (size + 2 * padding - kernel) // stride + 1
+
+
+def paper_network(width: int = SENSOR_WIDTH) -> QNetwork:
+    """The paper's network: two conv(k2, s1, p1) -> BatchNorm -> ReLU -> MaxPool2 blocks."""
+    size = width
+    for _ in range(2):
+        size = _conv_out(size, 2, 1, 1) // 2
+    image_net = nn.Sequential(
+        nn.Conv2d(1, 32, kernel_size=2, stride=1, padding=1),
+        nn.BatchNorm2d(32),
+        nn.ReLU(),
+        nn.MaxPool2d(2),
+        nn.Conv2d(32, 64, kernel_size=2, stride=1, padding=1),
+        nn.BatchNorm2d(64),
+        nn.ReLU(),
+        nn.MaxPool2d(2),
+    )
+    return QNetwork(
+        image_net=image_net, image_features=64 * size * size, target_features=32, hidden=128,
+        width=width, bf16=False, channels_last=False,
+    )
+
+
+def fast_network(width: int = SENSOR_WIDTH) -> QNetwork:
+    """Non-overlapping strided convolutions 30 -> 10 -> 5 pixels, ~110k parameters, bf16.
+
+    Kernel = stride (3 then 2) makes each convolution a patch-wise matmul, which oneDNN runs
+    several times faster than small overlapping kernels, forward and backward; the paper's
+    net spends its time on 31x31x32 activations. No BatchNorm: acting and learning see the
+    same function, independent of the batch and of train/eval mode. Measured against
+    other strided designs in `services/learner/bench.py` (see the README).
+    """
+    layers: list[nn.Module] = []
+    size, channels = width, 1
+    for out_channels, kernel in ((16, 3), (32, 2)):
+        layers += [nn.Conv2d(channels, out_channels, kernel, stride=kernel), nn.ReLU()]
+        size, channels = _conv_out(size, kernel, kernel, 0), out_channels
+    return QNetwork(
+        image_net=nn.Sequential(*layers), image_features=channels * size * size,
+        target_features=32, hidden=128, width=width, bf16=True, channels_last=True,
+    )
+
+
+NETWORKS: dict[str, Callable[[], QNetwork]] = {"paper": paper_network, "fast": fast_network}
+DEFAULT_NETWORK = "fast"
+
+
+def build_network(name: str = DEFAULT_NETWORK) -> QNetwork:
+    try:
+        return NETWORKS[name]()
+    except KeyError:
+        raise ValueError(f"unknown network {name!r}; choose one of {sorted(NETWORKS)}") from None
+
+
+# --- acting -----------------------------------------------------------------------------
+
+
+@contextmanager
+def evaluating(net: nn.Module):  # type: ignore[no-untyped-def]
+    """Eval mode for the duration (BatchNorm on running stats), then the previous mode."""
+    was_training = net.training
+    net.eval()
+    try:
+        yield net
+    finally:
+        net.train(was_training)
+
+
+def _device_of(net: nn.Module) -> torch.device:
+    return next(net.parameters()).device
+
+
+def q_values(net: nn.Module, image_u8: np.ndarray, target_f32: np.ndarray) -> np.ndarray:
+    """Q-values float32 (B, 2) for a batch of observations, eval mode, no autograd."""
+    device = _device_of(net)
+    with evaluating(net), torch.inference_mode():
+        image = torch.as_tensor(np.ascontiguousarray(image_u8), device=device)
+        target = torch.as_tensor(np.asarray(target_f32, dtype=np.float32), device=device)
+        return net(image, target).cpu().numpy()
+
+
+def greedy_actions(net: nn.Module, image_u8: np.ndarray, target_f32: np.ndarray) -> np.ndarray:
+    """argmax_a Q(obs, a) as int64 (B,) (0 = OFF, 1 = ON)."""
+    return q_values(net, image_u8, target_f32).argmax(axis=1).astype(np.int64)
+
+
+# --- weights on the wire ------------------------------------------------------------------
+
+
+def state_dict_to_numpy(net: nn.Module) -> dict[str, np.ndarray]:
+    """Parameters and buffers (BatchNorm running stats too) as CPU numpy arrays."""
+    return {k: v.detach().cpu().numpy().copy() for k, v in net.state_dict().items()}
+
+
+def load_numpy_state_dict(net: nn.Module, arrays: dict[str, Any]) -> None:
+    """Inverse of `state_dict_to_numpy`; strict, so a wrong architecture fails loudly."""
+    current = net.state_dict()
+    tensors = {
+        k: torch.as_tensor(np.asarray(v)).to(dtype=current[k].dtype) if k in current
+        else torch.as_tensor(np.asarray(v))
+        for k, v in arrays.items()
+    }
+    net.load_state_dict(tensors, strict=True)

@@ -1,0 +1,109 @@
+"""Atomic learner checkpoints: networks, optimiser, counters and config in one file.
+
+A checkpoint is written to a temporary file in the same folder, fsynced and renamed over its
+final name (`os.replace` is atomic on POSIX), so a crash or kill -9 mid-write never leaves a
+truncated newest checkpoint. Files are `ckpt-<updates, 10 digits>.pt`; the newest `keep` stay.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+import tempfile
+from collections.abc import Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from services.learner.dqn import DoubleDQN
+
+FORMAT_VERSION = 1
+_NAME = re.compile(r"^ckpt-(\d{10})\.pt$")
+
+
+@dataclass(frozen=True)
+class Checkpoint:
+    path: Path
+    learner: dict[str, Any]
+    """`DoubleDQN.state_dict()`: online, target, optimizer, updates, learner config."""
+    counters: dict[str, int]
+    """e.g. updates, weights_version, env_steps (what the service needs to continue)."""
+    config: dict[str, Any]
+    """The resolved run config, as given to `save_checkpoint`."""
+
+
+def checkpoint_path(directory: str | Path, updates: int) -> Path:
+    return Path(directory) / f"ckpt-{updates:010d}.pt"
+
+
+def list_checkpoints(directory: str | Path) -> list[Path]:
+    """Checkpoints in `directory`, oldest first (by update count)."""
+    folder = Path(directory)
+    if not folder.is_dir():
+        return []
+    return sorted(p for p in folder.iterdir() if _NAME.match(p.name))
+
+
+def latest_checkpoint(directory: str | Path) -> Path | None:
+    paths = list_checkpoints(directory)
+    return paths[-1] if paths else None
+
+
+def save_checkpoint(
+    directory: str | Path,
+    *,
+    learner: DoubleDQN,
+    counters: Mapping[str, int] | None = None,
+    config: Mapping[str, Any] | None = None,
+    keep: int = 3,
+) -> Path:
+    """Write a checkpoint atomically, then delete all but the newest `keep`; return its path."""
+    folder = Path(directory)
+    folder.mkdir(parents=True, exist_ok=True)
+    payload = {
+        "format": FORMAT_VERSION,
+        "learner": learner.state_dict(),
+        "counters": {"updates": learner.updates, **dict(counters or {})},
+        "config": dict(config or {}),
+    }
+    path = checkpoint_path(folder, learner.updates)
+    fd, tmp_name = tempfile.mkstemp(dir=folder, prefix=".ckpt-", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as f:
+            torch.save(payload, f)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp_name, path)
+    except BaseException:
+        Path(tmp_name).unlink(missing_ok=True)
+        raise
+    _fsync_dir(folder)  # make the rename itself durable
+    for old in list_checkpoints(folder)[:-keep] if keep > 0 else []:
+        old.unlink(missing_ok=True)
+    return path
+
+
+def load_checkpoint(path: str | Path, *, learner: DoubleDQN | None = None) -> Checkpoint:
+    """Read a checkpoint; when `learner` is given, restore it exactly (next update included)."""
+    map_location = learner.device if learner is not None else "cpu"
+    payload = torch.load(Path(path), map_location=map_location, weights_only=True)
+    if payload.get("format") != FORMAT_VERSION:
+        raise ValueError(f"{path}: unknown checkpoint format {payload.get('format')!r}")
+    if learner is not None:
+        learner.load_state_dict(payload["learner"])
+    return Checkpoint(
+        path=Path(path),
+        learner=payload["learner"],
+        counters={k: int(v) for k, v in payload["counters"].items()},
+        config=payload["config"],
+    )
+
+
+def _fsync_dir(folder: Path) -> None:
+    fd = os.open(folder, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)

@@ -1,0 +1,202 @@
+"""Double DQN (van Hasselt et al. 2016), the paper's learning rule, one `update(batch)` at a time.
+
+    a*      = argmax_a Q_online(s', a)                         (online net picks)
+    y       = r + gamma^n * (1 - terminated) * Q_target(s', a*)  (target net evaluates)
+    loss    = mean_i  w_i * l(Q_online(s_i, a_i) - y_i)        (l = squared error or Huber)
+
+`n` is the number of environment steps the transition spans (n-step returns; the replay
+server sums the n rewards), `w` the importance weights of prioritised replay (1 for uniform).
+Truncation is not termination: a truncated transition still bootstraps.
+
+The bootstrap side runs in eval mode (BatchNorm on running statistics, like acting); the
+paper's code left BatchNorm in train mode everywhere, which makes y depend on the batch.
+"""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from common.network import DEFAULT_NETWORK, NETWORKS, build_network, evaluating
+
+BATCH_FIELDS = (
+    "image", "target", "action", "reward", "next_image", "next_target", "terminated",
+)
+"""Required batch fields; `n_steps` (default 1), `weights` (default 1) and `ids` are optional."""
+
+
+@dataclass(frozen=True, kw_only=True)
+class DQNConfig:
+    network: str = DEFAULT_NETWORK
+    """Q-network architecture, a key of `common.network.NETWORKS`."""
+    learning_rate: float = 2.5e-4
+    """Adam step size (the paper's code: 2.5e-4)."""
+    gamma: float = 0.99
+    """Discount per environment step; an n-step transition is discounted by gamma ** n."""
+    loss: str = "mse"
+    """'mse' (the paper's code) or 'huber' (smooth L1 with `huber_delta`)."""
+    huber_delta: float = 1.0
+    """Where the Huber loss turns from quadratic to linear."""
+    max_grad_norm: float = 1.0
+    """Clip the global gradient norm to this (the paper's code: 1)."""
+    target_update_interval: int = 100
+    """Copy online -> target every this many updates (hard update; ignored when tau is set)."""
+    tau: float | None = None
+    """Polyak averaging factor per update, target <- (1 - tau) target + tau online."""
+    bf16: bool | None = None
+    """bf16 autocast on the CPU; None takes the network's own default (fast: on, paper: off)."""
+    device: str = "cpu"
+    """'cpu', 'cuda', 'cuda:N' or 'auto' (CUDA when available)."""
+    seed: int = 0
+    """Seeds the network initialisation (nothing else in an update is random)."""
+
+    def __post_init__(self) -> None:
+        if self.network not in NETWORKS:
+            raise ValueError(f"unknown network {self.network!r}; choose one of {sorted(NETWORKS)}")
+        if self.loss not in ("mse", "huber"):
+            raise ValueError(f"loss must be 'mse' or 'huber', not {self.loss!r}")
+        if self.tau is not None and not 0.0 < self.tau <= 1.0:
+            raise ValueError(f"tau must be in (0, 1], not {self.tau}")
+        if self.target_update_interval < 1:
+            raise ValueError("target_update_interval must be >= 1")
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+
+def resolve_device(name: str) -> torch.device:
+    """CPU by default; CUDA only when asked for, with a clear error when it is not there."""
+    if name == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    device = torch.device(name)
+    if device.type == "cuda" and not torch.cuda.is_available():
+        raise RuntimeError(
+            f"device {name!r} requested but CUDA is not available to this torch "
+            f"({torch.__version__}); use --device cpu"
+        )
+    return device
+
+
+def _field(batch: Any, name: str, default: Any = None) -> Any:
+    """Read a field from a mapping or from any object with attributes (e.g. SampleBatch)."""
+    value = batch.get(name) if isinstance(batch, Mapping) else getattr(batch, name, None)
+    if value is None:
+        if default is None:
+            raise KeyError(f"batch has no field {name!r}")
+        return default
+    return value
+
+
+class DoubleDQN:
+    """Online and target Q-networks with their Adam optimiser; `update(batch)` is one step."""
+
+    def __init__(self, *, config: DQNConfig | None = None) -> None:
+        self.config = config = config or DQNConfig()
+        self.device = resolve_device(config.device)
+        with torch.random.fork_rng(devices=[]):  # seed the init without touching global RNG
+            torch.manual_seed(config.seed)
+            self.online = build_network(config.network)
+        if config.bf16 is not None:
+            self.online.bf16 = config.bf16
+        self.online.to(self.device).train()
+        self.target = copy.deepcopy(self.online).eval().requires_grad_(False)
+        fused = self.device.type in ("cpu", "cuda")  # one kernel for all parameters
+        self.optimizer = torch.optim.Adam(
+            self.online.parameters(), lr=config.learning_rate, fused=fused
+        )
+        self.updates = 0
+
+    def update(self, batch: Any) -> dict[str, Any]:
+        """One gradient step on `batch`; returns loss, mean_q, grad_norm and abs td_errors."""
+        cfg = self.config
+        image_BWW = self._tensor(batch, "image")
+        target_B2 = self._tensor(batch, "target", torch.float32)
+        actions_B = self._tensor(batch, "action", torch.int64)
+        reward_B = self._tensor(batch, "reward", torch.float32)
+        next_image_BWW = self._tensor(batch, "next_image")
+        next_target_B2 = self._tensor(batch, "next_target", torch.float32)
+        terminated_B = self._tensor(batch, "terminated", torch.float32)
+        n_steps_B = self._tensor(batch, "n_steps", torch.float32, default=1.0)
+        weights_B = self._tensor(batch, "weights", torch.float32, default=1.0)
+
+        # TD target: the online net picks the next action, the target net evaluates it.
+        with torch.no_grad(), evaluating(self.online):
+            next_actions_B = self.online(next_image_BWW, next_target_B2).argmax(dim=1)
+            next_q_BA = self.target(next_image_BWW, next_target_B2)
+            next_q_B = next_q_BA.gather(1, next_actions_B[:, None]).squeeze(1)
+            discount_B = cfg.gamma**n_steps_B * (1.0 - terminated_B)
+            td_target_B = reward_B + discount_B * next_q_B
+
+        q_BA = self.online(image_BWW, target_B2)
+        q_B = q_BA.gather(1, actions_B[:, None]).squeeze(1)
+        if cfg.loss == "mse":
+            elementwise_B = (q_B - td_target_B) ** 2
+        else:
+            elementwise_B = F.huber_loss(q_B, td_target_B, reduction="none", delta=cfg.huber_delta)
+        loss = (weights_B * elementwise_B).mean()
+
+        self.optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        grad_norm = nn.utils.clip_grad_norm_(self.online.parameters(), cfg.max_grad_norm)
+        self.optimizer.step()
+        self.updates += 1
+        self._update_target()
+
+        return {
+            "loss": float(loss.detach()),
+            "mean_q": float(q_B.detach().mean()),
+            "grad_norm": float(grad_norm),
+            "td_errors": (q_B.detach() - td_target_B).abs().float().cpu().numpy(),
+        }
+
+    def _update_target(self) -> None:
+        if self.config.tau is None:
+            if self.updates % self.config.target_update_interval == 0:
+                self.target.load_state_dict(self.online.state_dict())
+            return
+        with torch.no_grad():
+            online, target = self.online.state_dict(), self.target.state_dict()
+            for name, value in target.items():
+                if value.is_floating_point():
+                    value.lerp_(online[name], self.config.tau)
+                else:  # e.g. BatchNorm's num_batches_tracked
+                    value.copy_(online[name])
+
+    def _tensor(
+        self, batch: Any, name: str, dtype: torch.dtype | None = None, default: float | None = None
+    ) -> torch.Tensor:
+        value = _field(batch, name, default)
+        if np.isscalar(value):  # an absent optional field: broadcast its default
+            value = np.full(len(_field(batch, "action")), value, dtype=np.float32)
+        tensor = torch.as_tensor(np.ascontiguousarray(value))
+        return tensor.to(device=self.device, dtype=dtype or tensor.dtype, non_blocking=True)
+
+    # --- state for checkpoints -----------------------------------------------------------
+
+    def state_dict(self) -> dict[str, Any]:
+        return {
+            "online": self.online.state_dict(),
+            "target": self.target.state_dict(),
+            "optimizer": self.optimizer.state_dict(),
+            "updates": self.updates,
+            "config": self.config.to_dict(),
+        }
+
+    def load_state_dict(self, state: Mapping[str, Any]) -> None:
+        if state["config"]["network"] != self.config.network:
+            raise ValueError(
+                f"checkpoint holds network {state['config']['network']!r}, "
+                f"this learner builds {self.config.network!r}"
+            )
+        self.online.load_state_dict(state["online"])
+        self.target.load_state_dict(state["target"])
+        self.optimizer.load_state_dict(state["optimizer"])
+        self.updates = int(state["updates"])

@@ -1,0 +1,242 @@
+"""Double-DQN learner: the TD target by hand, weights, determinism, checkpoints."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import pytest
+import torch
+
+from common.network import q_values
+from common.params import SENSOR_WIDTH
+from services.learner.checkpoint import (
+    latest_checkpoint,
+    list_checkpoints,
+    load_checkpoint,
+    save_checkpoint,
+)
+from services.learner.dqn import DoubleDQN, DQNConfig, resolve_device
+
+torch.set_num_threads(1)
+W = SENSOR_WIDTH
+
+
+@dataclass
+class Batch:
+    """Stands in for the replay client's SampleBatch: any object with these attributes."""
+
+    ids: np.ndarray
+    image: np.ndarray
+    target: np.ndarray
+    action: np.ndarray
+    reward: np.ndarray
+    next_image: np.ndarray
+    next_target: np.ndarray
+    terminated: np.ndarray
+    n_steps: np.ndarray
+    weights: np.ndarray
+
+
+def make_batch(n: int = 16, seed: int = 0) -> Batch:
+    rng = np.random.default_rng(seed)
+
+    def images() -> np.ndarray:
+        return (rng.random((n, W, W)) < 0.2).astype(np.uint8)
+
+    def targets() -> np.ndarray:
+        return rng.uniform(-W, W, size=(n, 2)).astype(np.float32)
+
+    return Batch(
+        ids=np.arange(n, dtype=np.uint64),
+        image=images(), target=targets(),
+        action=rng.integers(0, 2, n).astype(np.int64),
+        reward=rng.normal(size=n).astype(np.float32),
+        next_image=images(), next_target=targets(),
+        terminated=(rng.random(n) < 0.3).astype(np.float32),
+        n_steps=rng.integers(1, 4, n).astype(np.int64),
+        weights=rng.uniform(0.2, 1.0, n).astype(np.float32),
+    )
+
+
+def fp32_learner(network: str = "paper", **changes: object) -> DoubleDQN:
+    return DoubleDQN(config=DQNConfig(network=network, bf16=False, **changes))
+
+
+def set_constant_q(net: torch.nn.Module, q_off: float, q_on: float) -> None:
+    """Make a network output the same (Q(OFF), Q(ON)) for every observation."""
+    last = net.head[-1]
+    with torch.no_grad():
+        last.weight.zero_()
+        last.bias.copy_(torch.tensor([q_off, q_on]))
+
+
+def test_double_dqn_target_online_picks_target_evaluates() -> None:
+    learner = fp32_learner(gamma=0.9)
+    set_constant_q(learner.online, 0.0, 1.0)  # online prefers ON
+    set_constant_q(learner.target, 5.0, 2.0)  # target would prefer OFF (plain DQN: 5)
+    batch = make_batch(16)
+    out = learner.update(batch)
+
+    bootstrap = 0.9**batch.n_steps * (1.0 - batch.terminated) * 2.0  # Q_target(s', ON)
+    td_target = batch.reward + bootstrap
+    q_taken = batch.action.astype(np.float64)  # Q_online(s, a) = [0, 1][a]
+    np.testing.assert_allclose(out["td_errors"], np.abs(q_taken - td_target), rtol=1e-5)
+    expected_loss = np.mean(batch.weights * (q_taken - td_target) ** 2)
+    assert out["loss"] == pytest.approx(expected_loss, rel=1e-5)
+    assert out["mean_q"] == pytest.approx(q_taken.mean(), rel=1e-5)
+
+
+def test_terminal_transitions_do_not_bootstrap_but_truncated_ones_do() -> None:
+    learner = fp32_learner()
+    set_constant_q(learner.online, 0.0, 0.0)
+    set_constant_q(learner.target, 3.0, 3.0)
+    batch = make_batch(4)
+    batch.terminated[:] = [1, 0, 1, 0]
+    batch.n_steps[:] = 1
+    out = learner.update(batch)
+    expected = np.abs(batch.reward + 0.99 * 3.0 * np.array([0, 1, 0, 1]))
+    np.testing.assert_allclose(out["td_errors"], expected, rtol=1e-5)
+
+
+def test_huber_loss_is_linear_for_large_errors() -> None:
+    learner = fp32_learner(loss="huber", huber_delta=1.0)
+    set_constant_q(learner.online, 0.0, 0.0)
+    batch = make_batch(8)
+    batch.terminated[:] = 1
+    batch.reward[:] = 10.0
+    batch.weights[:] = 1.0
+    assert learner.update(batch)["loss"] == pytest.approx(10.0 - 0.5, rel=1e-5)
+
+
+def test_importance_weights_scale_the_loss() -> None:
+    batch = make_batch(16)
+    base = fp32_learner().update(batch)["loss"]
+    batch.weights = batch.weights * 3.0
+    assert fp32_learner().update(batch)["loss"] == pytest.approx(3 * base, rel=1e-5)
+    batch.weights[:] = 0.0
+    assert fp32_learner().update(batch)["loss"] == 0.0
+
+
+def test_batch_may_be_a_dict_without_optional_fields() -> None:
+    batch = make_batch(8)
+    as_dict = {k: v for k, v in vars(batch).items() if k not in ("ids", "n_steps", "weights")}
+    batch.n_steps[:] = 1
+    batch.weights[:] = 1.0
+    assert fp32_learner().update(as_dict)["loss"] == fp32_learner().update(batch)["loss"]
+
+
+@pytest.mark.parametrize("network", ["paper", "fast"])
+def test_same_seed_and_batches_give_bit_identical_losses(network: str) -> None:
+    runs = []
+    for _ in range(2):
+        learner = fp32_learner(network, seed=7)
+        runs.append([learner.update(make_batch(16, seed=s))["loss"] for s in range(3)])
+    assert runs[0] == runs[1]
+    other_seed = fp32_learner(network, seed=8).update(make_batch(16, seed=0))["loss"]
+    assert other_seed != runs[0][0]
+
+
+def test_hard_target_update_every_n_updates() -> None:
+    learner = fp32_learner("fast", target_update_interval=3)
+    image, target = make_batch(4).image, make_batch(4).target
+    initial = q_values(learner.target, image, target)
+    for _ in range(2):
+        learner.update(make_batch(16))
+    np.testing.assert_array_equal(q_values(learner.target, image, target), initial)
+    learner.update(make_batch(16))
+    np.testing.assert_array_equal(
+        q_values(learner.target, image, target), q_values(learner.online, image, target)
+    )
+
+
+def test_polyak_target_moves_part_of_the_way() -> None:
+    learner = fp32_learner("fast", tau=0.5)
+    before = learner.target.head[-1].bias.clone()
+    learner.update(make_batch(16))
+    after, online = learner.target.head[-1].bias, learner.online.head[-1].bias
+    torch.testing.assert_close(after, 0.5 * before + 0.5 * online)
+
+
+@pytest.mark.parametrize("bf16", [False, True])
+def test_fast_network_learns_a_target_dependent_bandit(bf16: bool) -> None:
+    """Reward 1 for ON when the target is ahead, for OFF when behind: Q must use the target."""
+    learner = DoubleDQN(config=DQNConfig(network="fast", bf16=bf16, learning_rate=1e-3))
+    rng = np.random.default_rng(0)
+    losses = []
+    for step in range(250):
+        batch = make_batch(64, seed=step)
+        ahead = batch.target[:, 0] > 0
+        batch.reward = (batch.action == ahead).astype(np.float32)
+        batch.terminated[:] = 1.0
+        batch.weights[:] = 1.0
+        losses.append(learner.update(batch)["loss"])
+    assert np.isfinite(losses).all()
+    assert np.mean(losses[-20:]) < 0.5 * np.mean(losses[:20])
+    test = make_batch(200, seed=rng.integers(10**6) + 1000)
+    q = q_values(learner.online, test.image, test.target)
+    accuracy = np.mean(q.argmax(axis=1) == (test.target[:, 0] > 0))
+    assert accuracy > 0.9
+
+
+def test_checkpoint_round_trip_resumes_exactly(tmp_path) -> None:
+    config = dict(target_update_interval=4, seed=3)
+    uninterrupted = fp32_learner(**config)
+    for s in range(3):
+        uninterrupted.update(make_batch(16, seed=s))
+    path = save_checkpoint(
+        tmp_path, learner=uninterrupted, counters={"weights_version": 5, "env_steps": 1234},
+        config={"learner": {"lr": 2.5e-4}},
+    )
+
+    resumed = fp32_learner(target_update_interval=4, seed=99)  # different init, then loaded
+    ckpt = load_checkpoint(path, learner=resumed)
+    assert ckpt.counters == {"updates": 3, "weights_version": 5, "env_steps": 1234}
+    assert ckpt.config == {"learner": {"lr": 2.5e-4}}
+    assert resumed.updates == 3
+    batch = make_batch(8, seed=50)
+    for net in ("online", "target"):
+        np.testing.assert_array_equal(
+            q_values(getattr(resumed, net), batch.image, batch.target),
+            q_values(getattr(uninterrupted, net), batch.image, batch.target),
+        )
+    # Updates 4 (target copy) and 5 match loss for loss: optimiser moments and counters too.
+    for s in (10, 11):
+        batch = make_batch(16, seed=s)
+        assert resumed.update(batch)["loss"] == uninterrupted.update(batch)["loss"]
+
+
+def test_checkpoints_keep_the_newest_k_and_leave_no_temp_files(tmp_path) -> None:
+    learner = fp32_learner("fast")
+    assert latest_checkpoint(tmp_path) is None
+    for s in range(5):
+        learner.update(make_batch(8, seed=s))
+        save_checkpoint(tmp_path, learner=learner, keep=3)
+    names = [p.name for p in list_checkpoints(tmp_path)]
+    assert names == ["ckpt-0000000003.pt", "ckpt-0000000004.pt", "ckpt-0000000005.pt"]
+    assert latest_checkpoint(tmp_path).name == "ckpt-0000000005.pt"
+    assert sorted(p.name for p in tmp_path.iterdir()) == names
+
+
+def test_loading_a_checkpoint_of_another_network_fails(tmp_path) -> None:
+    path = save_checkpoint(tmp_path, learner=fp32_learner("fast"))
+    with pytest.raises(ValueError, match="network"):
+        load_checkpoint(path, learner=fp32_learner("paper"))
+
+
+def test_cuda_requested_but_unavailable_is_a_clear_error() -> None:
+    if torch.cuda.is_available():
+        assert resolve_device("cuda").type == "cuda"
+    else:
+        with pytest.raises(RuntimeError, match="CUDA is not available"):
+            resolve_device("cuda")
+    assert resolve_device("cpu").type == "cpu"
+
+
+def test_bad_config_values_are_rejected() -> None:
+    with pytest.raises(ValueError):
+        DQNConfig(loss="l1")
+    with pytest.raises(ValueError):
+        DQNConfig(tau=0.0)
+    with pytest.raises(TypeError):
+        DoubleDQN(DQNConfig())  # keyword-only

@@ -1,0 +1,91 @@
+"""Q-networks: shapes, eval-mode acting, weights over the wire."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from common.network import (
+    NETWORKS,
+    build_network,
+    greedy_actions,
+    load_numpy_state_dict,
+    q_values,
+    state_dict_to_numpy,
+)
+from common.params import SENSOR_WIDTH
+
+torch.set_num_threads(1)
+W = SENSOR_WIDTH
+
+
+def observations(n: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    rng = np.random.default_rng(seed)
+    image = (rng.random((n, W, W)) < 0.2).astype(np.uint8)
+    target = rng.uniform(-W, W, size=(n, 2)).astype(np.float32)
+    return image, target
+
+
+def trained_a_little(name: str) -> torch.nn.Module:
+    """A net whose BatchNorm running stats differ from their initial values."""
+    torch.manual_seed(0)
+    net = build_network(name)
+    image, target = observations(16, seed=1)
+    with torch.no_grad():
+        net(torch.as_tensor(image), torch.as_tensor(target))  # train mode: updates stats
+    return net
+
+
+@pytest.mark.parametrize("name", sorted(NETWORKS))
+def test_both_networks_give_two_q_values_per_observation(name: str) -> None:
+    image, target = observations(5)
+    q = q_values(build_network(name), image, target)
+    assert q.shape == (5, 2) and q.dtype == np.float32 and np.isfinite(q).all()
+    actions = greedy_actions(build_network(name), image, target)
+    assert actions.shape == (5,) and set(actions) <= {0, 1}
+
+
+def test_acting_uses_eval_mode_and_leaves_batchnorm_stats_alone() -> None:
+    net = trained_a_little("paper")
+    before = {k: v.clone() for k, v in net.state_dict().items()}
+    image, target = observations(32, seed=2)
+    batched = q_values(net, image, target)
+    assert net.training, "acting must restore the previous mode"
+    for key, value in net.state_dict().items():
+        assert torch.equal(value, before[key]), f"{key} changed by acting"
+    # Eval mode: an observation's Q-values do not depend on the rest of the batch.
+    alone = np.concatenate([q_values(net, image[i : i + 1], target[i : i + 1]) for i in range(4)])
+    np.testing.assert_allclose(batched[:4], alone, rtol=1e-5, atol=1e-6)
+
+
+def test_target_is_normalised_inside_the_network() -> None:
+    net = build_network("paper")
+    image, _ = observations(2)
+    far = np.array([[W, 0.0], [0.0, -W]], dtype=np.float32)
+    near = far / 10
+    assert not np.allclose(q_values(net, image, far), q_values(net, image, near))
+
+
+@pytest.mark.parametrize("name", sorted(NETWORKS))
+def test_numpy_state_dict_round_trip_restores_outputs(name: str) -> None:
+    source = trained_a_little(name)
+    arrays = state_dict_to_numpy(source)
+    assert all(isinstance(v, np.ndarray) for v in arrays.values())
+    if name == "paper":
+        assert any(k.endswith("running_mean") for k in arrays)
+    torch.manual_seed(123)
+    copy = build_network(name)
+    load_numpy_state_dict(copy, arrays)
+    image, target = observations(8, seed=3)
+    np.testing.assert_array_equal(q_values(copy, image, target), q_values(source, image, target))
+
+
+def test_loading_weights_of_another_architecture_fails() -> None:
+    with pytest.raises(RuntimeError):
+        load_numpy_state_dict(build_network("fast"), state_dict_to_numpy(build_network("paper")))
+
+
+def test_unknown_network_name_is_a_clear_error() -> None:
+    with pytest.raises(ValueError, match="choose one of"):
+        build_network("resnet")

@@ -1,0 +1,371 @@
+"""Gymnasium environments: one particle (`ColloidNavEnv`) and a native batch of N.
+
+Both step the same numba kernel (`common.physics.advance_actions`) and render the same
+body-frame observation (`common.sensing`). The vector env steps all N particles in one kernel
+call per map, not N Python envs; it is what actors use.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+from gymnasium.vector import AutoresetMode, VectorEnv
+from gymnasium.vector.utils import batch_space
+
+from common.mapgen import get_map
+from common.maps import ObstacleMap, load_map
+from common.params import SENSOR_WIDTH, PhysicsParams, physics_preset
+from common.physics import advance_actions
+from common.reward import compute_reward, reached
+from common.sensing import body_frame_target, render_images
+
+DEFAULT_DISTANCE_RANGE = (20.0, 40.0)
+"""Start-target distance of random tasks, in a (the evaluation range of the issue)."""
+
+FREE_SPACE_BOX = 100.0
+"""Random starts in free space fall in [0, FREE_SPACE_BOX)^2 (the plane is infinite)."""
+
+
+def resolve_map(
+    obstacle_map: ObstacleMap | str | None = None, map_path: str | None = None
+) -> ObstacleMap:
+    if map_path is not None:
+        return load_map(map_path)
+    if obstacle_map is None:
+        return get_map("FreeSpace")
+    if isinstance(obstacle_map, str):
+        return get_map(obstacle_map)
+    return obstacle_map
+
+
+def resolve_physics(physics: PhysicsParams | str) -> PhysicsParams:
+    return physics_preset(physics) if isinstance(physics, str) else physics
+
+
+def observation_space(sensor_width: int, channel_first: bool) -> spaces.Dict:
+    shape = (1, sensor_width, sensor_width) if channel_first else (sensor_width, sensor_width)
+    lim = float(sensor_width)
+    return spaces.Dict(
+        {
+            "image": spaces.Box(0, 1, shape=shape, dtype=np.uint8),
+            "target": spaces.Box(-lim, lim, shape=(2,), dtype=np.float32),
+        }
+    )
+
+
+def sample_tasks(
+    obstacle_map: ObstacleMap,
+    n: int,
+    rng: np.random.Generator,
+    distance_range: tuple[float, float],
+) -> tuple[np.ndarray, np.ndarray]:
+    """Random free starts (n, 3) and free targets (n, 2) at a distance within the range."""
+    lo, hi = distance_range
+    if not 0 <= lo <= hi:
+        raise ValueError(f"distance range must satisfy 0 <= lo <= hi, got {distance_range}")
+    starts = np.empty((n, 3))
+    targets = np.empty((n, 2))
+    starts[:, 2] = rng.uniform(0.0, 2 * np.pi, n)
+    if obstacle_map.unbounded:
+        starts[:, :2] = rng.uniform(0.0, FREE_SPACE_BOX, (n, 2))
+        # Uniform in the annulus' area, so short and long tasks are weighted as on a map.
+        r = np.sqrt(rng.uniform(lo**2, hi**2, n))
+        phi = rng.uniform(0.0, 2 * np.pi, n)
+        targets[:] = starts[:, :2] + np.stack([r * np.cos(phi), r * np.sin(phi)], axis=1)
+        return starts, targets
+    for i in range(n):
+        for _attempt in range(200):
+            start = obstacle_map.sample_free(rng, 1)[0]
+            candidates = obstacle_map.sample_free(rng, 64)
+            d = np.hypot(*(candidates - start).T)
+            ok = np.flatnonzero((d >= lo) & (d <= hi))
+            if ok.size:
+                starts[i, :2] = start
+                targets[i] = candidates[rng.choice(ok)]
+                break
+        else:
+            raise ValueError(
+                f"map {obstacle_map.name!r} has no free start-target pair at distance "
+                f"{lo}-{hi} a"
+            )
+    return starts, targets
+
+
+class ColloidNavEnv(gym.Env):
+    """One colloidal robot: actions 0 = OFF, 1 = ON; reward 1 on reaching the target."""
+
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 10}
+
+    def __init__(
+        self,
+        obstacle_map: ObstacleMap | str | None = None,
+        *,
+        map_path: str | None = None,
+        physics: PhysicsParams | str = "default",
+        max_episode_steps: int = 500,
+        distance_range: tuple[float, float] = DEFAULT_DISTANCE_RANGE,
+        sensor_width: int = SENSOR_WIDTH,
+        channel_first: bool = False,
+        render_mode: str | None = None,
+    ) -> None:
+        self.map = resolve_map(obstacle_map, map_path)
+        self.params = resolve_physics(physics)
+        self.max_episode_steps = int(max_episode_steps)
+        self.distance_range = (float(distance_range[0]), float(distance_range[1]))
+        self.sensor_width = int(sensor_width)
+        self.channel_first = channel_first
+        self.render_mode = render_mode
+        self.observation_space = observation_space(self.sensor_width, channel_first)
+        self.action_space = spaces.Discrete(2)
+        self._x = np.zeros(1)
+        self._y = np.zeros(1)
+        self._theta = np.zeros(1)
+        self._goal = np.zeros(2)
+        self._steps = 0
+
+    def _observation(self) -> dict[str, np.ndarray]:
+        image = render_images(self.map, self._x, self._y, self._theta, self.sensor_width)[0]
+        target = body_frame_target(
+            self._x, self._y, self._theta, self._goal[:1], self._goal[1:],
+            float(self.sensor_width),
+        )[0]
+        if self.channel_first:
+            image = image[None]
+        return {"image": image, "target": target}
+
+    def _info(self, collided: bool = False) -> dict[str, Any]:
+        position = np.array([self._x[0], self._y[0]])
+        return {
+            "position": position,
+            "orientation": float(self._theta[0]),
+            "target_position": self._goal.copy(),
+            "collided": bool(collided),
+            "distance": float(np.hypot(*(self._goal - position))),
+            "is_success": bool(reached(position, self._goal)),
+        }
+
+    def reset(
+        self, *, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
+        super().reset(seed=seed)
+        options = options or {}
+        starts, goals = sample_tasks(self.map, 1, self.np_random, self.distance_range)
+        start, goal = starts[0], goals[0]
+        if "start" in options:
+            start = np.asarray(options["start"], dtype=np.float64).reshape(3)
+            if self.map.blocked(start[None, :2])[0]:
+                raise ValueError(f"start {tuple(start[:2])} is inside an obstacle or off the map")
+        if "target" in options:
+            goal = np.asarray(options["target"], dtype=np.float64).reshape(2)
+        self._x[0], self._y[0], self._theta[0] = start
+        self._goal = goal.copy()
+        self._steps = 0
+        return self._observation(), self._info()
+
+    def step(self, action: int) -> tuple[dict[str, np.ndarray], float, bool, bool, dict]:
+        if not self.action_space.contains(action):
+            raise ValueError(f"action must be 0 (OFF) or 1 (ON), got {action!r}")
+        actions = np.array([int(action)], dtype=np.int64)
+        collided = advance_actions(
+            self._x, self._y, self._theta, actions, self.map, self.params, self.np_random
+        )
+        self._steps += 1
+        info = self._info(bool(collided[0]))
+        terminated = info["is_success"]
+        truncated = not terminated and self._steps >= self.max_episode_steps
+        return self._observation(), float(terminated), terminated, truncated, info
+
+    def compute_reward(self, achieved_goal, desired_goal, info=None) -> np.ndarray:
+        return compute_reward(achieved_goal, desired_goal, info)
+
+    def render(self) -> np.ndarray | None:
+        if self.render_mode != "rgb_array":
+            return None
+        return render_frame(self.map, np.array([[self._x[0], self._y[0]]]), self._goal[None])
+
+
+def render_frame(obstacle_map: ObstacleMap, positions: np.ndarray, goals: np.ndarray) -> np.ndarray:
+    """An RGB picture of the map (or a free-space window) with particles and targets."""
+    if obstacle_map.unbounded:
+        lo = np.floor(np.minimum(positions.min(0), goals.min(0))) - 5
+        hi = np.ceil(np.maximum(positions.max(0), goals.max(0))) + 5
+        grid = np.zeros((int(hi[1] - lo[1]), int(hi[0] - lo[0])), dtype=bool)
+    else:
+        lo = np.zeros(2)
+        grid = obstacle_map.grid
+    scale = max(1, 400 // max(grid.shape))
+    img = np.where(grid[::-1, :, None], 60, 245).astype(np.uint8).repeat(3, axis=2)
+    img = img.repeat(scale, axis=0).repeat(scale, axis=1)
+    cell = 1.0 if obstacle_map.unbounded else obstacle_map.cell
+
+    def paint(points: np.ndarray, colour: tuple[int, int, int]) -> None:
+        for px, py in points:
+            col = int((px - lo[0]) / cell * scale)
+            row = img.shape[0] - 1 - int((py - lo[1]) / cell * scale)
+            img[max(row - scale, 0) : row + scale + 1, max(col - scale, 0) : col + scale + 1] = (
+                colour
+            )
+
+    paint(goals, (200, 30, 30))
+    paint(positions, (30, 90, 200))
+    return img
+
+
+class ColloidNavVectorEnv(VectorEnv):
+    """N particles stepped in one kernel call per map, with same-step autoreset.
+
+    Each episode draws its map from `maps` with `map_weights` (the actor's mix of free space
+    and training maps). When an episode ends, the returned observation is already the new
+    episode's; the final one is in `info["final_obs"]` (mask `info["_final_obs"]`).
+    `info["position"]`, `["orientation"]` and `["target_position"]` always describe the
+    state reached by this step (before any reset); `self.pose` and `self.goal` are the
+    current (post-reset) state.
+    """
+
+    metadata = {"autoreset_mode": AutoresetMode.SAME_STEP}
+
+    def __init__(
+        self,
+        num_envs: int,
+        maps: Sequence[ObstacleMap | str] | ObstacleMap | str = "FreeSpace",
+        *,
+        obstacle_map: ObstacleMap | str | None = None,
+        map_weights: Sequence[float] | None = None,
+        physics: PhysicsParams | str = "default",
+        max_episode_steps: int = 500,
+        distance_range: tuple[float, float] = DEFAULT_DISTANCE_RANGE,
+        sensor_width: int = SENSOR_WIDTH,
+        channel_first: bool = False,
+    ) -> None:
+        if obstacle_map is not None:  # the keyword gymnasium.make_vec passes from the registry
+            maps = obstacle_map
+        if isinstance(maps, ObstacleMap | str):
+            maps = [maps]
+        self.maps = [resolve_map(m) for m in maps]
+        weights = np.ones(len(self.maps)) if map_weights is None else np.asarray(map_weights)
+        if weights.shape != (len(self.maps),) or (weights < 0).any() or weights.sum() <= 0:
+            raise ValueError("map_weights must be non-negative, one per map, not all zero")
+        self.map_weights = weights / weights.sum()
+        self.num_envs = int(num_envs)
+        self.params = resolve_physics(physics)
+        self.max_episode_steps = int(max_episode_steps)
+        self.distance_range = (float(distance_range[0]), float(distance_range[1]))
+        self.sensor_width = int(sensor_width)
+        self.channel_first = channel_first
+        self.single_observation_space = observation_space(self.sensor_width, channel_first)
+        self.single_action_space = spaces.Discrete(2)
+        self.observation_space = batch_space(self.single_observation_space, self.num_envs)
+        self.action_space = batch_space(self.single_action_space, self.num_envs)
+        n = self.num_envs
+        self.pose = np.zeros((n, 3))
+        self.goal = np.zeros((n, 2))
+        self.map_index = np.zeros(n, dtype=np.int64)
+        self.steps = np.zeros(n, dtype=np.int64)
+        self.episode_ids = np.zeros(n, dtype=np.int64)
+        self._episodes_started = 0
+        self._rng = np.random.default_rng()
+
+    def _new_episodes(self, idx: np.ndarray, options: dict[str, Any] | None = None) -> None:
+        options = options or {}
+        if "map_index" in options:
+            self.map_index[idx] = np.broadcast_to(options["map_index"], idx.shape)
+        else:
+            self.map_index[idx] = self._rng.choice(len(self.maps), idx.size, p=self.map_weights)
+        for m in np.unique(self.map_index[idx]):
+            sel = idx[self.map_index[idx] == m]
+            starts, goals = sample_tasks(self.maps[m], sel.size, self._rng, self.distance_range)
+            self.pose[sel] = starts
+            self.goal[sel] = goals
+        if "start" in options:
+            self.pose[idx] = np.broadcast_to(np.asarray(options["start"], float), (idx.size, 3))
+        if "target" in options:
+            self.goal[idx] = np.broadcast_to(np.asarray(options["target"], float), (idx.size, 2))
+        self.steps[idx] = 0
+        self.episode_ids[idx] = self._episodes_started + np.arange(idx.size)
+        self._episodes_started += idx.size
+
+    def _observe(self, pose: np.ndarray, goal: np.ndarray) -> dict[str, np.ndarray]:
+        n = pose.shape[0]
+        w = self.sensor_width
+        image = np.empty((n, w, w), dtype=np.uint8)
+        for m in np.unique(self.map_index):
+            sel = np.flatnonzero(self.map_index == m)
+            image[sel] = render_images(self.maps[m], pose[sel, 0], pose[sel, 1], pose[sel, 2], w)
+        target = body_frame_target(
+            pose[:, 0], pose[:, 1], pose[:, 2], goal[:, 0], goal[:, 1], float(w)
+        )
+        if self.channel_first:
+            image = image[:, None]
+        return {"image": image, "target": target}
+
+    def reset(
+        self, *, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
+        if seed is not None:
+            self._rng = np.random.default_rng(seed)
+        self._new_episodes(np.arange(self.num_envs), options)
+        return self._observe(self.pose, self.goal), {"episode_id": self.episode_ids.copy()}
+
+    def step(
+        self, actions: np.ndarray
+    ) -> tuple[dict[str, np.ndarray], np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
+        actions = np.asarray(actions, dtype=np.int64).reshape(self.num_envs)
+        if ((actions != 0) & (actions != 1)).any():
+            raise ValueError("actions must be 0 (OFF) or 1 (ON)")
+        collided = np.zeros(self.num_envs, dtype=bool)
+        x, y, theta = (self.pose[:, k].copy() for k in range(3))
+        for m in np.unique(self.map_index):
+            sel = np.flatnonzero(self.map_index == m)
+            xs, ys, ts = x[sel], y[sel], theta[sel]
+            collided[sel] = advance_actions(
+                xs, ys, ts, actions[sel], self.maps[m], self.params, self._rng
+            )
+            x[sel], y[sel], theta[sel] = xs, ys, ts
+        self.pose = np.stack([x, y, theta], axis=1)
+        self.steps += 1
+        position = self.pose[:, :2].copy()
+        terminated = reached(position, self.goal)
+        truncated = ~terminated & (self.steps >= self.max_episode_steps)
+        done = terminated | truncated
+        info: dict[str, Any] = {
+            "position": position,
+            "orientation": self.pose[:, 2].copy(),
+            "target_position": self.goal.copy(),
+            "collided": collided,
+            "distance": np.hypot(*(self.goal - position).T),
+            "episode_id": self.episode_ids.copy(),
+            "episode_step": self.steps.copy(),
+            "map_index": self.map_index.copy(),
+        }
+        if done.any():
+            info["final_obs"] = self._observe(self.pose, self.goal)
+            info["_final_obs"] = done
+            self._new_episodes(np.flatnonzero(done))
+        obs = self._observe(self.pose, self.goal)
+        return obs, terminated.astype(np.float32), terminated, truncated, info
+
+    def set_distance_range(self, distance_range: tuple[float, float]) -> None:
+        """Change the start-target distance of the next episodes (curriculum)."""
+        self.distance_range = (float(distance_range[0]), float(distance_range[1]))
+
+    def compute_reward(self, achieved_goal, desired_goal, info=None) -> np.ndarray:
+        return compute_reward(achieved_goal, desired_goal, info)
+
+
+def make_custom_env(map_path: str | None = None, **kwargs: Any) -> ColloidNavEnv:
+    """Entry point of `ColloidNav/Custom-v0`: a map file is required."""
+    if map_path is None:
+        raise ValueError("ColloidNav/Custom-v0 needs map_path= (a .txt, .npy or .png map file)")
+    return ColloidNavEnv(map_path=map_path, **kwargs)
+
+
+def make_custom_vector_env(
+    num_envs: int, map_path: str | None = None, **kwargs: Any
+) -> ColloidNavVectorEnv:
+    if map_path is None:
+        raise ValueError("ColloidNav/Custom-v0 needs map_path= (a .txt, .npy or .png map file)")
+    return ColloidNavVectorEnv(num_envs, load_map(map_path), **kwargs)

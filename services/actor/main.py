@@ -1,0 +1,297 @@
+"""`colloidnav actor`: steps N particles epsilon-greedily and streams transitions to replay.
+
+One transition's way starts here: the native vector env steps all particles in one kernel
+call, one batched forward pass picks the greedy actions, the Ape-X ladder explores, and full
+chunks go to the replay server (whose acknowledgements are the credits that pace us).
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import os
+import signal
+import socket
+import time
+import zlib
+
+import numpy as np
+import torch
+from common.replay_client import ReplayClient, ReplayUnavailable
+from prometheus_client import CollectorRegistry, Counter, Gauge
+
+from common.cliutil import apply_env_defaults
+from common.config import Config, add_config_arguments, load_config
+from common.envs import ColloidNavVectorEnv
+from common.metrics import serve_metrics
+from common.network import build_network, greedy_actions, load_numpy_state_dict
+from common.protocol import make_chunk
+from common.weights import WeightsSubscriber
+from services.actor.exploration import curriculum_range, epsilon_greedy, ladder_epsilons
+
+log = logging.getLogger("colloidnav.actor")
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    add_config_arguments(parser)
+    parser.add_argument("--replay", default="tcp://127.0.0.1:5555", help="replay server address")
+    parser.add_argument(
+        "--learner", default="tcp://127.0.0.1:5556", help="learner's weight broadcast address"
+    )
+    parser.add_argument(
+        "--actor-id",
+        type=int,
+        default=None,
+        help="this actor's id (default: derived from host name and pid)",
+    )
+    parser.add_argument("--metrics-port", type=int, default=0, help="metrics port (0 = any)")
+    parser.add_argument("--seed", type=int, default=None, help="seed (default: from actor id)")
+    parser.add_argument(
+        "--max-steps", type=int, default=None, help="stop after this many vector steps"
+    )
+    apply_env_defaults(parser)
+
+
+def default_actor_id() -> int:
+    return zlib.crc32(f"{socket.gethostname()}:{os.getpid()}".encode()) % 1_000_000
+
+
+class ActorMetrics:
+    def __init__(self, actor_id: int, registry: CollectorRegistry) -> None:
+        labels = {"actor_id": str(actor_id)}
+        r = registry
+        self.env_steps = Counter(
+            "colloidnav_actor_env_steps", "Particle control steps simulated", ["actor_id"],
+            registry=r,
+        ).labels(**labels)
+        self._episodes = Counter(
+            "colloidnav_actor_episodes", "Episodes finished", ["actor_id", "map"], registry=r
+        )
+        self._successes = Counter(
+            "colloidnav_actor_successes", "Episodes that reached the target", ["actor_id", "map"],
+            registry=r,
+        )
+        self.transitions_sent = Counter(
+            "colloidnav_actor_transitions_sent", "Transitions acknowledged by the replay server",
+            ["actor_id"], registry=r,
+        ).labels(**labels)
+        self.blocked = Counter(
+            "colloidnav_actor_blocked_seconds", "Time spent waiting for replay credits",
+            ["actor_id"], registry=r,
+        ).labels(**labels)
+        self.epsilon = Gauge(
+            "colloidnav_actor_epsilon", "Mean exploration epsilon of this actor's particles",
+            ["actor_id"], registry=r,
+        ).labels(**labels)
+        self.weights_version = Gauge(
+            "colloidnav_actor_weights_version", "Version of the weights acting now",
+            ["actor_id"], registry=r,
+        ).labels(**labels)
+        self.policy_lag = Gauge(
+            "colloidnav_actor_policy_lag_seconds",
+            "Age of the acting weights since the learner broadcast them (received)",
+            ["actor_id"], registry=r,
+        ).labels(**labels)
+        self.distance_max = Gauge(
+            "colloidnav_actor_curriculum_distance_max", "Upper start-target distance (a)",
+            ["actor_id"], registry=r,
+        ).labels(**labels)
+        self.actor_id = str(actor_id)
+
+    def episodes_done(self, map_name: str, n: int, successes: int) -> None:
+        if n:
+            self._episodes.labels(self.actor_id, map_name).inc(n)
+        if successes:
+            self._successes.labels(self.actor_id, map_name).inc(successes)
+
+
+class ChunkBuffer:
+    """Collects per-step arrays of all particles until a chunk is full."""
+
+    FIELDS = ("episode_id", "step", "image", "next_image", "pose", "next_pose", "target",
+              "action", "reward", "terminated", "truncated")
+
+    def __init__(self) -> None:
+        self.parts: dict[str, list[np.ndarray]] = {k: [] for k in self.FIELDS}
+        self.size = 0
+
+    def add(self, **arrays: np.ndarray) -> None:
+        for k in self.FIELDS:
+            self.parts[k].append(arrays[k])
+        self.size += len(arrays["action"])
+
+    def take(self) -> dict[str, np.ndarray]:
+        out = {k: np.concatenate(v) for k, v in self.parts.items()}
+        self.__init__()
+        return out
+
+
+class Actor:
+    def __init__(self, *, config: Config, actor_id: int, replay: str, learner: str,
+                 metrics: ActorMetrics, seed: int) -> None:
+        cfg = config.actor
+        self.config = config
+        self.actor_id = actor_id
+        self.rng = np.random.default_rng(seed)
+        self.env = ColloidNavVectorEnv(
+            cfg.num_envs,
+            list(cfg.maps),
+            map_weights=list(cfg.map_weights),
+            physics=config.env.physics,
+            max_episode_steps=config.env.max_episode_steps,
+            distance_range=tuple(cfg.curriculum_start),
+            sensor_width=config.env.sensor_width,
+        )
+        self.epsilons = ladder_epsilons(
+            cfg.epsilon, cfg.epsilon_alpha, cfg.ladder_size, cfg.num_envs, actor_id
+        )
+        self.arch = config.learner.network
+        torch.manual_seed(seed)
+        self.net = build_network(self.arch).eval()
+        self.version = -1
+        self.learner_updates = 0
+        self.replay = ReplayClient(replay, timeout_s=10.0)
+        self.weights = WeightsSubscriber(learner)
+        self.metrics = metrics
+        # Ids stay unique across restarts of the same actor id: a random incarnation prefix.
+        self.incarnation = int.from_bytes(os.urandom(4), "little")
+        self.next_id = 0
+        self.buffer = ChunkBuffer()
+        self.stop = False
+        self.steps = 0
+        self.obs, _ = self.env.reset(seed=seed)
+        metrics.epsilon.set(float(self.epsilons.mean()))
+
+    def poll_weights(self) -> None:
+        weights = self.weights.poll()
+        if weights is None:
+            return
+        if weights.arch != self.arch:
+            log.info("learner switched network to %s", weights.arch)
+            self.arch = weights.arch
+            self.net = build_network(self.arch).eval()
+        load_numpy_state_dict(self.net, weights.tensors)
+        self.net.eval()
+        self.version = weights.version
+        self.metrics.weights_version.set(self.version)
+
+    def update_curriculum(self) -> None:
+        cfg = self.config.actor
+        progress = self.steps * cfg.num_envs / max(cfg.curriculum_env_steps, 1)
+        lo, hi = curriculum_range(progress, tuple(cfg.curriculum_start), tuple(cfg.curriculum_end))
+        self.env.set_distance_range((lo, hi))
+        self.metrics.distance_max.set(hi)
+
+    def step(self) -> None:
+        env = self.env
+        greedy = greedy_actions(self.net, self.obs["image"], self.obs["target"])
+        actions = epsilon_greedy(greedy, self.epsilons, self.rng)
+        pose, goal = env.pose.copy(), env.goal.copy()
+        episode_id, step_index = env.episode_ids.copy(), env.steps.copy()
+        map_index = env.map_index.copy()
+        obs, reward, terminated, truncated, info = env.step(actions)
+        done = terminated | truncated
+        next_image = obs["image"]
+        if done.any():
+            next_image = np.where(done[:, None, None], info["final_obs"]["image"], next_image)
+            for m in np.unique(map_index[done]):
+                sel = done & (map_index == m)
+                self.metrics.episodes_done(
+                    env.maps[m].name, int(sel.sum()), int((terminated & sel).sum())
+                )
+        next_pose = np.concatenate([info["position"], info["orientation"][:, None]], axis=1)
+        self.buffer.add(
+            episode_id=(self.incarnation << 32) | episode_id.astype(np.uint64),
+            step=step_index,
+            image=self.obs["image"],
+            next_image=next_image,
+            pose=pose,
+            next_pose=next_pose,
+            target=goal,
+            action=actions,
+            reward=reward,
+            terminated=terminated,
+            truncated=truncated,
+        )
+        self.obs = obs
+        self.steps += 1
+        self.metrics.env_steps.inc(env.num_envs)
+        if self.buffer.size >= self.config.actor.chunk_size:
+            self.send(self.buffer.take())
+
+    def send(self, arrays: dict[str, np.ndarray], retry: bool = True) -> None:
+        n = len(arrays["action"])
+        ids = (np.uint64(self.incarnation) << np.uint64(32)) + np.arange(
+            self.next_id, self.next_id + n, dtype=np.uint64
+        )
+        chunk = make_chunk(
+            ids=ids,
+            actor_id=self.actor_id,
+            weights_version=self.version,
+            width=self.config.env.sensor_width,
+            **arrays,
+        )
+        t0 = time.monotonic()
+        warned = False
+        while True:
+            try:
+                self.replay.insert(chunk)
+                break
+            except ReplayUnavailable as e:
+                if not retry or self.stop:
+                    log.warning("replay unavailable at shutdown: %d transitions not sent", n)
+                    return
+                if not warned:
+                    log.warning("replay unavailable (%s); holding %d transitions, retrying", e, n)
+                    warned = True
+                self.poll_weights()
+                time.sleep(0.5)
+        if warned and not self.stop:
+            log.info("replay reachable again")
+        self.metrics.blocked.inc(time.monotonic() - t0)
+        self.metrics.transitions_sent.inc(n)
+        self.next_id += n
+
+    def run(self, max_steps: int | None = None) -> None:
+        self.update_curriculum()
+        while not self.stop and (max_steps is None or self.steps < max_steps):
+            self.poll_weights()
+            self.step()
+            self.metrics.policy_lag.set(time.monotonic() - self.weights.received_at)
+            if self.steps % 50 == 0:
+                self.update_curriculum()
+        if self.buffer.size:
+            self.send(self.buffer.take(), retry=False)
+
+    def close(self) -> None:
+        self.replay.close()
+        self.weights.close()
+
+
+def run(args: argparse.Namespace) -> int:
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s actor %(levelname)s %(message)s")
+    torch.set_num_threads(1)
+    config = load_config(args.config, args.set)
+    actor_id = default_actor_id() if args.actor_id is None else args.actor_id
+    registry = CollectorRegistry()
+    metrics = ActorMetrics(actor_id, registry)
+    port = serve_metrics(args.metrics_port, registry)
+    seed = actor_id * 7919 + 1 if args.seed is None else args.seed
+    actor = Actor(config=config, actor_id=actor_id, replay=args.replay, learner=args.learner,
+                  metrics=metrics, seed=seed)
+    actor.metrics_port = port
+
+    def stop(signum: int, _frame: object) -> None:
+        actor.stop = True
+
+    signal.signal(signal.SIGTERM, stop)
+    signal.signal(signal.SIGINT, stop)
+    log.info("actor %d: %d particles on %s; replay %s; weights %s; metrics :%d",
+             actor_id, config.actor.num_envs, ",".join(config.actor.maps), args.replay,
+             args.learner, port)
+    try:
+        actor.run(args.max_steps)
+    finally:
+        actor.close()
+    log.info("actor %d stopped after %d steps", actor_id, actor.steps)
+    return 0

@@ -11,8 +11,9 @@ cell's interior, not between two obstacle cells that share an edge, and not thro
 pinch point where two obstacle cells touch diagonally (the same 4-connectivity as the map's
 free regions). Off a bounded map counts as obstacle.
 
-Periodic maps are tiled over the box spanned by start and goal plus one period on each side,
-and the tiled block is treated as bounded; paths that need to leave that box are not found.
+Periodic maps are unrolled over the box spanned by start and goal, widened by 10 cells plus a
+quarter of their distance on every side, and that box is treated as bounded; a shorter detour
+that leaves the box is not found (on lattices with open channels none is needed).
 
 `clearance` > 0 dilates the obstacles by that radius on the grid (cells whose centre lies
 within clearance + half a cell diagonal of an obstacle cell centre become obstacle), a
@@ -34,6 +35,7 @@ from scipy.sparse.csgraph import dijkstra
 from common.maps import ObstacleMap, free_components
 
 _EPS = 1e-9
+PERIODIC_MARGIN_CELLS = 10.0
 _GRAPH_CACHE: OrderedDict[bytes, tuple[np.ndarray, np.ndarray, np.ndarray]] = OrderedDict()
 _GRAPH_CACHE_SIZE = 8
 
@@ -72,39 +74,43 @@ def _point_blocked(grid: np.ndarray, x: float, y: float) -> bool:
 
 
 @numba.njit(cache=True)
+def _first_crossing(v0: float, dv: float) -> tuple[float, float]:
+    """The next grid line strictly past v0 along dv and its segment parameter t."""
+    if abs(dv) <= _EPS:
+        return 0.0, np.inf
+    k = np.floor(v0) + 1.0 if dv > 0 else np.ceil(v0) - 1.0
+    return k, (k - v0) / dv
+
+
+@numba.njit(cache=True)
 def _visible(grid: np.ndarray, x0: float, y0: float, x1: float, y1: float) -> bool:
-    """Exact line of sight between two points in grid units (cell = 1)."""
+    """Exact line of sight between two points in grid units (cell = 1).
+
+    Walks the grid-line crossings in order (no allocation): the open piece between two
+    crossings lies in one cell (or on one grid line), so its midpoint decides it; each
+    crossing point itself is checked for edges and pinches.
+    """
     dx, dy = x1 - x0, y1 - y0
-    # parameters where the segment crosses grid lines, strictly inside (0, 1)
-    n_x = 0
-    if abs(dx) > _EPS:
-        kx0 = int(np.floor(min(x0, x1))) + 1
-        kx1 = int(np.ceil(max(x0, x1))) - 1
-        n_x = max(0, kx1 - kx0 + 1)
-    n_y = 0
-    if abs(dy) > _EPS:
-        ky0 = int(np.floor(min(y0, y1))) + 1
-        ky1 = int(np.ceil(max(y0, y1))) - 1
-        n_y = max(0, ky1 - ky0 + 1)
-    ts = np.empty(n_x + n_y + 2)
-    ts[0] = 0.0
-    ts[1] = 1.0
-    for i in range(n_x):
-        ts[2 + i] = (kx0 + i - x0) / dx
-    for i in range(n_y):
-        ts[2 + n_x + i] = (ky0 + i - y0) / dy
-    ts.sort()
+    kx, tx = _first_crossing(x0, dx)
+    ky, ty = _first_crossing(y0, dy)
     prev = 0.0
-    for i in range(1, ts.shape[0]):
-        t = ts[i]
+    while True:
+        t = min(tx, ty, 1.0)
         if t - prev > 1e-12:
             tm = 0.5 * (prev + t)
             if _point_blocked(grid, x0 + tm * dx, y0 + tm * dy):
                 return False
-            if t < 1.0 and _point_blocked(grid, x0 + t * dx, y0 + t * dy):
-                return False
+        if t >= 1.0:
+            return True
+        if _point_blocked(grid, x0 + t * dx, y0 + t * dy):
+            return False
+        if tx <= t:
+            kx += 1.0 if dx > 0 else -1.0
+            tx = (kx - x0) / dx
+        if ty <= t:
+            ky += 1.0 if dy > 0 else -1.0
+            ty = (ky - y0) / dy
         prev = t
-    return True
 
 
 @numba.njit(cache=True)
@@ -197,14 +203,20 @@ def _corner_graph(grid: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]
 def _search_grid(
     obstacle_map: ObstacleMap, start: np.ndarray, goal: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray]:
-    """The grid to search and its origin (x, y) in map units."""
+    """The grid to search and its origin (x, y) in map units.
+
+    A periodic map is unrolled over the box spanned by start and goal, widened on every side
+    by PERIODIC_MARGIN_CELLS plus a quarter of their distance; the box counts as bounded.
+    """
     if not obstacle_map.periodic:
         return obstacle_map.grid, np.zeros(2)
-    w, h = obstacle_map.width, obstacle_map.height
-    lo = np.floor(np.minimum(start, goal) / [w, h]) - 1
-    hi = np.floor(np.maximum(start, goal) / [w, h]) + 1
-    reps = (int(hi[1] - lo[1] + 1), int(hi[0] - lo[0] + 1))
-    return np.tile(obstacle_map.grid, reps), lo * [w, h]
+    cell = obstacle_map.cell
+    margin = PERIODIC_MARGIN_CELLS + 0.25 * float(np.hypot(*(goal - start))) / cell
+    lo = np.floor(np.minimum(start, goal) / cell - margin).astype(np.int64)
+    hi = np.ceil(np.maximum(start, goal) / cell + margin).astype(np.int64)
+    rows = np.arange(lo[1], hi[1]) % obstacle_map.rows
+    cols = np.arange(lo[0], hi[0]) % obstacle_map.cols
+    return obstacle_map.grid[np.ix_(rows, cols)], lo * cell
 
 
 def shortest_path(

@@ -1,0 +1,148 @@
+# colloidnav on Docker Swarm: the same services as docker-compose.yml, across machines.
+#
+#   docker stack deploy -c deploy/swarm/stack.yml colloidnav
+#   docker service scale colloidnav_actor=16
+#   docker stack rm colloidnav
+#
+# COLLOIDNAV_IMAGE must name an image every node can pull (push it to your registry first);
+# on a one-node swarm the locally built colloidnav:latest is used as it is. Replay and learner
+# keep state in node-local volumes, so they are pinned to manager nodes (change the
+# constraints to a labelled node if you like); actors and the evaluator go anywhere.
+version: "3.8"
+
+x-env: &env
+  PYTHONUNBUFFERED: "1"
+  COLLOIDNAV_LOG_FORMAT: plain
+  COLLOIDNAV_LOG_LEVEL: ${COLLOIDNAV_LOG_LEVEL:-info}
+  COLLOIDNAV_METRICS_PORT: "9100"
+  COLLOIDNAV_SET: ${COLLOIDNAV_SET:-}
+  OMP_NUM_THREADS: ${OMP_NUM_THREADS:-1}
+
+x-healthcheck: &healthcheck
+  test: ["CMD", "python", "-c",
+         "import urllib.request as u; u.urlopen('http://127.0.0.1:9100/metrics', timeout=3)"]
+  interval: 5s
+  timeout: 4s
+  retries: 6
+  start_period: 120s
+
+x-restart: &restart
+  condition: any
+  delay: 5s
+
+services:
+  replay:
+    image: ${COLLOIDNAV_IMAGE:-colloidnav:latest}
+    command: ["replay", "--bind", "tcp://0.0.0.0:5555", "--snapshot-dir", "/data/replay"]
+    environment: *env
+    healthcheck: *healthcheck
+    volumes:
+      - replay-snapshots:/data/replay
+    ports:
+      # Published on every node through the routing mesh: actors outside the swarm join here.
+      - "${REPLAY_PORT:-5555}:5555"
+    networks: [colloidnav]
+    deploy:
+      replicas: 1
+      placement:
+        constraints: [node.role == manager]
+      restart_policy: *restart
+
+  learner:
+    image: ${COLLOIDNAV_IMAGE:-colloidnav:latest}
+    command: ["learner", "--replay", "tcp://replay:5555", "--bind", "tcp://0.0.0.0:5556",
+              "--checkpoint-dir", "/data/checkpoints", "--resume"]
+    environment: *env
+    healthcheck: *healthcheck
+    volumes:
+      - checkpoints:/data/checkpoints
+    ports:
+      - "${LEARNER_PORT:-5556}:5556"
+    networks: [colloidnav]
+    deploy:
+      replicas: 1
+      placement:
+        constraints: [node.role == manager]
+      restart_policy: *restart
+
+  actor:
+    image: ${COLLOIDNAV_IMAGE:-colloidnav:latest}
+    command: ["actor", "--replay", "tcp://replay:5555", "--learner", "tcp://learner:5556"]
+    environment: *env
+    healthcheck: *healthcheck
+    networks: [colloidnav]
+    deploy:
+      replicas: ${ACTORS:-4}
+      restart_policy: *restart
+
+  evaluator:
+    image: ${COLLOIDNAV_IMAGE:-colloidnav:latest}
+    command: ["evaluator", "--learner", "tcp://learner:5556", "--run-dir", "/data/run"]
+    environment: *env
+    healthcheck: *healthcheck
+    volumes:
+      - run:/data/run
+    networks: [colloidnav]
+    deploy:
+      replicas: 1
+      restart_policy: *restart
+
+  prometheus:
+    image: ${PROMETHEUS_IMAGE:-prom/prometheus:v2.53.0}
+    command: ["--config.file=/etc/prometheus/prometheus.yml", "--storage.tsdb.path=/prometheus"]
+    configs:
+      - source: prometheus
+        target: /etc/prometheus/prometheus.yml
+    volumes:
+      - prometheus-data:/prometheus
+    ports:
+      - "${PROMETHEUS_PORT:-9090}:9090"
+    networks: [colloidnav]
+    deploy:
+      replicas: 1
+      placement:
+        constraints: [node.role == manager]
+      restart_policy: *restart
+
+  grafana:
+    image: ${GRAFANA_IMAGE:-grafana/grafana:11.1.0}
+    environment:
+      GF_SECURITY_ADMIN_PASSWORD: ${GRAFANA_ADMIN_PASSWORD:-admin}
+      GF_AUTH_ANONYMOUS_ENABLED: "true"
+      GF_AUTH_ANONYMOUS_ORG_ROLE: Viewer
+      GF_DASHBOARDS_DEFAULT_HOME_DASHBOARD_PATH: /var/lib/grafana/dashboards/colloidnav.json
+    configs:
+      - source: grafana-datasource
+        target: /etc/grafana/provisioning/datasources/prometheus.yml
+      - source: grafana-dashboards
+        target: /etc/grafana/provisioning/dashboards/colloidnav.yml
+      - source: grafana-dashboard
+        target: /var/lib/grafana/dashboards/colloidnav.json
+    ports:
+      - "${GRAFANA_PORT:-3000}:3000"
+    networks: [colloidnav]
+    deploy:
+      replicas: ${GRAFANA_REPLICAS:-1}
+      restart_policy: *restart
+
+networks:
+  colloidnav:
+    driver: overlay
+    # Attachable: `docker run --network colloidnav_colloidnav IMAGE actor ...` joins too.
+    attachable: true
+
+volumes:
+  checkpoints:
+  replay-snapshots:
+  run:
+  prometheus-data:
+
+configs:
+  prometheus:
+    file: ./prometheus.yml
+  grafana-datasource:
+    file: ../../monitoring/grafana/provisioning/datasources/prometheus.yml
+  grafana-dashboards:
+    file: ../../monitoring/grafana/provisioning/dashboards/colloidnav.yml
+  grafana-dashboard:
+    file: ../../monitoring/grafana/dashboards/colloidnav.json

@@ -1,0 +1,151 @@
+#!/usr/bin/env bash
+# End-to-end check of docker-compose.yml on a real engine:
+#   set up the engine where missing (scripts/docker-setup.sh), build the images,
+#   `docker compose up -d --scale actor=2`, wait until the learner's updates rise and
+#   Prometheus reports every target up (both actor replicas included), stop one actor and see
+#   training continue, then `docker compose down -v`.
+# Exit: 0 all of that held; 77 "SKIP": no engine can run here; 1 anything failed.
+# Every wait is bounded; the whole run stays within SMOKE_TIMEOUT_S (default 900 s).
+set -uo pipefail
+cd "$(dirname "$0")/.."
+
+T0=$(date +%s)
+DEADLINE=$((T0 + ${SMOKE_TIMEOUT_S:-900}))
+PROJECT=${SMOKE_PROJECT:-colloidnav-smoke}
+ACTORS=2
+UPDATES_METRIC=${SMOKE_UPDATES_METRIC:-colloidnav_learner_updates_total}
+STEPS_METRIC=${SMOKE_STEPS_METRIC:-colloidnav_actor_env_steps_total}
+PY=${PY:-python3}
+
+export BASE_IMAGE=${BASE_IMAGE:-local/python:3.11-bookworm}
+export COLLOIDNAV_IMAGE=${COLLOIDNAV_IMAGE:-colloidnav:smoke}
+export PUBLISH_ADDR=127.0.0.1
+# A small, quick configuration: the test is about the plumbing, not about learning.
+export COLLOIDNAV_SET=${SMOKE_SET:-"replay.min_size=256;actor.num_envs=8;actor.chunk_size=64;evaluator.interval_s=10;evaluator.episodes=2;learner.checkpoint_interval_s=20"}
+
+log() { echo "compose-smoke [$(( $(date +%s) - T0 ))s]: $*" >&2; }
+fail() { log "FAIL: $*"; exit 1; }
+left() { echo $((DEADLINE - $(date +%s))); }
+
+free_port() {
+    "$PY" -c 'import socket; s = socket.socket(); s.bind(("127.0.0.1", 0)); print(s.getsockname()[1])'
+}
+# Host ports on loopback only, chosen free so that nothing else on this machine clashes.
+PROMETHEUS_PORT=$(free_port); REPLAY_PORT=$(free_port); LEARNER_PORT=$(free_port)
+export PROMETHEUS_PORT REPLAY_PORT LEARNER_PORT
+
+dc() { docker compose -p "$PROJECT" -f docker-compose.yml -f scripts/compose.smoke.yml "$@"; }
+
+scripts/docker-setup.sh
+rc=$?
+if [ "$rc" = 77 ]; then
+    echo "SKIP: compose smoke test: no Docker engine can run on this machine" >&2
+    exit 77
+fi
+[ "$rc" = 0 ] || fail "scripts/docker-setup.sh exited $rc"
+
+ok=0
+cleanup() {
+    if [ "$ok" != 1 ]; then
+        log "last log lines of every service:"
+        dc logs --no-color --tail 25 >&2 2>&1 || true
+    fi
+    timeout 120 docker compose -p "$PROJECT" -f docker-compose.yml -f scripts/compose.smoke.yml \
+        down -v --remove-orphans -t 5 >/dev/null 2>&1 || true
+}
+trap cleanup EXIT
+trap 'fail "interrupted"' INT TERM
+
+# Leftovers of an earlier, interrupted run would confuse the counts below.
+timeout 120 dc down -v --remove-orphans -t 5 >/dev/null 2>&1
+
+log "building images (one colloidnav image for all four services, Prometheus from Debian)"
+timeout "$(left)" dc build replay prometheus >/tmp/compose-smoke-build.log 2>&1 \
+    || { tail -n 30 /tmp/compose-smoke-build.log >&2; fail "image build failed (log above)"; }
+
+log "docker compose up -d --scale actor=$ACTORS (waits for health checks)"
+timeout "$(left)" dc up -d --no-build --scale actor="$ACTORS" \
+    || fail "docker compose up failed"
+
+# Sum of every sample of METRIC served at :9100/metrics inside CONTAINER ("" if unreachable).
+metric_sum() {
+    docker exec "$1" python -c "
+import sys, urllib.request as u
+text = u.urlopen('http://127.0.0.1:9100/metrics', timeout=3).read().decode()
+vals = [float(l.rsplit(None, 1)[1]) for l in text.splitlines()
+        if l.split('{')[0].split(' ')[0] == sys.argv[1]]
+print(sum(vals) if vals else '')" "$2" 2>/dev/null
+}
+
+# Wait up to $3 s (and the deadline) until METRIC in CONTAINER exceeds $4; print the value.
+wait_above() {
+    local container=$1 metric=$2 budget=$3 floor=$4 v="" end=$(( $(date +%s) + $3 ))
+    while [ "$(date +%s)" -lt "$end" ] && [ "$(left)" -gt 0 ]; do
+        v=$(metric_sum "$container" "$metric")
+        if [ -n "$v" ] && "$PY" -c "import sys; sys.exit(not float('$v') > float('$floor'))"; then
+            echo "$v"; return 0
+        fi
+        sleep 3
+    done
+    log "$metric in $container stayed at '${v}' (needed > $floor within ${budget}s)"
+    return 1
+}
+
+learner=$(dc ps -q learner)
+[ -n "$learner" ] || fail "no learner container"
+
+log "waiting for the learner to start updating"
+u1=$(wait_above "$learner" "$UPDATES_METRIC" 300 0) || fail "learner never updated"
+u2=$(wait_above "$learner" "$UPDATES_METRIC" 60 "$u1") || fail "learner updates did not rise"
+log "learner updates rising: $u1 -> $u2"
+
+# Every target up in Prometheus: replay, learner, evaluator and exactly N actor replicas.
+targets_up() {
+    "$PY" - "$PROMETHEUS_PORT" "$1" <<'EOF'
+import json, sys, urllib.request as u
+port, actors = sys.argv[1], int(sys.argv[2])
+try:
+    data = json.load(u.urlopen(f"http://127.0.0.1:{port}/api/v1/targets?state=active", timeout=5))
+except OSError as e:
+    print(f"prometheus unreachable: {e}")
+    sys.exit(1)
+targets = data["data"]["activeTargets"]
+jobs = {}
+for t in targets:
+    jobs.setdefault(t["labels"]["job"], []).append(t["health"])
+print(" ".join(f"{j}={','.join(h)}" for j, h in sorted(jobs.items())))
+want = {"replay": 1, "learner": 1, "evaluator": 1, "actor": actors}
+good = all(len(jobs.get(j, [])) == n and set(jobs[j]) == {"up"} for j, n in want.items())
+sys.exit(0 if good and len(targets) == sum(want.values()) else 1)
+EOF
+}
+
+wait_targets() {
+    local n=$1 budget=$2 state="" end=$(( $(date +%s) + $2 ))
+    while [ "$(date +%s)" -lt "$end" ] && [ "$(left)" -gt 0 ]; do
+        if state=$(targets_up "$n"); then log "Prometheus targets: $state"; return 0; fi
+        sleep 3
+    done
+    log "Prometheus targets after ${budget}s: $state (wanted every target up, $n actors)"
+    return 1
+}
+
+log "waiting for Prometheus to report every target up ($ACTORS actors via DNS discovery)"
+wait_targets "$ACTORS" 120 || fail "Prometheus did not see every target up"
+
+read -r -a actors <<< "$(dc ps -q actor | tr '\n' ' ')"
+[ "${#actors[@]}" = "$ACTORS" ] || fail "expected $ACTORS actor containers, found ${#actors[@]}"
+log "stopping actor container ${actors[0]:0:12}"
+timeout 60 docker stop -t 10 "${actors[0]}" >/dev/null || fail "could not stop an actor"
+
+u3=$(metric_sum "$learner" "$UPDATES_METRIC")
+s3=$(metric_sum "${actors[1]}" "$STEPS_METRIC")
+u4=$(wait_above "$learner" "$UPDATES_METRIC" 90 "${u3:-0}") \
+    || fail "learner updates stopped after one actor stopped"
+s4=$(wait_above "${actors[1]}" "$STEPS_METRIC" 60 "${s3:-0}") \
+    || fail "the remaining actor stopped stepping"
+log "training continues with one actor: updates $u3 -> $u4, remaining actor steps $s3 -> $s4"
+wait_targets 1 60 || fail "Prometheus still lists the stopped actor"
+
+ok=1
+log "PASS in $(( $(date +%s) - T0 ))s"

@@ -1,0 +1,47 @@
+# Actors: stateless and scalable (`kubectl -n colloidnav scale deployment/actor --replicas=N`).
+# Each pod's name is its hostname, hence its actor id. The headless Service gives Prometheus
+# one DNS A record per actor pod.
+apiVersion: apps/v1
+kind: Deployment
+metadata:
+  name: actor
+  namespace: colloidnav
+  labels: {app.kubernetes.io/name: colloidnav, app.kubernetes.io/component: actor}
+spec:
+  replicas: 4
+  selector:
+    matchLabels: {app.kubernetes.io/component: actor}
+  template:
+    metadata:
+      labels: {app.kubernetes.io/name: colloidnav, app.kubernetes.io/component: actor}
+    spec:
+      enableServiceLinks: false
+      securityContext: {runAsUser: 1000, runAsGroup: 1000}
+      containers:
+        - name: actor
+          image: colloidnav
+          imagePullPolicy: IfNotPresent
+          args: ["actor", "--replay", "tcp://replay:5555", "--learner", "tcp://learner:5556"]
+          envFrom: [{configMapRef: {name: colloidnav-env}}]
+          ports:
+            - {name: metrics, containerPort: 9100}
+          readinessProbe:
+            httpGet: {path: /metrics, port: metrics}
+            periodSeconds: 5
+          livenessProbe:
+            httpGet: {path: /metrics, port: metrics}
+            initialDelaySeconds: 120
+            periodSeconds: 10
+          resources:
+            requests: {cpu: "1", memory: 1Gi}
+---
+apiVersion: v1
+kind: Service
+metadata:
+  name: actor
+  namespace: colloidnav
+spec:
+  clusterIP: None
+  selector: {app.kubernetes.io/component: actor}
+  ports:
+    - {name: metrics, port: 9100, targetPort: metrics}

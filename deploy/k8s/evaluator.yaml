@@ -1,0 +1,46 @@
+# Evaluator: greedy episodes on the test maps with the newest weights; writes eval.jsonl.
+apiVersion: apps/v1
+kind: Deployment
+metadata:
+  name: evaluator
+  namespace: colloidnav
+  labels: {app.kubernetes.io/name: colloidnav, app.kubernetes.io/component: evaluator}
+spec:
+  replicas: 1
+  strategy: {type: Recreate}
+  selector:
+    matchLabels: {app.kubernetes.io/component: evaluator}
+  template:
+    metadata:
+      labels: {app.kubernetes.io/name: colloidnav, app.kubernetes.io/component: evaluator}
+    spec:
+      enableServiceLinks: false
+      securityContext: {runAsUser: 1000, runAsGroup: 1000, fsGroup: 1000}
+      containers:
+        - name: evaluator
+          image: colloidnav
+          imagePullPolicy: IfNotPresent
+          args: ["evaluator", "--learner", "tcp://learner:5556", "--run-dir", "/data/run"]
+          envFrom: [{configMapRef: {name: colloidnav-env}}]
+          ports:
+            - {name: metrics, containerPort: 9100}
+          readinessProbe:
+            httpGet: {path: /metrics, port: metrics}
+            periodSeconds: 5
+          resources:
+            requests: {cpu: 500m, memory: 1Gi}
+          volumeMounts:
+            - {name: run, mountPath: /data/run}
+      volumes:
+        - name: run
+          persistentVolumeClaim: {claimName: run}
+---
+apiVersion: v1
+kind: Service
+metadata:
+  name: evaluator
+  namespace: colloidnav
+spec:
+  selector: {app.kubernetes.io/component: evaluator}
+  ports:
+    - {name: metrics, port: 9100, targetPort: metrics}

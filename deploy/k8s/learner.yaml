@@ -1,0 +1,55 @@
+# Learner: one pod; publishes weights on 5556 behind the Service `learner`. For a GPU, add
+# `nvidia.com/gpu: 1` to resources.limits, use an image built with TORCH=cuda and set
+# COLLOIDNAV_SET to include learner.device=cuda.
+apiVersion: apps/v1
+kind: Deployment
+metadata:
+  name: learner
+  namespace: colloidnav
+  labels: {app.kubernetes.io/name: colloidnav, app.kubernetes.io/component: learner}
+spec:
+  replicas: 1
+  strategy: {type: Recreate}
+  selector:
+    matchLabels: {app.kubernetes.io/component: learner}
+  template:
+    metadata:
+      labels: {app.kubernetes.io/name: colloidnav, app.kubernetes.io/component: learner}
+    spec:
+      enableServiceLinks: false
+      securityContext: {runAsUser: 1000, runAsGroup: 1000, fsGroup: 1000}
+      containers:
+        - name: learner
+          image: colloidnav
+          imagePullPolicy: IfNotPresent
+          args: ["learner", "--replay", "tcp://replay:5555", "--bind", "tcp://0.0.0.0:5556",
+                 "--checkpoint-dir", "/data/checkpoints", "--resume"]
+          envFrom: [{configMapRef: {name: colloidnav-env}}]
+          ports:
+            - {name: weights, containerPort: 5556}
+            - {name: metrics, containerPort: 9100}
+          readinessProbe:
+            httpGet: {path: /metrics, port: metrics}
+            periodSeconds: 5
+          livenessProbe:
+            httpGet: {path: /metrics, port: metrics}
+            initialDelaySeconds: 120
+            periodSeconds: 10
+          resources:
+            requests: {cpu: "1", memory: 2Gi}
+          volumeMounts:
+            - {name: checkpoints, mountPath: /data/checkpoints}
+      volumes:
+        - name: checkpoints
+          persistentVolumeClaim: {claimName: checkpoints}
+---
+apiVersion: v1
+kind: Service
+metadata:
+  name: learner
+  namespace: colloidnav
+spec:
+  selector: {app.kubernetes.io/component: learner}
+  ports:
+    - {name: weights, port: 5556, targetPort: weights}
+    - {name: metrics, port: 9100, targetPort: metrics}

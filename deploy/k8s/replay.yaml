@@ -1,0 +1,55 @@
+# Replay server: one pod (its buffer is in memory), reached by actors and the learner through
+# the Service `replay`. Recreate: the snapshot volume is ReadWriteOnce.
+apiVersion: apps/v1
+kind: Deployment
+metadata:
+  name: replay
+  namespace: colloidnav
+  labels: {app.kubernetes.io/name: colloidnav, app.kubernetes.io/component: replay}
+spec:
+  replicas: 1
+  strategy: {type: Recreate}
+  selector:
+    matchLabels: {app.kubernetes.io/component: replay}
+  template:
+    metadata:
+      labels: {app.kubernetes.io/name: colloidnav, app.kubernetes.io/component: replay}
+    spec:
+      enableServiceLinks: false
+      securityContext: {runAsUser: 1000, runAsGroup: 1000, fsGroup: 1000}
+      containers:
+        - name: replay
+          image: colloidnav
+          imagePullPolicy: IfNotPresent
+          args: ["replay", "--bind", "tcp://0.0.0.0:5555", "--snapshot-dir", "/data/replay"]
+          envFrom: [{configMapRef: {name: colloidnav-env}}]
+          ports:
+            - {name: zmq, containerPort: 5555}
+            - {name: metrics, containerPort: 9100}
+          readinessProbe:
+            httpGet: {path: /metrics, port: metrics}
+            periodSeconds: 5
+          livenessProbe:
+            httpGet: {path: /metrics, port: metrics}
+            initialDelaySeconds: 120
+            periodSeconds: 10
+          resources:
+            requests: {cpu: "1", memory: 4Gi}
+          volumeMounts:
+            - {name: snapshots, mountPath: /data/replay}
+      volumes:
+        - name: snapshots
+          persistentVolumeClaim: {claimName: replay-snapshots}
+---
+apiVersion: v1
+kind: Service
+metadata:
+  name: replay
+  namespace: colloidnav
+spec:
+  # ClusterIP: actors inside the cluster. For actors on other machines make this a
+  # LoadBalancer or NodePort (see deploy/README.md).
+  selector: {app.kubernetes.io/component: replay}
+  ports:
+    - {name: zmq, port: 5555, targetPort: zmq}
+    - {name: metrics, port: 9100, targetPort: metrics}

@@ -82,10 +82,14 @@ def lattice_of(obstacle_map: GridMap, size: tuple[int, int] | None = None) -> La
     height, width = grid.shape[0] * cell, grid.shape[1] * cell
     cols, rows = size if size is not None else (int(width), int(height))
     cy, cx = np.mgrid[0:rows, 0:cols] + 0.5
-    r = np.minimum((cy / cell).astype(int), grid.shape[0] - 1)
-    c = np.minimum((cx / cell).astype(int), grid.shape[1] - 1)
-    outside = (cx >= width) | (cy >= height)
-    return Lattice(grid[r, c] | (outside & ~periodic), periodic=periodic)
+    r, c = (cy / cell).astype(int), (cx / cell).astype(int)
+    if periodic:
+        if (cols, rows) != (width, height):
+            raise ValueError("a periodic map cannot be cropped: its period would change")
+        return Lattice(grid[r % grid.shape[0], c % grid.shape[1]], periodic=True)
+    outside = (r >= grid.shape[0]) | (c >= grid.shape[1])
+    inside = grid[np.minimum(r, grid.shape[0] - 1), np.minimum(c, grid.shape[1] - 1)]
+    return Lattice(inside | outside)
 
 
 def bin_of(theta: np.ndarray, bins: int) -> np.ndarray:

@@ -21,6 +21,8 @@ def register(name: str, module: str, help_text: str) -> None:
 register("train", "services.train", "run replay, learner, actors and evaluator locally (no Docker)")
 register("actor", "services.actor.main", "simulate particles epsilon-greedily, stream transitions")
 register("evaluator", "services.evaluator.main", "greedy evaluation of weights or a checkpoint")
+register("mdp", "services.mdp", "plan the model-based MDP baseline on a known map and save it")
+register("replay", "services.replay.main", "replay server: stores transitions, serves batches")
 register("bench", "services.bench", "benchmarks that print figures: sim, replay, learner, actor")
 
 

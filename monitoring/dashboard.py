@@ -16,13 +16,13 @@ DATASOURCE = {"type": "prometheus", "uid": "prometheus"}
 # Prometheus names exported by the services (see `common/metrics.py` and services/*).
 METRICS = {
     "env_steps": "colloidnav_actor_env_steps_total",
-    "policy_lag": "colloidnav_actor_policy_lag",
+    "policy_lag": "colloidnav_actor_policy_lag_seconds",
     "updates": "colloidnav_learner_updates_total",
     "loss": "colloidnav_learner_loss",
     "success": "colloidnav_evaluator_success_rate",
     "replay_size": "colloidnav_replay_size",
-    "sampled": "colloidnav_replay_sampled_total",
-    "inserted": "colloidnav_replay_inserted_total",
+    "sampled": "colloidnav_replay_samples_total",
+    "inserted": "colloidnav_replay_inserts_total",
     "rejected": "colloidnav_replay_rejected_messages_total",
 }
 M = METRICS
@@ -59,9 +59,9 @@ PANELS: list[tuple[str, str, list[tuple[str, str]], str]] = [
     ),
     (
         "Policy lag",
-        "none",
+        "s",
         [(f"max by (actor_id) ({M['policy_lag']})", "actor {{actor_id}}")],
-        "How many weight versions behind the learner each actor acted.",
+        "Age of the weights each actor acts with, since the learner broadcast them.",
     ),
     (
         "Replay size",

@@ -7,6 +7,8 @@ import importlib
 
 BENCHES = {
     "sim": "common.bench_sim",
+    "replay": "services.replay.bench",
+    "learner": "services.learner.bench",
 }
 
 

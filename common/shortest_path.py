@@ -15,9 +15,9 @@ Periodic maps are unrolled over the box spanned by start and goal, widened by 10
 quarter of their distance on every side, and that box is treated as bounded; a shorter detour
 that leaves the box is not found (on lattices with open channels none is needed).
 
-`clearance` > 0 dilates the obstacles by that radius on the grid (cells whose centre lies
-within clearance + half a cell diagonal of an obstacle cell centre become obstacle), a
-conservative approximation of the path of a disc of that radius.
+`clearance` > 0 approximates the path of a disc of that radius: cells whose centre lies
+closer than `clearance` to an obstacle cell become obstacle first (the path may still pass
+up to half a cell closer than `clearance` along the new boundary).
 """
 
 from __future__ import annotations
@@ -174,13 +174,13 @@ def convex_corners(grid: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _inflate(grid: np.ndarray, clearance_cells: float) -> np.ndarray:
+    """Block every cell whose centre lies closer than `clearance_cells` to an obstacle cell."""
     if clearance_cells <= 0:
         return grid
-    reach = clearance_cells + math.sqrt(0.5)
-    r = math.ceil(reach)
+    r = math.ceil(clearance_cells + 0.5)
     yy, xx = np.mgrid[-r : r + 1, -r : r + 1]
-    disc = np.hypot(xx, yy) <= reach
-    return ndimage.binary_dilation(grid, structure=disc)
+    gap = np.hypot(np.maximum(np.abs(xx) - 0.5, 0), np.maximum(np.abs(yy) - 0.5, 0))
+    return ndimage.binary_dilation(grid, structure=gap < clearance_cells)
 
 
 def _corner_graph(grid: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -174,7 +174,8 @@ def run_episodes(
         sub_pose, sub_goal = pose[active], goals[active]
         actions = np.asarray(policy(observe(policy, obstacle_map, sub_pose, sub_goal),
                                     sub_pose, sub_goal))
-        x, y, theta = (np.ascontiguousarray(sub_pose[:, i]) for i in range(3))
+        # copies: a one-particle column is a "contiguous" view numpy would not copy
+        x, y, theta = (sub_pose[:, i].copy() for i in range(3))
         advance_actions(x, y, theta, actions, obstacle_map, params, rng)
         path_length[active] += np.hypot(x - sub_pose[:, 0], y - sub_pose[:, 1])
         pose[active] = np.stack([x, y, theta], axis=1)

@@ -173,10 +173,5 @@ def state_dict_to_numpy(net: nn.Module) -> dict[str, np.ndarray]:
 
 def load_numpy_state_dict(net: nn.Module, arrays: dict[str, Any]) -> None:
     """Inverse of `state_dict_to_numpy`; strict, so a wrong architecture fails loudly."""
-    current = net.state_dict()
-    tensors = {
-        k: torch.as_tensor(np.asarray(v)).to(dtype=current[k].dtype) if k in current
-        else torch.as_tensor(np.asarray(v))
-        for k, v in arrays.items()
-    }
-    net.load_state_dict(tensors, strict=True)
+    # torch.tensor copies: arrays decoded from a message are read-only views of its buffer.
+    net.load_state_dict({k: torch.tensor(np.asarray(v)) for k, v in arrays.items()}, strict=True)

@@ -23,6 +23,7 @@ register("actor", "services.actor.main", "simulate particles epsilon-greedily, s
 register("evaluator", "services.evaluator.main", "greedy evaluation of weights or a checkpoint")
 register("mdp", "services.mdp", "plan the model-based MDP baseline on a known map and save it")
 register("replay", "services.replay.main", "replay server: stores transitions, serves batches")
+register("learner", "services.learner.main", "Double-DQN learner: pulls batches, publishes weights")
 register("bench", "services.bench", "benchmarks that print figures: sim, replay, learner, actor")
 
 

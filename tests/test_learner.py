@@ -240,3 +240,100 @@ def test_bad_config_values_are_rejected() -> None:
         DQNConfig(tau=0.0)
     with pytest.raises(TypeError):
         DoubleDQN(DQNConfig())  # keyword-only
+
+
+# --- the service: replay server in a thread on loopback, learner in this process ---------
+
+
+def free_port() -> int:
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.fixture
+def replay_server():
+    import threading
+
+    from common.protocol import make_chunk
+    from common.replay_client import ReplayClient
+    from services.replay.buffer import SamplingConfig
+    from services.replay.server import ReplayServer, ServerConfig
+
+    server = ReplayServer(ServerConfig(
+        bind="tcp://127.0.0.1:*", capacity=4096, min_size_to_sample=64, samples_per_insert=0,
+        sampling=SamplingConfig(her_k=0.0), seed=0,
+    ))
+    address = server.bind()
+    done = threading.Event()
+    thread = threading.Thread(target=server.serve, args=(done.is_set,), daemon=True)
+    thread.start()
+    rng = np.random.default_rng(0)
+    n = 256
+    chunk = make_chunk(
+        ids=np.arange(n), actor_id=0, episode_id=np.arange(n) // 32, step=np.arange(n) % 32,
+        weights_version=0,
+        image=(rng.random((n, W, W)) < 0.2), next_image=(rng.random((n, W, W)) < 0.2),
+        pose=rng.normal(size=(n, 3)), next_pose=rng.normal(size=(n, 3)),
+        target=rng.normal(size=(n, 2)) * 10, action=rng.integers(0, 2, n),
+        reward=rng.normal(size=n), terminated=rng.random(n) < 0.1, truncated=np.zeros(n),
+    )
+    with ReplayClient(address, timeout_s=5.0) as client:
+        client.insert(chunk)
+        client.flush(max_wait_s=5.0)
+    yield server, address
+    done.set()
+    thread.join(timeout=5)
+    server.close()
+
+
+def test_learner_service_updates_publishes_and_resumes(replay_server, tmp_path) -> None:
+    from prometheus_client import CollectorRegistry
+
+    from common.config import Config
+    from common.network import build_network, load_numpy_state_dict
+    from common.weights import WeightsSubscriber
+    from services.learner.main import Learner, LearnerMetrics
+
+    server, address = replay_server
+    config = Config()
+    config.learner.batch_size = 32
+    config.learner.publish_period = 5
+    bind = f"tcp://127.0.0.1:{free_port()}"
+
+    def learner(resume: bool) -> Learner:
+        return Learner(config=config, replay=address, bind=bind, resume=resume,
+                       metrics=LearnerMetrics(CollectorRegistry()), checkpoint_dir=tmp_path)
+
+    first = learner(resume=False)
+    subscriber = WeightsSubscriber(bind)
+    try:
+        first.run(max_updates=20)
+        first.checkpoint()
+    finally:
+        first.close()
+    assert first.dqn.updates == 20
+    assert first.weights_version == 6  # at start, after updates 5, 10, 15, 20, and at the end
+    applied = server.metrics.registry.get_sample_value(
+        "colloidnav_replay_priority_updates_total", {"result": "applied"}
+    )
+    assert applied and applied > 0, "priorities never reached the replay server"
+
+    second = learner(resume=True)
+    try:
+        assert (second.dqn.updates, second.weights_version) == (20, 6)
+        second.run(max_updates=25)
+        received = None
+        for _ in range(50):  # as the idle loop does: re-send until the subscriber reconnected
+            second.publish(new_version=False)
+            received = subscriber.poll(timeout_ms=100) or received
+            if received is not None and received.version > 6:
+                break
+    finally:
+        second.close()
+        subscriber.close()
+    assert second.dqn.updates == 25 and second.weights_version > 6
+    assert received is not None and received.version > 6 and received.arch == "fast"
+    load_numpy_state_dict(build_network("fast"), received.tensors)

@@ -107,3 +107,25 @@ def _fsync_dir(folder: Path) -> None:
         os.fsync(fd)
     finally:
         os.close(fd)
+
+
+VERSION_FILE = "weights_version"
+"""Newest weights version published, rewritten on every publish (no fsync: survives kill -9)."""
+
+
+def record_weights_version(directory: str | Path, version: int) -> None:
+    """Remember the newest published version, so a learner resumed from an older checkpoint
+    still publishes versions above everything actors have already seen."""
+    folder = Path(directory)
+    folder.mkdir(parents=True, exist_ok=True)
+    tmp = folder / f".{VERSION_FILE}.tmp"
+    tmp.write_text(f"{int(version)}\n")
+    os.replace(tmp, folder / VERSION_FILE)
+
+
+def recorded_weights_version(directory: str | Path) -> int:
+    """The version `record_weights_version` last wrote, 0 when none (or unreadable)."""
+    try:
+        return int((Path(directory) / VERSION_FILE).read_text().strip())
+    except (OSError, ValueError):
+        return 0

@@ -176,7 +176,10 @@ class DoubleDQN:
         value = _field(batch, name, default)
         if np.isscalar(value):  # an absent optional field: broadcast its default
             value = np.full(len(_field(batch, "action")), value, dtype=np.float32)
-        tensor = torch.as_tensor(np.ascontiguousarray(value))
+        array = np.ascontiguousarray(value)
+        if not array.flags.writeable:  # e.g. decoded from a message buffer; torch wants to own it
+            array = array.copy()
+        tensor = torch.as_tensor(array)
         return tensor.to(device=self.device, dtype=dtype or tensor.dtype, non_blocking=True)
 
     # --- state for checkpoints -----------------------------------------------------------

@@ -1,0 +1,245 @@
+"""`colloidnav learner`: pulls batches from replay, updates, sends priorities, publishes weights.
+
+The loop: a background thread keeps batches ready (`PrefetchingSampler`), so an update never
+waits on the network while replay can serve; each update's |TD errors| go back as the new
+priorities of the sampled ids; every `publish_period` updates the online weights go out on a
+PUB socket with a growing version number. Checkpoints are written every
+`checkpoint_interval_s` and on SIGTERM / SIGINT; `--resume` continues from the newest one
+(updates, weights version, optimiser state and all).
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import queue
+import signal
+import time
+from pathlib import Path
+from typing import Any
+
+import torch
+from prometheus_client import CollectorRegistry, Counter, Gauge
+
+from common.cliutil import apply_env_defaults
+from common.config import Config, LearnerConfig, add_config_arguments, load_config
+from common.metrics import serve_metrics
+from common.network import state_dict_to_numpy
+from common.replay_client import PrefetchingSampler, ReplayClient, ReplayError, ReplayUnavailable
+from common.weights import WeightsPublisher
+from services.learner.checkpoint import (
+    latest_checkpoint,
+    load_checkpoint,
+    record_weights_version,
+    recorded_weights_version,
+    save_checkpoint,
+)
+from services.learner.dqn import DoubleDQN, DQNConfig
+
+log = logging.getLogger("colloidnav.learner")
+
+IDLE_PUBLISH_S = 1.0
+"""While no batch arrives, re-send the current weights this often (for actors joining late)."""
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    add_config_arguments(parser)
+    a = parser.add_argument
+    a("--replay", default="tcp://127.0.0.1:5555", help="replay server address")
+    a("--bind", default="tcp://*:5556", help="PUB endpoint the weights are published on")
+    a("--checkpoint-dir", type=Path, default=None, help="checkpoint folder (none: no checkpoints)")
+    a("--resume", action="store_true", help="continue from the newest checkpoint, if any")
+    a("--device", default=None, help="override learner.device: cpu, cuda, cuda:N, auto")
+    a("--metrics-port", type=int, default=0, help="Prometheus port (0 = any free; -1 = off)")
+    a("--max-updates", type=int, default=None, help="stop after this many updates in total")
+    a("--log-level", default="INFO", help="logging level")
+    apply_env_defaults(parser)
+
+
+def dqn_config(cfg: LearnerConfig, device: str | None = None) -> DQNConfig:
+    return DQNConfig(
+        network=cfg.network,
+        learning_rate=cfg.lr,
+        gamma=cfg.gamma,
+        loss=cfg.loss,
+        max_grad_norm=cfg.grad_clip,
+        target_update_interval=cfg.target_update_period,
+        bf16=cfg.bf16,
+        device=device or cfg.device,
+        seed=cfg.seed,
+    )
+
+
+class LearnerMetrics:
+    def __init__(self, registry: CollectorRegistry) -> None:
+        r = registry
+        self.updates = Counter("colloidnav_learner_updates", "Gradient updates", registry=r)
+        self.samples = Counter(
+            "colloidnav_learner_samples", "Transitions consumed by updates", registry=r
+        )
+        self.loss = Gauge("colloidnav_learner_loss", "Loss of the latest update", registry=r)
+        self.mean_q = Gauge(
+            "colloidnav_learner_mean_q", "Mean Q(s, a) of the latest batch", registry=r
+        )
+        self.weights_version = Gauge(
+            "colloidnav_learner_weights_version", "Version of the weights last published",
+            registry=r,
+        )
+        self.samples_per_second = Gauge(
+            "colloidnav_learner_samples_per_second", "Transitions per second through updates",
+            registry=r,
+        )
+        self.wait = Counter(
+            "colloidnav_learner_batch_wait_seconds", "Time the update loop waited for a batch",
+            registry=r,
+        )
+        self.checkpoints = Counter(
+            "colloidnav_learner_checkpoints", "Checkpoints written", registry=r
+        )
+
+
+class Learner:
+    """The service: one DoubleDQN, a prefetching replay sampler and a weights publisher."""
+
+    def __init__(
+        self, *, config: Config, replay: str, bind: str, metrics: LearnerMetrics,
+        checkpoint_dir: Path | None = None, resume: bool = False, device: str | None = None,
+    ) -> None:
+        self.config = config
+        self.replay_address = replay
+        self.metrics = metrics
+        self.checkpoint_dir = checkpoint_dir
+        self.dqn = DoubleDQN(config=dqn_config(config.learner, device))
+        self.weights_version = 0
+        self.env_steps = 0  # transitions the replay server had received, at the last checkpoint
+        if resume and checkpoint_dir is not None:
+            self._resume(checkpoint_dir)
+        self.publisher = WeightsPublisher(bind)
+        self.sampler = PrefetchingSampler(
+            replay, config.learner.batch_size, depth=config.learner.prefetch
+        )
+        self.stop = False
+        self._last_checkpoint = time.monotonic()
+        self._last_publish = 0.0
+
+    def _resume(self, directory: Path) -> None:
+        path = latest_checkpoint(directory)
+        if path is None:
+            log.info("no checkpoint in %s: starting fresh", directory)
+            return
+        ckpt = load_checkpoint(path, learner=self.dqn)
+        # Versions published after this checkpoint (before a kill -9) were seen by actors.
+        self.weights_version = max(
+            ckpt.counters.get("weights_version", 0), recorded_weights_version(directory)
+        )
+        self.env_steps = ckpt.counters.get("env_steps", 0)
+        log.info("resumed %s: updates=%d weights_version=%d", path.name, self.dqn.updates,
+                 self.weights_version)
+
+    def publish(self, new_version: bool = True) -> None:
+        if new_version:
+            self.weights_version += 1
+        tensors = state_dict_to_numpy(self.dqn.online)
+        self.publisher.publish(self.weights_version, self.dqn.config.network, tensors)
+        if new_version and self.checkpoint_dir is not None:
+            record_weights_version(self.checkpoint_dir, self.weights_version)
+        self.metrics.weights_version.set(self.weights_version)
+        self._last_publish = time.monotonic()
+
+    def checkpoint(self) -> Path | None:
+        self._last_checkpoint = time.monotonic()
+        if self.checkpoint_dir is None:
+            return None
+        self.env_steps = self._replay_inserted() or self.env_steps
+        path = save_checkpoint(
+            self.checkpoint_dir,
+            learner=self.dqn,
+            counters={"weights_version": self.weights_version, "env_steps": self.env_steps},
+            config=self.config.to_dict(),
+            keep=self.config.learner.keep_checkpoints,
+        )
+        self.metrics.checkpoints.inc()
+        log.info("checkpoint %s", path.name)
+        return path
+
+    def _replay_inserted(self) -> int:
+        try:
+            with ReplayClient(self.replay_address, timeout_s=1.0) as client:
+                return int(client.info(max_wait_s=1.0).get("inserted", 0))
+        except Exception:  # the count is informative only; never fail a checkpoint for it
+            return 0
+
+    def run(self, max_updates: int | None = None) -> None:
+        self.publish()  # actors act on the current weights right away
+        window_start, window_samples = time.monotonic(), 0
+        while not self.stop and (max_updates is None or self.dqn.updates < max_updates):
+            batch = self._next_batch()
+            if batch is not None:
+                self.learn(batch)
+                window_samples += len(batch)
+            now = time.monotonic()
+            if now - window_start >= 2.0:
+                self.metrics.samples_per_second.set(window_samples / (now - window_start))
+                window_start, window_samples = now, 0
+            if now - self._last_checkpoint >= self.config.learner.checkpoint_interval_s:
+                self.checkpoint()
+        self.publish()
+
+    def _next_batch(self) -> Any | None:
+        t0 = time.monotonic()
+        try:
+            return self.sampler.get(timeout=0.25)
+        except queue.Empty:
+            if time.monotonic() - self._last_publish >= IDLE_PUBLISH_S:
+                self.publish(new_version=False)
+            return None
+        except (ReplayUnavailable, ReplayError) as error:
+            log.warning("replay: %s", error)
+            return None
+        finally:
+            self.metrics.wait.inc(time.monotonic() - t0)
+
+    def learn(self, batch: Any) -> None:
+        out = self.dqn.update(batch)
+        self.sampler.update_priorities(batch.ids, out["td_errors"])
+        self.metrics.updates.inc()
+        self.metrics.samples.inc(len(batch))
+        self.metrics.loss.set(out["loss"])
+        self.metrics.mean_q.set(out["mean_q"])
+        if self.dqn.updates % self.config.learner.publish_period == 0:
+            self.publish()
+
+    def close(self) -> None:
+        self.sampler.close()
+        self.publisher.close()
+
+
+def run(args: argparse.Namespace) -> int:
+    logging.basicConfig(
+        level=args.log_level.upper(), format="%(asctime)s learner %(levelname)s %(message)s"
+    )
+    torch.set_num_threads(1)
+    config = load_config(args.config, args.set)
+    registry = CollectorRegistry()
+    metrics = LearnerMetrics(registry)
+    learner = Learner(
+        config=config, replay=args.replay, bind=args.bind, metrics=metrics,
+        checkpoint_dir=args.checkpoint_dir, resume=args.resume, device=args.device,
+    )
+
+    def stop(signum: int, _frame: object) -> None:
+        learner.stop = True
+
+    signal.signal(signal.SIGTERM, stop)
+    signal.signal(signal.SIGINT, stop)
+    port = serve_metrics(args.metrics_port, registry) if args.metrics_port >= 0 else -1
+    log.info("network=%s device=%s replay=%s weights=%s metrics :%d", config.learner.network,
+             learner.dqn.device, args.replay, args.bind, port)
+    try:
+        learner.run(args.max_updates)
+    finally:
+        learner.checkpoint()  # also on SIGTERM: the loop ends, this runs
+        learner.close()
+    log.info("stopped after %d updates, weights version %d", learner.dqn.updates,
+             learner.weights_version)
+    return 0

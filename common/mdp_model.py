@@ -20,7 +20,10 @@ Transitions, per action:
 Limits: the lattice forgets where in a cell and where in a bin the particle is (each step
 restarts from the centres), targets are cells whose centre is within TARGET_RADIUS of the
 target, and the lattice's edges are walls on a bounded map (also for free space, which must
-be given a finite extent).
+be given a finite extent). Measured with the default physics and 16 bins, V predicts the
+continuous simulator's mean arrival time under the MDP policy within ~5% in free space, but
+~10-15% optimistically in a 1 a corridor and on LargeTest (wall contact is where the
+restart-at-centre model is crudest). Without re-simulation a 1 a corridor is 2.7x too slow.
 """
 
 from __future__ import annotations

@@ -9,8 +9,7 @@ services:
       args:
         TORCH: cuda
     environment:
-      # Later assignments win, so COLLOIDNAV_SET may still override the device.
-      COLLOIDNAV_SET: "learner.device=cuda;${COLLOIDNAV_SET:-}"
+      COLLOIDNAV_DEVICE: ${LEARNER_DEVICE:-cuda}  # `colloidnav learner --device`
       OMP_NUM_THREADS: ${OMP_NUM_THREADS:-4}
     deploy:
       resources:

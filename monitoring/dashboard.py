@@ -17,6 +17,8 @@ DATASOURCE = {"type": "prometheus", "uid": "prometheus"}
 METRICS = {
     "env_steps": "colloidnav_actor_env_steps_total",
     "policy_lag": "colloidnav_actor_policy_lag_seconds",
+    "actor_version": "colloidnav_actor_weights_version",
+    "learner_version": "colloidnav_learner_weights_version",
     "updates": "colloidnav_learner_updates_total",
     "loss": "colloidnav_learner_loss",
     "success": "colloidnav_evaluator_success_rate",
@@ -49,7 +51,7 @@ PANELS: list[tuple[str, str, list[tuple[str, str]], str]] = [
         "TD loss",
         "none",
         [(M["loss"], "loss")],
-        "Most recent (smoothed) Huber loss of the learner.",
+        "Loss of the latest learner update.",
     ),
     (
         "Success rate per map",
@@ -62,6 +64,17 @@ PANELS: list[tuple[str, str, list[tuple[str, str]], str]] = [
         "s",
         [(f"max by (actor_id) ({M['policy_lag']})", "actor {{actor_id}}")],
         "Age of the weights each actor acts with, since the learner broadcast them.",
+    ),
+    (
+        "Policy lag (versions behind)",
+        "none",
+        [
+            (
+                f"scalar(max({M['learner_version']})) - max by (actor_id) ({M['actor_version']})",
+                "actor {{actor_id}}",
+            )
+        ],
+        "Weight versions the learner has published since the one each actor acts with.",
     ),
     (
         "Replay size",

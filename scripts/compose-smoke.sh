@@ -20,8 +20,8 @@ PY=${PY:-python3}
 export BASE_IMAGE=${BASE_IMAGE:-local/python:3.11-bookworm}
 export COLLOIDNAV_IMAGE=${COLLOIDNAV_IMAGE:-colloidnav:smoke}
 export PUBLISH_ADDR=127.0.0.1
-# A small, quick configuration: the test is about the plumbing, not about learning.
-export COLLOIDNAV_SET=${SMOKE_SET:-"replay.min_size=256;actor.num_envs=8;actor.chunk_size=64;evaluator.interval_s=10;evaluator.episodes=2;learner.checkpoint_interval_s=20"}
+# Small settings come from scripts/compose.smoke.yml; SMOKE_SET adds config overrides.
+export COLLOIDNAV_SET=${SMOKE_SET:-}
 
 log() { echo "compose-smoke [$(( $(date +%s) - T0 ))s]: $*" >&2; }
 fail() { log "FAIL: $*"; exit 1; }

@@ -143,7 +143,7 @@ def test_gpu_override_gives_the_learner_a_gpu_and_cuda_torch() -> None:
     assert learner["build"]["args"]["TORCH"] == "cuda"
     (device,) = learner["deploy"]["resources"]["reservations"]["devices"]
     assert device["driver"] == "nvidia" and device["capabilities"] == ["gpu"]
-    assert "learner.device=cuda" in learner["environment"]["COLLOIDNAV_SET"]
+    assert learner["environment"]["COLLOIDNAV_DEVICE"].endswith(":-cuda}")
     # A separate tag, so actors keep the small CPU image.
     assert learner["image"] != load("docker-compose.yml")["services"]["learner"]["image"]
 
@@ -213,7 +213,7 @@ def test_kubernetes_manifests() -> None:
 
 
 PROMQL_WORDS = {"sum", "rate", "irate", "increase", "max", "min", "avg", "count", "by",
-                "without", "on", "ignoring", "histogram_quantile", "clamp_min", "topk"}
+                "without", "on", "ignoring", "histogram_quantile", "clamp_min", "topk", "scalar"}
 
 
 def metric_names(expr: str) -> list[str]:

@@ -21,6 +21,8 @@ from common.maps import ObstacleMap, load_map
 from common.params import SENSOR_WIDTH, PhysicsParams, physics_preset
 from common.physics import advance_actions
 from common.reward import compute_reward, reached
+
+__all__ = ["ColloidNavEnv", "ColloidNavVectorEnv", "compute_reward", "sample_tasks"]
 from common.sensing import body_frame_target, render_images
 
 DEFAULT_DISTANCE_RANGE = (20.0, 40.0)
@@ -179,8 +181,8 @@ class ColloidNavEnv(gym.Env):
         truncated = not terminated and self._steps >= self.max_episode_steps
         return self._observation(), float(terminated), terminated, truncated, info
 
-    def compute_reward(self, achieved_goal, desired_goal, info=None) -> np.ndarray:
-        return compute_reward(achieved_goal, desired_goal, info)
+    # The reward for relabelling is the module-level `compute_reward` (common.reward), not a
+    # method: a `compute_reward` method makes Stable-Baselines3 treat the env as a GoalEnv.
 
     def render(self) -> np.ndarray | None:
         if self.render_mode != "rgb_array":

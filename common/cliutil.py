@@ -20,7 +20,8 @@ def apply_env_defaults(parser: argparse.ArgumentParser) -> None:
     """Take defaults from COLLOIDNAV_* variables; show the variable in each flag's help."""
     for action in parser._actions:
         longs = [o for o in action.option_strings if o.startswith("--")]
-        if not longs or action.dest == "help":
+        # Repeatable flags (--set) read their variable themselves (COLLOIDNAV_SET="a=1;b=2").
+        if not longs or action.dest == "help" or isinstance(action, argparse._AppendAction):
             continue
         var = env_name(longs[0])
         action.help = f"{action.help or ''} [env {var}]".strip()

@@ -9,6 +9,7 @@ BENCHES = {
     "sim": "common.bench_sim",
     "replay": "services.replay.bench",
     "learner": "services.learner.bench",
+    "actor": "services.actor.bench",
 }
 
 

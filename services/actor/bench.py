@@ -1,0 +1,63 @@
+"""`colloidnav bench actor`: env steps/s of one actor process, streaming to a real replay server.
+
+The server runs as its own process on loopback with the rate limiter off, so the figure is
+the actor's own speed (simulation + batched inference + chunking + ZeroMQ), on one core.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import socket
+import subprocess
+import sys
+import time
+
+import torch
+from prometheus_client import CollectorRegistry
+
+from common.config import load_config
+from services.actor.main import Actor, ActorMetrics
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def measure(actor: Actor, seconds: float) -> float:
+    actor.run(max_steps=actor.steps + 5)  # warm up (JIT, first chunk)
+    start_steps, t0 = actor.steps, time.perf_counter()
+    while time.perf_counter() - t0 < seconds:
+        actor.run(max_steps=actor.steps + 20)
+    return (actor.steps - start_steps) * actor.env.num_envs / (time.perf_counter() - t0)
+
+
+def run(args: argparse.Namespace) -> int:
+    torch.set_num_threads(1)
+    address = f"tcp://127.0.0.1:{_free_port()}"
+    server = subprocess.Popen(
+        [sys.executable, "-m", "services.cli", "replay", "--bind", address,
+         "--metrics-port", "-1", "--samples-per-insert", "0", "--capacity", "200000"],
+        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+    )
+    results = {}
+    try:
+        for num_envs in (32, 128):
+            config = load_config(sets=[f"actor.num_envs={num_envs}"])
+            actor = Actor(config=config, actor_id=0, replay=address,
+                          learner="tcp://127.0.0.1:1", metrics=ActorMetrics(0, CollectorRegistry()),
+                          seed=0)
+            rate = measure(actor, args.seconds)
+            actor.close()
+            results[f"env_steps_per_s_{num_envs}"] = rate
+            print(f"actor with {num_envs} particles ({config.learner.network} net): "
+                  f"{rate:,.0f} env steps/s")
+    finally:
+        server.terminate()
+        server.wait(10)
+    results["env_steps_per_s"] = results["env_steps_per_s_32"]
+    if args.json:
+        print(json.dumps(results))
+    return 0

@@ -337,3 +337,23 @@ def test_learner_service_updates_publishes_and_resumes(replay_server, tmp_path) 
     assert second.dqn.updates == 25 and second.weights_version > 6
     assert received is not None and received.version > 6 and received.arch == "fast"
     load_numpy_state_dict(build_network("fast"), received.tensors)
+
+
+def test_learner_killed_before_any_checkpoint_continues_its_weight_versions(tmp_path) -> None:
+    from prometheus_client import CollectorRegistry
+
+    from common.config import Config
+    from services.learner.checkpoint import record_weights_version
+    from services.learner.main import Learner, LearnerMetrics
+
+    record_weights_version(tmp_path, 109)  # what a learner killed with -9 left behind
+    restarted = Learner(
+        config=Config(), replay=f"tcp://127.0.0.1:{free_port()}",
+        bind=f"tcp://127.0.0.1:{free_port()}", metrics=LearnerMetrics(CollectorRegistry()),
+        checkpoint_dir=tmp_path, resume=True,
+    )
+    try:
+        restarted.publish()
+        assert restarted.dqn.updates == 0 and restarted.weights_version == 110
+    finally:
+        restarted.close()

@@ -71,6 +71,7 @@ def save_checkpoint(
     path = checkpoint_path(folder, learner.updates)
     fd, tmp_name = tempfile.mkstemp(dir=folder, prefix=".ckpt-", suffix=".tmp")
     try:
+        os.fchmod(fd, 0o644)  # mkstemp makes it private; a checkpoint is an ordinary file
         with os.fdopen(fd, "wb") as f:
             torch.save(payload, f)
             f.flush()

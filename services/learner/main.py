@@ -112,8 +112,15 @@ class Learner:
         self.dqn = DoubleDQN(config=dqn_config(config.learner, device))
         self.weights_version = 0
         self.env_steps = 0  # transitions the replay server had received, at the last checkpoint
-        if resume and checkpoint_dir is not None:
-            self._resume(checkpoint_dir)
+        if checkpoint_dir is not None:
+            if resume:
+                self._resume(checkpoint_dir)
+            # Versions published before a kill -9 (even before any checkpoint) reached actors,
+            # which take only newer ones: continue above them.
+            self.weights_version = max(
+                self.weights_version, recorded_weights_version(checkpoint_dir)
+            )
+            log.info("weights versions continue after %d", self.weights_version)
         self.publisher = WeightsPublisher(bind)
         self.sampler = PrefetchingSampler(
             replay, config.learner.batch_size, depth=config.learner.prefetch
@@ -128,13 +135,9 @@ class Learner:
             log.info("no checkpoint in %s: starting fresh", directory)
             return
         ckpt = load_checkpoint(path, learner=self.dqn)
-        # Versions published after this checkpoint (before a kill -9) were seen by actors.
-        self.weights_version = max(
-            ckpt.counters.get("weights_version", 0), recorded_weights_version(directory)
-        )
+        self.weights_version = ckpt.counters.get("weights_version", 0)
         self.env_steps = ckpt.counters.get("env_steps", 0)
-        log.info("resumed %s: updates=%d weights_version=%d", path.name, self.dqn.updates,
-                 self.weights_version)
+        log.info("resumed %s: updates=%d", path.name, self.dqn.updates)
 
     def publish(self, new_version: bool = True) -> None:
         if new_version:

@@ -1,0 +1,283 @@
+"""The replay client that actors and learners use (one ZeroMQ DEALER socket).
+
+Flow control: at most `max_in_flight` insert chunks are unacknowledged; the server delays
+acknowledgements while its rate limiter holds inserts back, so `insert` then waits. Sampling
+keeps `prefetch` requests in flight so the next batch is usually ready on arrival.
+
+Liveness: while waiting, the client pings the server after timeout_s / 2 of silence and, after
+timeout_s of silence, recreates its socket (dropping the requests in flight) and raises
+`ReplayUnavailable`. A server that answers pings but holds requests back (backpressure) keeps
+the client waiting, unless the call was given `max_wait_s` (then `ReplayTimeout`).
+A client object is for one thread; `PrefetchingSampler` runs one in a background thread.
+"""
+
+from __future__ import annotations
+
+import itertools
+import logging
+import queue
+import threading
+import time
+from collections import deque
+from collections.abc import Callable
+
+import numpy as np
+import zmq
+
+from common import protocol as p
+from common.protocol import SampleBatch, TransitionChunk
+
+log = logging.getLogger("colloidnav.replay_client")
+
+
+class ReplayUnavailable(ConnectionError):
+    """The replay server did not answer within the timeout."""
+
+
+class ReplayTimeout(TimeoutError):
+    """The server is alive but did not serve the request within max_wait_s (rate limited)."""
+
+
+class ReplayError(RuntimeError):
+    """The server refused a request (the reason is its rejection reason)."""
+
+
+class ReplayClient:
+    def __init__(
+        self,
+        address: str,
+        *,
+        timeout_s: float = 10.0,
+        max_in_flight: int = 4,
+        prefetch: int = 2,
+    ) -> None:
+        self.address = address
+        self.timeout_s = timeout_s
+        self.max_in_flight = max(1, max_in_flight)
+        self.prefetch = max(1, prefetch)
+        self._ctx = zmq.Context.instance()
+        self._rids = itertools.count(1)
+        self._sock: zmq.Socket | None = None
+        self._inserts: set[int] = set()
+        self._samples: dict[int, int] = {}  # rid -> batch size
+        self._ready: deque[SampleBatch] = deque()
+        self._replies: dict[int, p.Message] = {}
+        self._errors: deque[p.ErrorReply] = deque()
+        self._waiting: set[int] = set()  # rids of info/snapshot calls awaiting a reply
+        self._last_heard = 0.0
+        self.lost_chunks = 0
+        """Chunks in flight when the socket had to be recreated (their fate is unknown)."""
+        self._connect()
+
+    # ------------------------------------------------------------ socket
+
+    def _connect(self) -> None:
+        sock = self._ctx.socket(zmq.DEALER)
+        sock.setsockopt(zmq.LINGER, 0)
+        sock.setsockopt(zmq.SNDTIMEO, int(self.timeout_s * 1000))
+        sock.connect(self.address)
+        self._sock = sock
+
+    def _reset(self) -> None:
+        """Fresh socket (fresh identity): replies to the old one can no longer arrive."""
+        if self._inserts:
+            self.lost_chunks += len(self._inserts)
+            log.warning(
+                "replay server silent; dropped %d unacknowledged chunks", len(self._inserts)
+            )
+        self._inserts.clear()
+        self._samples.clear()
+        self._replies.clear()
+        if self._sock is not None:
+            self._sock.close(0)
+        self._connect()
+
+    def close(self) -> None:
+        if self._sock is not None:
+            self._sock.close(0)
+            self._sock = None
+
+    def __enter__(self) -> ReplayClient:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def _send(self, payload: bytes) -> None:
+        try:
+            self._sock.send(payload)
+        except zmq.Again:
+            self._reset()
+            raise ReplayUnavailable(f"cannot send to replay server {self.address}") from None
+
+    # ------------------------------------------------------------ receiving
+
+    def _pump(self, done: Callable[[], bool], max_wait_s: float | None = None) -> None:
+        """Handle replies until done(); ping on silence, give up after timeout_s of it."""
+        start = time.monotonic()
+        pinged = False
+        while not done():
+            now = time.monotonic()
+            if max_wait_s is not None and now - start >= max_wait_s:
+                raise ReplayTimeout(f"replay request not served within {max_wait_s} s")
+            heard = max(self._last_heard, start)
+            silence = now - heard
+            if silence >= self.timeout_s:
+                self._reset()
+                raise ReplayUnavailable(
+                    f"replay server {self.address} silent for {self.timeout_s:.1f} s"
+                )
+            if silence >= self.timeout_s / 2 and not pinged:
+                self._send(p.encode_ping(next(self._rids)))
+                pinged = True
+            wait = self.timeout_s - silence
+            if max_wait_s is not None:
+                wait = min(wait, max_wait_s - (now - start))
+            if self._sock.poll(max(1, int(min(wait, self.timeout_s / 2) * 1000)), zmq.POLLIN):
+                self._last_heard = time.monotonic()
+                pinged = False
+                self._receive_all()
+
+    def _receive_all(self) -> None:
+        while True:
+            try:
+                frame = self._sock.recv(zmq.NOBLOCK)
+            except zmq.Again:
+                return
+            try:
+                msg = p.decode_message(frame)
+            except p.ProtocolError as error:
+                log.warning("ignored malformed reply: %s", error)
+                continue
+            self._dispatch(msg)
+
+    def _dispatch(self, msg: p.Message) -> None:
+        if isinstance(msg, p.Ack):
+            self._inserts.discard(msg.rid)
+        elif isinstance(msg, p.BatchReply):
+            if self._samples.pop(msg.rid, None) is not None:
+                self._ready.append(msg.batch)
+        elif isinstance(msg, p.ErrorReply):
+            if msg.rid in self._inserts or msg.rid in self._samples or msg.rid in self._waiting:
+                self._inserts.discard(msg.rid)
+                self._samples.pop(msg.rid, None)
+                self._errors.append(msg)
+        elif isinstance(msg, p.InfoReply | p.Pong) and msg.rid in self._waiting:
+            self._replies[msg.rid] = msg
+
+    def _raise_errors(self) -> None:
+        if self._errors:
+            error = self._errors.popleft()
+            raise ReplayError(f"replay server refused a request: {error.reason}: {error.detail}")
+
+    # ------------------------------------------------------------ API
+
+    def insert(self, chunk: TransitionChunk) -> None:
+        """Send a chunk, first waiting while max_in_flight chunks are unacknowledged."""
+        self._raise_errors()
+        self._pump(lambda: len(self._inserts) < self.max_in_flight or bool(self._errors))
+        self._raise_errors()
+        rid = next(self._rids)
+        self._send(p.encode_insert(rid, chunk))
+        self._inserts.add(rid)
+
+    @property
+    def pending_inserts(self) -> int:
+        return len(self._inserts)
+
+    def flush(self, max_wait_s: float | None = None) -> None:
+        """Wait until every chunk sent is acknowledged."""
+        self._pump(lambda: not self._inserts or bool(self._errors), max_wait_s)
+        self._raise_errors()
+
+    def sample(self, batch_size: int, *, max_wait_s: float | None = None) -> SampleBatch:
+        """A batch, keeping `prefetch` requests of this size in flight."""
+        while self._ready and len(self._ready[0]) != batch_size:
+            self._ready.popleft()  # prefetched for another size
+        in_flight = sum(1 for b in self._samples.values() if b == batch_size)
+        for _ in range(self.prefetch - in_flight - len(self._ready)):
+            rid = next(self._rids)
+            self._send(p.encode_sample_request(rid, batch_size))
+            self._samples[rid] = batch_size
+        self._pump(lambda: bool(self._ready) or bool(self._errors), max_wait_s)
+        self._raise_errors()
+        return self._ready.popleft()
+
+    def update_priorities(self, ids: np.ndarray, priorities: np.ndarray) -> None:
+        """New priorities (e.g. |TD error|) by transition id; no reply."""
+        self._send(p.encode_priorities(ids, priorities))
+
+    def _call(self, payload: Callable[[int], bytes], max_wait_s: float | None) -> dict:
+        rid = next(self._rids)
+        self._waiting.add(rid)
+        try:
+            self._send(payload(rid))
+            self._pump(lambda: rid in self._replies or bool(self._errors), max_wait_s)
+            self._raise_errors()
+            return self._replies.pop(rid).info
+        finally:
+            self._waiting.discard(rid)
+
+    def info(self, max_wait_s: float | None = None) -> dict:
+        """The server's counters and settings."""
+        return self._call(p.encode_info_request, max_wait_s)
+
+    def snapshot(self, max_wait_s: float | None = None) -> dict:
+        """Ask the server to snapshot now; returns its info once the snapshot is on disk."""
+        return self._call(p.encode_snapshot_request, max_wait_s)
+
+
+class PrefetchingSampler:
+    """A background thread that keeps `depth` batches ready; priority updates go through it."""
+
+    def __init__(
+        self,
+        address: str,
+        batch_size: int,
+        *,
+        depth: int = 4,
+        timeout_s: float = 10.0,
+        prefetch: int = 2,
+    ) -> None:
+        self._batches: queue.Queue[SampleBatch | Exception] = queue.Queue(depth)
+        self._updates: queue.SimpleQueue[tuple[np.ndarray, np.ndarray]] = queue.SimpleQueue()
+        self._stop = threading.Event()
+        self._thread = threading.Thread(
+            target=self._run,
+            args=(address, batch_size, timeout_s, prefetch),
+            name="replay-prefetch",
+            daemon=True,
+        )
+        self._thread.start()
+
+    def _run(self, address: str, batch_size: int, timeout_s: float, prefetch: int) -> None:
+        with ReplayClient(address, timeout_s=timeout_s, prefetch=prefetch) as client:
+            while not self._stop.is_set():
+                try:
+                    while not self._updates.empty():
+                        client.update_priorities(*self._updates.get())
+                    item: SampleBatch | Exception = client.sample(batch_size, max_wait_s=0.2)
+                except ReplayTimeout:
+                    continue
+                except (ReplayUnavailable, ReplayError) as exc:
+                    item = exc
+                while not self._stop.is_set():
+                    try:
+                        self._batches.put(item, timeout=0.2)
+                        break
+                    except queue.Full:
+                        continue
+
+    def get(self, timeout: float | None = None) -> SampleBatch:
+        """The next batch; re-raises ReplayUnavailable / ReplayError from the thread."""
+        item = self._batches.get(timeout=timeout)
+        if isinstance(item, Exception):
+            raise item
+        return item
+
+    def update_priorities(self, ids: np.ndarray, priorities: np.ndarray) -> None:
+        self._updates.put((np.asarray(ids), np.asarray(priorities)))
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join(timeout=5.0)

@@ -1,0 +1,223 @@
+"""Replay storage: preallocated ring arrays, FIFO eviction, priorities and HER sampling."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from common.params import SENSOR_WIDTH
+from common.protocol import CHUNK_FIELDS, TransitionChunk, packed_len
+from common.reward import reached
+from common.sensing import body_frame_target
+from services.replay.hindsight import EpisodeIndex
+from services.replay.sumtree import SumTree
+
+PRIORITY_EPS = 1e-6
+"""Added to |TD error| so that no transition gets probability zero."""
+
+
+@dataclass(frozen=True)
+class SamplingConfig:
+    prioritized: bool = True
+    """Proportional prioritised sampling; False samples uniformly."""
+    alpha: float = 0.6
+    """Priority exponent: P(i) ~ p_i^alpha."""
+    beta: float = 0.4
+    """Importance-weight exponent: w_i = (N P(i))^-beta / max_j w_j."""
+    her_k: float = 4.0
+    """HER "future" ratio: a transition is relabelled with probability k / (k + 1)."""
+
+
+class ReplayBuffer:
+    """Transitions in preallocated arrays indexed by slot; the oldest slot is overwritten first.
+
+    Priority updates are addressed by transition id; an id whose transition was evicted is
+    ignored, never applied to the transition now in its slot.
+    """
+
+    def __init__(
+        self,
+        capacity: int,
+        *,
+        width: int = SENSOR_WIDTH,
+        sampling: SamplingConfig | None = None,
+        seed: int | None = None,
+    ) -> None:
+        self.capacity = capacity
+        self.width = width
+        self.sampling = sampling or SamplingConfig()
+        self.rng = np.random.default_rng(seed)
+        bits = packed_len(width)
+        self.data: dict[str, np.ndarray] = {}
+        for name, (dtype, trail) in CHUNK_FIELDS.items():
+            shape = (capacity, *(bits if d == "bits" else d for d in trail))
+            self.data[name] = np.zeros(shape, dtype=dtype)
+        self.data["radius"] = np.zeros(capacity, dtype=np.float32)
+        self.tree = SumTree(capacity)
+        self.episodes = EpisodeIndex(capacity)
+        self._slot_of: dict[int, int] = {}
+        self.max_priority = 1.0
+        self.size = 0
+        self.next_slot = 0
+        self.inserted = 0  # transitions ever inserted
+
+    @property
+    def nbytes(self) -> int:
+        """Bytes held by the preallocated arrays (storage, trees, episode positions)."""
+        arrays = [*self.data.values(), self.tree._sum, self.tree._min, self.episodes.position]
+        return sum(a.nbytes for a in arrays)
+
+    # ------------------------------------------------------------ insert and evict
+
+    def insert(self, chunk: TransitionChunk) -> None:
+        arrays = chunk.arrays()
+        n = chunk.n
+        if n > self.capacity:  # only the newest fit
+            arrays = {k: v[-self.capacity :] for k, v in arrays.items()}
+            n = self.capacity
+        slots = (self.next_slot + np.arange(n)) % self.capacity
+        occupied = slots[slots < self.size]
+        if len(occupied):
+            self._evict(occupied)
+        for name, values in arrays.items():
+            self.data[name][slots] = values
+        self.data["radius"][slots] = chunk.radius
+        self.tree.set(slots, np.full(n, self._leaf_priority(self.max_priority)))
+        self._slot_of.update(zip(arrays["id"].tolist(), slots.tolist(), strict=True))
+        self.episodes.add(arrays["episode_id"], slots)
+        self.next_slot = int((self.next_slot + n) % self.capacity)
+        self.size = min(self.size + n, self.capacity)
+        self.inserted += n
+
+    def _evict(self, slots: np.ndarray) -> None:
+        slot_of = self._slot_of
+        for key, slot in zip(self.data["id"][slots].tolist(), slots.tolist(), strict=True):
+            if slot_of.get(key) == slot:
+                del slot_of[key]
+        self.episodes.evict(self.data["episode_id"][slots], slots)
+
+    # ------------------------------------------------------------ priorities
+
+    def _leaf_priority(self, priority: np.ndarray | float) -> np.ndarray | float:
+        return (np.asarray(priority) + PRIORITY_EPS) ** self.sampling.alpha
+
+    def update_priorities(self, ids: np.ndarray, priorities: np.ndarray) -> int:
+        """Set priorities (|TD error|) by id; return how many ids were still stored."""
+        slot_of = self._slot_of
+        found = [(i, slot_of.get(key, -1)) for i, key in enumerate(ids.tolist())]
+        rows = np.array([i for i, s in found if s >= 0], dtype=np.int64)
+        if len(rows) == 0:
+            return 0
+        slots = np.array([s for _, s in found if s >= 0], dtype=np.int64)
+        values = np.asarray(priorities, dtype=np.float64)[rows]
+        self.tree.set(slots, self._leaf_priority(values))
+        self.max_priority = max(self.max_priority, float(values.max()))
+        return len(rows)
+
+    def slots_of(self, ids: np.ndarray) -> np.ndarray:
+        """Slot of each id, -1 if not stored."""
+        return np.array([self._slot_of.get(k, -1) for k in ids.tolist()], dtype=np.int64)
+
+    # ------------------------------------------------------------ sampling
+
+    def sample(self, batch_size: int) -> dict[str, np.ndarray]:
+        """A batch in the wire layout of `common.protocol.BATCH_FIELDS` (images packed)."""
+        if self.size == 0:
+            raise ValueError("cannot sample from an empty buffer")
+        if self.sampling.prioritized:
+            slots = self.rng.permutation(self.tree.sample(batch_size, self.rng))
+            p = self.tree.get(slots)
+            weights = (self.tree.min / p) ** self.sampling.beta
+        else:
+            slots = self.rng.integers(0, self.size, batch_size)
+            weights = np.ones(batch_size)
+        return self._gather(slots, weights)
+
+    def _gather(self, slots: np.ndarray, weights: np.ndarray) -> dict[str, np.ndarray]:
+        d = self.data
+        pose, next_pose = d["pose"][slots], d["next_pose"][slots]
+        goal = d["target"][slots]
+        reward = d["reward"][slots]
+        terminated = d["terminated"][slots]
+        relabelled = self._hindsight_goals(slots, goal)
+        if relabelled.any():
+            hit = reached(next_pose[relabelled, :2], goal[relabelled])
+            reward[relabelled] = hit.astype(np.float32)
+            terminated[relabelled] = hit
+        radius = d["radius"][slots].astype(np.float64)
+        target = body_frame_target(*pose.T, *goal.T, radius=radius)
+        next_target = body_frame_target(*next_pose.T, *goal.T, radius=radius)
+        return {
+            "ids": d["id"][slots],
+            "image": d["image"][slots],
+            "target": target,
+            "action": d["action"][slots],
+            "reward": reward,
+            "next_image": d["next_image"][slots],
+            "next_target": next_target,
+            "terminated": terminated,
+            "n_steps": d["n_steps"][slots],
+            "weights": weights.astype(np.float32),
+            "relabelled": relabelled,
+            "weights_version": d["weights_version"][slots],
+            "goal": goal,
+        }
+
+    def _hindsight_goals(self, slots: np.ndarray, goal: np.ndarray) -> np.ndarray:
+        """Replace goals in place for a k/(k+1) share of one-step transitions; return the mask.
+
+        n-step transitions are never relabelled: their reward sums rewards along a path whose
+        intermediate positions the buffer does not store.
+        """
+        k = self.sampling.her_k
+        mask = np.zeros(len(slots), dtype=bool)
+        if k <= 0:
+            return mask
+        candidates = (self.rng.random(len(slots)) < k / (k + 1)) & (
+            self.data["n_steps"][slots] == 1
+        )
+        rows = np.flatnonzero(candidates)
+        if len(rows) == 0:
+            return mask
+        episode_ids = self.data["episode_id"][slots[rows]]
+        future = self.episodes.future(episode_ids, slots[rows], self.rng)
+        # A future slot must still belong to the same episode (guards against actors that
+        # reuse episode ids); otherwise the transition keeps its own goal.
+        ok = future >= 0
+        ok[ok] = self.data["episode_id"][future[ok]] == episode_ids[ok]
+        rows, future = rows[ok], future[ok]
+        goal[rows] = self.data["next_pose"][future, :2]
+        mask[rows] = True
+        return mask
+
+    # ------------------------------------------------------------ snapshot support
+
+    def state(self) -> dict[str, np.ndarray]:
+        """Arrays that restore this buffer: stored rows in arrival order plus priorities."""
+        if self.size < self.capacity:
+            order = np.arange(self.size)
+        else:
+            order = (self.next_slot + np.arange(self.capacity)) % self.capacity
+        state = {name: a[order] for name, a in self.data.items()}
+        state["priority"] = self.tree.get(order)
+        state["meta"] = np.array([self.inserted, self.width], dtype=np.int64)
+        state["max_priority"] = np.array([self.max_priority])
+        return state
+
+    def restore(self, state: dict[str, np.ndarray]) -> None:
+        """Load `state()` output into this (empty) buffer; keeps the newest rows if smaller."""
+        n = min(len(state["id"]), self.capacity)
+        rows = slice(len(state["id"]) - n, None)
+        slots = np.arange(n)
+        for name, a in self.data.items():
+            a[slots] = state[name][rows]
+        self.tree.set(slots, state["priority"][rows])
+        self._slot_of = dict(zip(self.data["id"][:n].tolist(), range(n), strict=True))
+        self.episodes = EpisodeIndex(self.capacity)
+        if n:
+            self.episodes.add(self.data["episode_id"][:n], slots)
+        self.size = n
+        self.next_slot = n % self.capacity
+        self.inserted = int(state["meta"][0])
+        self.max_priority = float(state["max_priority"][0])

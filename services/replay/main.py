@@ -1,0 +1,88 @@
+"""`colloidnav replay`: the replay server as a process (flags or COLLOIDNAV_* variables)."""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import signal
+from pathlib import Path
+
+from common.cliutil import apply_env_defaults
+from common.metrics import serve_metrics
+from common.params import SENSOR_WIDTH
+from services.replay.buffer import SamplingConfig
+from services.replay.server import ReplayServer, ServerConfig
+
+log = logging.getLogger("colloidnav.replay")
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    a = parser.add_argument
+    a("--bind", default="tcp://127.0.0.1:5555", help="ZeroMQ endpoint (port * = any free)")
+    a("--metrics-port", type=int, default=0, help="Prometheus port (0 = any free; -1 = off)")
+    a("--snapshot-dir", type=Path, default=None, help="snapshot folder (restored on start)")
+    a("--snapshot-interval", type=float, default=300.0, help="seconds between snapshots")
+    a("--capacity", type=int, default=500_000, help="transitions kept (FIFO eviction)")
+    a("--width", type=int, default=SENSOR_WIDTH, help="sensor width W of the images")
+    a(
+        "--sampling",
+        choices=("prioritized", "uniform"),
+        default="prioritized",
+        help="proportional prioritised or uniform sampling",
+    )
+    a("--alpha", type=float, default=0.6, help="priority exponent")
+    a("--beta", type=float, default=0.4, help="importance-weight exponent")
+    a("--her-k", type=float, default=4.0, help="HER future ratio k (relabel k/(k+1)); 0 = off")
+    a("--min-size", type=int, default=1000, help="transitions stored before sampling starts")
+    a(
+        "--samples-per-insert",
+        type=float,
+        default=8.0,
+        help="target samples per inserted transition; 0 = no rate limit",
+    )
+    a(
+        "--error-buffer",
+        type=float,
+        default=100_000.0,
+        help="tolerance around the ratio, in sampled transitions",
+    )
+    a("--seed", type=int, default=None, help="seed of the sampler")
+    a("--log-level", default="INFO", help="logging level")
+    apply_env_defaults(parser)
+
+
+def run(args: argparse.Namespace) -> int:
+    logging.basicConfig(
+        level=args.log_level.upper(), format="%(asctime)s %(name)s %(levelname)s %(message)s"
+    )
+    config = ServerConfig(
+        bind=args.bind,
+        capacity=args.capacity,
+        width=args.width,
+        sampling=SamplingConfig(
+            prioritized=args.sampling == "prioritized",
+            alpha=args.alpha,
+            beta=args.beta,
+            her_k=args.her_k,
+        ),
+        min_size_to_sample=args.min_size,
+        samples_per_insert=args.samples_per_insert,
+        error_buffer=args.error_buffer,
+        snapshot_dir=args.snapshot_dir,
+        snapshot_interval_s=args.snapshot_interval,
+        seed=args.seed,
+    )
+    log.info("config %s", config)
+    server = ReplayServer(config)
+    server.restore()
+    signal.signal(signal.SIGTERM, lambda *_: server.request_stop())
+    signal.signal(signal.SIGINT, lambda *_: server.request_stop())
+    if args.metrics_port >= 0:
+        port = serve_metrics(args.metrics_port, server.metrics.registry)
+        log.info("metrics port=%d", port)
+    server.bind()
+    try:
+        server.serve()
+    finally:
+        server.close()
+    return 0

@@ -1,0 +1,52 @@
+"""Prometheus metrics of the replay server (prefix colloidnav_replay_)."""
+
+from __future__ import annotations
+
+from prometheus_client import CollectorRegistry, Counter, Gauge, Histogram
+
+from common.protocol import REASONS
+
+_LATENCY_BUCKETS = (1e-4, 2.5e-4, 5e-4, 1e-3, 2.5e-3, 5e-3, 1e-2, 2.5e-2, 5e-2, 0.1, 0.5, 1.0)
+
+
+class ReplayMetrics:
+    def __init__(self) -> None:
+        self.registry = CollectorRegistry()
+        r, p = self.registry, "colloidnav_replay_"
+        self.size = Gauge(p + "size", "transitions stored", registry=r)
+        self.capacity = Gauge(p + "capacity", "transitions the buffer can hold", registry=r)
+        self.inserts = Counter(p + "inserts", "transitions inserted", registry=r)
+        self.samples = Counter(p + "samples", "transitions sampled", registry=r)
+        self.relabelled = Counter(p + "relabelled", "sampled transitions relabelled", registry=r)
+        self.priority_updates = Counter(
+            p + "priority_updates", "priority updates applied", ["result"], registry=r
+        )
+        self.rejected = Counter(
+            p + "rejected_messages", "malformed messages rejected", ["reason"], registry=r
+        )
+        for reason in REASONS:
+            self.rejected.labels(reason=reason)
+        self.insert_latency = Histogram(
+            p + "insert_latency_seconds",
+            "time to store one chunk",
+            buckets=_LATENCY_BUCKETS,
+            registry=r,
+        )
+        self.sample_latency = Histogram(
+            p + "sample_latency_seconds",
+            "time to draw and encode one batch",
+            buckets=_LATENCY_BUCKETS,
+            registry=r,
+        )
+        self.blocked = Counter(
+            p + "rate_limiter_blocked_seconds",
+            "time requests waited for the rate limiter",
+            ["op"],
+            registry=r,
+        )
+        self.pending = Gauge(p + "pending_requests", "requests held back", ["op"], registry=r)
+        self.actors = Gauge(p + "connected_actors", "clients that inserted lately", registry=r)
+        self.learners = Gauge(p + "connected_learners", "clients that sampled lately", registry=r)
+        self.snapshot_seconds = Gauge(
+            p + "snapshot_seconds", "duration of the last snapshot", registry=r
+        )

@@ -1,0 +1,298 @@
+"""The replay server: one ZeroMQ ROUTER socket, one single-threaded event loop.
+
+Requests that the rate limiter holds back wait in queues and are answered later (the
+delayed insert acknowledgement is the actors' credit); the loop itself never blocks on them.
+Malformed frames are counted by reason and dropped, answered with an error when they carry a
+request id; they never reach the buffer.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+import time
+from collections import deque
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import zmq
+
+from common import protocol as p
+from common.params import SENSOR_WIDTH
+from services.replay.buffer import ReplayBuffer, SamplingConfig
+from services.replay.metrics import ReplayMetrics
+from services.replay.rate_limiter import SampleToInsertRatio
+from services.replay.snapshot import load_snapshot, save_snapshot
+
+log = logging.getLogger("colloidnav.replay")
+
+CLIENT_SEEN_S = 60.0
+"""A client counts as connected if it sent an insert (actor) or sample (learner) this recently."""
+
+
+@dataclass(frozen=True)
+class ServerConfig:
+    bind: str = "tcp://127.0.0.1:5555"
+    capacity: int = 500_000
+    width: int = SENSOR_WIDTH
+    sampling: SamplingConfig = field(default_factory=SamplingConfig)
+    min_size_to_sample: int = 1000
+    samples_per_insert: float = 8.0
+    error_buffer: float = 100_000.0
+    snapshot_dir: Path | None = None
+    snapshot_interval_s: float = 300.0
+    """Seconds between snapshots; 0 snapshots only on SIGTERM and on request."""
+    max_frame_bytes: int = 16 * 1024 * 1024
+    max_pending_bytes: int = 256 * 1024 * 1024
+    """Held-back inserts beyond this are refused with reason queue_full."""
+    seed: int | None = None
+
+
+class ReplayServer:
+    def __init__(self, config: ServerConfig, metrics: ReplayMetrics | None = None) -> None:
+        self.config = config
+        self.metrics = metrics or ReplayMetrics()
+        self.buffer = ReplayBuffer(
+            config.capacity, width=config.width, sampling=config.sampling, seed=config.seed
+        )
+        self.limiter = SampleToInsertRatio(
+            config.samples_per_insert, config.min_size_to_sample, config.error_buffer
+        )
+        self.metrics.capacity.set(config.capacity)
+        self._pending_inserts: deque[tuple[bytes, p.InsertRequest, float, int]] = deque()
+        self._pending_samples: deque[tuple[bytes, p.SampleRequest, float]] = deque()
+        self._pending_bytes = 0
+        self._actors: dict[bytes, float] = {}
+        self._learners: dict[bytes, float] = {}
+        self._rejected_logged: set[str] = set()
+        self._stop = False
+        self.last_snapshot_time = 0.0
+        self.last_snapshot_inserted = 0
+        self._ctx = zmq.Context.instance()
+        self._sock: zmq.Socket | None = None
+        self.endpoint = ""
+
+    # ------------------------------------------------------------ lifecycle
+
+    def restore(self) -> int:
+        if self.config.snapshot_dir is None:
+            return 0
+        n = load_snapshot(self.config.snapshot_dir, self.buffer, self.limiter)
+        if n:
+            log.info("restored transitions=%d from %s", n, self.config.snapshot_dir)
+            self.last_snapshot_inserted = self.buffer.inserted
+        self.metrics.size.set(self.buffer.size)
+        return n
+
+    def bind(self) -> str:
+        sock = self._ctx.socket(zmq.ROUTER)
+        sock.setsockopt(zmq.LINGER, 0)
+        # zmq drops the connection of a peer that sends more; below it we count "oversized".
+        sock.setsockopt(zmq.MAXMSGSIZE, 4 * self.config.max_frame_bytes)
+        sock.setsockopt(zmq.RCVHWM, 10_000)
+        sock.setsockopt(zmq.SNDHWM, 10_000)
+        sock.bind(self.config.bind)
+        self._sock = sock
+        self.endpoint = sock.getsockopt_string(zmq.LAST_ENDPOINT)
+        log.info(
+            "listening endpoint=%s capacity=%d storage_mb=%.0f",
+            self.endpoint,
+            self.config.capacity,
+            self.buffer.nbytes / 1e6,
+        )
+        return self.endpoint
+
+    def request_stop(self) -> None:
+        """Safe from a signal handler: the loop stops at its next turn and snapshots."""
+        self._stop = True
+
+    def close(self) -> None:
+        if self._sock is not None:
+            self._sock.close(0)
+            self._sock = None
+
+    def serve(self, should_stop: object = None) -> None:
+        """Run until request_stop() (or `should_stop()` returns True); snapshot on the way out."""
+        assert self._sock is not None, "bind() first"
+        poller = zmq.Poller()
+        poller.register(self._sock, zmq.POLLIN)
+        self.last_snapshot_time = time.monotonic()
+        next_housekeeping = 0.0
+        while not self._stop and not (callable(should_stop) and should_stop()):
+            if poller.poll(100):
+                self._receive_burst()
+            self._drain_pending()
+            now = time.monotonic()
+            if now >= next_housekeeping:
+                self._housekeeping(now)
+                next_housekeeping = now + 1.0
+        if self.config.snapshot_dir is not None:
+            self.snapshot()
+        log.info("stopped size=%d inserted=%d", self.buffer.size, self.buffer.inserted)
+
+    # ------------------------------------------------------------ receiving
+
+    def _receive_burst(self, limit: int = 256) -> None:
+        sock = self._sock
+        for _ in range(limit):
+            try:
+                frames = sock.recv_multipart(zmq.NOBLOCK)
+            except zmq.Again:
+                return
+            self._handle(frames)
+
+    def _reject(self, identity: bytes | None, error: p.ProtocolError) -> None:
+        self.metrics.rejected.labels(reason=error.reason).inc()
+        if error.reason not in self._rejected_logged:  # one line per reason, not per frame
+            self._rejected_logged.add(error.reason)
+            log.warning(
+                "rejected reason=%s detail=%s (further ones only counted)",
+                error.reason,
+                error.detail,
+            )
+        if identity is not None and error.rid is not None:
+            self._send(identity, p.encode_error(error.rid, error.reason, error.detail))
+
+    def _handle(self, frames: list[bytes]) -> None:
+        if len(frames) != 2:
+            self._reject(None, p.ProtocolError("bad_frames", f"{len(frames)} frames"))
+            return
+        identity, frame = frames
+        try:
+            msg = p.decode_message(
+                frame, max_frame_bytes=self.config.max_frame_bytes, width=self.config.width
+            )
+        except p.ProtocolError as error:
+            self._reject(identity, error)
+            return
+        now = time.monotonic()
+        if isinstance(msg, p.InsertRequest):
+            self._actors[identity] = now
+            if self._pending_bytes + len(frame) > self.config.max_pending_bytes:
+                error = p.ProtocolError("queue_full", "too many held-back inserts")
+                error.rid = msg.rid
+                self._reject(identity, error)
+            elif not self._pending_inserts and self.limiter.can_insert(self.buffer.size):
+                self._insert(identity, msg)
+            else:
+                self._pending_inserts.append((identity, msg, now, len(frame)))
+                self._pending_bytes += len(frame)
+        elif isinstance(msg, p.SampleRequest):
+            self._learners[identity] = now
+            if not self._pending_samples and self.limiter.can_sample(self.buffer.size):
+                self._sample(identity, msg)
+            else:
+                self._pending_samples.append((identity, msg, now))
+        elif isinstance(msg, p.PriorityUpdate):
+            applied = self.buffer.update_priorities(msg.ids, msg.priorities)
+            self.metrics.priority_updates.labels(result="applied").inc(applied)
+            self.metrics.priority_updates.labels(result="stale").inc(len(msg.ids) - applied)
+        elif isinstance(msg, p.InfoRequest):
+            self._send(identity, p.encode_info(msg.rid, self.info()))
+        elif isinstance(msg, p.Ping):
+            self._send(identity, p.encode_pong(msg.rid))
+        elif isinstance(msg, p.SnapshotRequest):
+            if self.config.snapshot_dir is None:
+                self._send(identity, p.encode_error(msg.rid, "bad_value", "no snapshot dir"))
+            else:
+                self.snapshot()
+                self._send(identity, p.encode_info(msg.rid, self.info()))
+        else:  # a reply or broadcast type sent to the server
+            self._reject(identity, p.ProtocolError("unknown_type", type(msg).__name__))
+
+    def _send(self, identity: bytes, payload: bytes) -> None:
+        # ROUTER drops unroutable replies; a full peer queue must not stop the loop.
+        with contextlib.suppress(zmq.ZMQError):
+            self._sock.send_multipart([identity, payload], zmq.NOBLOCK)
+
+    # ------------------------------------------------------------ serving
+
+    def _insert(self, identity: bytes, req: p.InsertRequest) -> None:
+        t0 = time.perf_counter()
+        self.buffer.insert(req.chunk)
+        self.limiter.inserted(req.chunk.n)
+        self._send(identity, p.encode_ack(req.rid, req.chunk.n, self.buffer.size))
+        self.metrics.insert_latency.observe(time.perf_counter() - t0)
+        self.metrics.inserts.inc(req.chunk.n)
+
+    def _sample(self, identity: bytes, req: p.SampleRequest) -> None:
+        t0 = time.perf_counter()
+        batch = self.buffer.sample(req.batch_size)
+        self.limiter.sampled(req.batch_size)
+        self._send(identity, p.encode_batch(req.rid, self.buffer.width, batch))
+        self.metrics.sample_latency.observe(time.perf_counter() - t0)
+        self.metrics.samples.inc(req.batch_size)
+        self.metrics.relabelled.inc(int(batch["relabelled"].sum()))
+
+    def _drain_pending(self) -> None:
+        """Serve held-back requests while the rate limiter lets them through."""
+        progress = True
+        while progress:
+            progress = False
+            while self._pending_inserts and self.limiter.can_insert(self.buffer.size):
+                identity, req, since, nbytes = self._pending_inserts.popleft()
+                self._pending_bytes -= nbytes
+                self.metrics.blocked.labels(op="insert").inc(time.monotonic() - since)
+                self._insert(identity, req)
+                progress = True
+            while self._pending_samples and self.limiter.can_sample(self.buffer.size):
+                identity, req, since = self._pending_samples.popleft()
+                self.metrics.blocked.labels(op="sample").inc(time.monotonic() - since)
+                self._sample(identity, req)
+                progress = True
+
+    # ------------------------------------------------------------ housekeeping
+
+    def _housekeeping(self, now: float) -> None:
+        m = self.metrics
+        m.size.set(self.buffer.size)
+        m.pending.labels(op="insert").set(len(self._pending_inserts))
+        m.pending.labels(op="sample").set(len(self._pending_samples))
+        for clients, gauge in ((self._actors, m.actors), (self._learners, m.learners)):
+            for identity in [i for i, t in clients.items() if now - t > CLIENT_SEEN_S]:
+                del clients[identity]
+            gauge.set(len(clients))
+        interval = self.config.snapshot_interval_s
+        if (
+            self.config.snapshot_dir is not None
+            and interval > 0
+            and now - self.last_snapshot_time >= interval
+            and self.buffer.inserted != self.last_snapshot_inserted
+        ):
+            self.snapshot()
+
+    def snapshot(self) -> None:
+        t0 = time.monotonic()
+        try:
+            path = save_snapshot(self.config.snapshot_dir, self.buffer, self.limiter)
+        except OSError as exc:  # a full disk must not take the buffer down with it
+            log.error("snapshot failed error=%s", exc)
+            self.last_snapshot_time = time.monotonic()
+            return
+        seconds = time.monotonic() - t0
+        self.last_snapshot_time = time.monotonic()
+        self.last_snapshot_inserted = self.buffer.inserted
+        self.metrics.snapshot_seconds.set(seconds)
+        log.info("snapshot transitions=%d seconds=%.2f path=%s", self.buffer.size, seconds, path)
+
+    def info(self) -> dict:
+        b, lim = self.buffer, self.limiter
+        return {
+            "size": b.size,
+            "capacity": b.capacity,
+            "width": b.width,
+            "inserted": b.inserted,
+            "limiter_inserts": lim.inserts,
+            "limiter_samples": lim.samples,
+            "can_insert": lim.can_insert(b.size),
+            "can_sample": lim.can_sample(b.size),
+            "pending_inserts": len(self._pending_inserts),
+            "pending_samples": len(self._pending_samples),
+            "episodes": len(b.episodes),
+            "prioritized": b.sampling.prioritized,
+            "alpha": b.sampling.alpha,
+            "beta": b.sampling.beta,
+            "her_k": b.sampling.her_k,
+            "snapshot_inserted": self.last_snapshot_inserted,
+            "protocol_version": p.PROTOCOL_VERSION,
+        }

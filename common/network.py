@@ -106,8 +106,13 @@ def fast_network(width: int = SENSOR_WIDTH) -> QNetwork:
     Kernel = stride (3 then 2) makes each convolution a patch-wise matmul, which oneDNN runs
     several times faster than small overlapping kernels, forward and backward; the paper's
     net spends its time on 31x31x32 activations. No BatchNorm: acting and learning see the
-    same function, independent of the batch and of train/eval mode. Measured against
-    other strided designs in `services/learner/bench.py` (see the README).
+    same function, independent of the batch and of train/eval mode.
+
+    Chosen from candidates timed on one core (Double-DQN updates/s at batch 64, one run):
+    paper 6, paper bf16+channels_last 17, overlapping k4s2-k3s2-k3s2 (16-32-32 ch) 75,
+    the same with BatchNorm 54, k3s3-k2s2 (this one) 123, with 32-64 ch 92, k2s2-k3s3 84,
+    a single k5s5 140. Two layers cost little over one and compose 6x6-pixel features.
+    `colloidnav bench learner` measures paper against this net.
     """
     layers: list[nn.Module] = []
     size, channels = width, 1

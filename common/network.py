@@ -108,11 +108,12 @@ def fast_network(width: int = SENSOR_WIDTH) -> QNetwork:
     net spends its time on 31x31x32 activations. No BatchNorm: acting and learning see the
     same function, independent of the batch and of train/eval mode.
 
-    Chosen from candidates timed on one core (Double-DQN updates/s at batch 64, one run):
-    paper 6, paper bf16+channels_last 17, overlapping k4s2-k3s2-k3s2 (16-32-32 ch) 75,
-    the same with BatchNorm 54, k3s3-k2s2 (this one) 123, with 32-64 ch 92, k2s2-k3s3 84,
-    a single k5s5 140. Two layers cost little over one and compose 6x6-pixel features.
-    `colloidnav bench learner` measures paper against this net.
+    Chosen from candidates timed on one (shared) core, Double-DQN updates/s at batch 64.
+    Run 1: paper 6.3, paper bf16+channels_last 16.7, overlapping k4s2-k3s2-k3s2 (16-32-32
+    channels) 75, the same with BatchNorm 54. Run 2: overlapping 46, k3s3-k2s2 (this one)
+    123 (fp32: 114), with 32-64 channels 92, k2s2-k3s3 84, a single k5s5 140. Two layers
+    cost little over one and compose 6x6-pixel features. `colloidnav bench learner`
+    measures paper against this net.
     """
     layers: list[nn.Module] = []
     size, channels = width, 1

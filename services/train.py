@@ -67,9 +67,10 @@ class Child:
     stopping: bool = False
     exit_codes: list[int] = field(default_factory=list)
 
-    def start(self) -> None:
+    def start(self, run_start: float) -> None:
         log = open(self.log_path, "ab")  # noqa: SIM115 — the child owns it for its life
-        env = dict(os.environ, PYTHONUNBUFFERED="1", COLLOIDNAV_LOG_FORMAT="plain")
+        env = dict(os.environ, PYTHONUNBUFFERED="1", COLLOIDNAV_LOG_FORMAT="plain",
+                   COLLOIDNAV_RUN_START=str(run_start))
         self.process = subprocess.Popen(
             [sys.executable, "-m", "services.cli", self.role, *self.args],
             stdout=log,
@@ -106,11 +107,14 @@ class Launcher:
         self.children: list[Child] = []
         self.stop_requested = False
         self.started = time.monotonic()
+        self.run_start = time.time()
         self._build_children()
 
-    def _child(self, name: str, role: str, extra: list[str]) -> Child:
+    def _child(self, name: str, role: str, extra: list[str], config: bool = True) -> Child:
         port = free_port()
-        common_args = ["--config", str(self.config_path), "--metrics-port", str(port)]
+        common_args = ["--metrics-port", str(port)]
+        if config:
+            common_args += ["--config", str(self.config_path)]
         log_path = self.run_dir / "logs" / f"{name}.log"
         return Child(name, role, [*common_args, *extra], port, log_path)
 
@@ -120,7 +124,9 @@ class Launcher:
             self._child(
                 "replay",
                 "replay",
-                ["--bind", self.replay_address, "--snapshot-dir", str(run / "replay")],
+                ["--bind", self.replay_address, "--snapshot-dir", str(run / "replay"),
+                 *self._replay_flags()],
+                config=False,
             )
         )
         self.children.append(
@@ -155,6 +161,22 @@ class Launcher:
                     ["--learner", self.weights_address, "--run-dir", str(run)],
                 )
             )
+
+    def _replay_flags(self) -> list[str]:
+        """The replay server takes its settings as flags (it has no use for the rest)."""
+        r = self.config.replay
+        return [
+            "--capacity", str(r.capacity),
+            "--sampling", "prioritized" if r.prioritized else "uniform",
+            "--alpha", str(r.alpha),
+            "--beta", str(r.beta),
+            "--her-k", str(r.her_k),
+            "--min-size", str(r.min_size),
+            "--samples-per-insert", str(r.samples_per_insert),
+            "--error-buffer", str(r.error_buffer),
+            "--snapshot-interval", str(r.snapshot_interval_s),
+            "--width", str(self.config.env.sensor_width),
+        ]
 
     # --- Prometheus file-based service discovery -------------------------------------------
     def write_targets(self) -> None:
@@ -208,7 +230,7 @@ class Launcher:
             if now >= child.next_start:
                 if child.process is not None:
                     child.restarts += 1
-                child.start()
+                child.start(self.run_start)
                 child.next_start = 0.0
 
     def stop(self) -> None:
@@ -306,7 +328,7 @@ class Launcher:
         signal.signal(signal.SIGTERM, request_stop)
         self.log(f"run folder {self.run_dir}  (logs in {self.run_dir / 'logs'})")
         for child in self.children:
-            child.start()
+            child.start(self.run_start)
         self.write_targets()
         tty = sys.stdout.isatty()
         prev = last = self.snapshot()

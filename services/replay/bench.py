@@ -48,32 +48,31 @@ def synthetic_chunk(rng: np.random.Generator, n: int, width: int = SENSOR_WIDTH)
     )
 
 
-def start_server(extra: list[str]) -> tuple[subprocess.Popen, str]:
-    """Launch the server on a free loopback port; return it and its endpoint."""
-    cmd = [
-        sys.executable,
-        "-m",
-        "services.cli",
-        "replay",
-        "--bind",
-        "tcp://127.0.0.1:*",
-        "--metrics-port",
-        "-1",
-        *extra,
-    ]
+def start_server(extra: list[str]) -> tuple[subprocess.Popen, str, int | None]:
+    """Launch `colloidnav replay` on a free loopback port; return it, its endpoint and its
+    metrics port (None unless `extra` asks for one with --metrics-port)."""
+    cmd = [sys.executable, "-m", "services.cli", "replay", "--bind", "tcp://127.0.0.1:*"]
+    if "--metrics-port" not in extra:
+        cmd += ["--metrics-port", "-1"]
     proc = subprocess.Popen(
-        cmd, stderr=subprocess.PIPE, text=True, env={**os.environ, "PYTHONUNBUFFERED": "1"}
+        [*cmd, *extra],
+        stderr=subprocess.PIPE,
+        text=True,
+        env={**os.environ, "PYTHONUNBUFFERED": "1"},
     )
+    metrics_port = None
     deadline = time.monotonic() + 60
     while time.monotonic() < deadline:
         line = proc.stderr.readline()
         if not line:
             break
+        if "metrics port=" in line:
+            metrics_port = int(line.split("metrics port=")[1].split()[0])
         if "listening endpoint=" in line:
             endpoint = line.split("listening endpoint=")[1].split()[0]
             # Keep reading its log so that a full pipe can never stall the server.
             threading.Thread(target=proc.stderr.read, daemon=True).start()
-            return proc, endpoint
+            return proc, endpoint, metrics_port
     proc.kill()
     raise RuntimeError("replay server did not start")
 
@@ -106,7 +105,7 @@ def measure_samples(client: ReplayClient, seconds: float) -> float:
 
 def run(args: argparse.Namespace) -> int:
     seconds = max(1.0, float(args.seconds))
-    proc, endpoint = start_server(
+    proc, endpoint, _ = start_server(
         [
             "--capacity",
             "500000",

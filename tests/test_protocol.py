@@ -1,0 +1,126 @@
+"""Wire messages: round trips, and malformed frames rejected with the right reason."""
+
+import msgpack
+import numpy as np
+import pytest
+
+from common import protocol as p
+from services.replay.bench import synthetic_chunk
+
+
+@pytest.fixture
+def chunk():
+    return synthetic_chunk(np.random.default_rng(0), 40)
+
+
+def wire(transitions, **changes):
+    """An insert message as a dict, to corrupt before packing."""
+    body = msgpack.unpackb(p.encode_insert(7, transitions))
+    body.update(changes)
+    return body
+
+
+def test_insert_round_trip_keeps_every_field(chunk):
+    msg = p.decode_message(p.encode_insert(7, chunk), width=30)
+    assert isinstance(msg, p.InsertRequest) and msg.rid == 7
+    for name, a in chunk.arrays().items():
+        np.testing.assert_array_equal(getattr(msg.chunk, name), a)
+    np.testing.assert_array_equal(msg.chunk.images(), chunk.images())
+    assert msg.chunk.radius == chunk.radius
+
+
+def test_make_chunk_packs_images_and_validates_shapes():
+    rng = np.random.default_rng(1)
+    images = (rng.random((3, 30, 30)) < 0.5).astype(np.uint8)
+    common = dict(
+        ids=[1, 2, 3],
+        actor_id=5,
+        episode_id=[9, 9, 9],
+        step=[0, 1, 2],
+        weights_version=-1,
+        image=images,
+        next_image=images,
+        pose=np.zeros((3, 3)),
+        next_pose=np.zeros((3, 3)),
+        target=np.ones((3, 2)),
+        action=[0, 1, 1],
+        reward=[0, 0, 1],
+        terminated=[False, False, True],
+        truncated=[0, 0, 0],
+    )
+    chunk = p.make_chunk(**common)
+    assert chunk.image.shape == (3, p.packed_len(30)) and chunk.actor_id.tolist() == [5, 5, 5]
+    np.testing.assert_array_equal(chunk.images(), images)
+    with pytest.raises(p.ProtocolError) as err:
+        p.make_chunk(**{**common, "pose": np.zeros((3, 2))})
+    assert err.value.reason == "bad_shape"
+    with pytest.raises(p.ProtocolError) as err:
+        p.make_chunk(**{**common, "reward": [0, np.nan, 0]})
+    assert err.value.reason == "non_finite"
+    with pytest.raises(p.ProtocolError) as err:
+        p.make_chunk(**{**common, "action": [0, 2, 1]})
+    assert err.value.reason == "bad_value"
+
+
+def test_weights_heartbeat_and_stats_round_trip():
+    tensors = {
+        "conv.weight": np.arange(24, dtype=np.float32).reshape(2, 3, 4),
+        "bn.count": np.array(3, dtype=np.int64),
+    }
+    w = p.decode_weights(p.encode_weights(12, "paper", tensors))
+    assert w.version == 12 and w.arch == "paper" and list(w.tensors) == list(tensors)
+    for name, t in tensors.items():
+        assert w.tensors[name].dtype == t.dtype
+        np.testing.assert_array_equal(w.tensors[name], t)
+    hb = p.decode_message(p.encode_heartbeat("actor", "actor-3", 12.5, {"steps": 100}))
+    assert isinstance(hb, p.Heartbeat) and hb.stats == {"steps": 100} and hb.sender == "actor-3"
+    st = p.decode_message(p.encode_stats("learner", "l0", 1.0, {"loss": 0.25}))
+    assert isinstance(st, p.Stats) and st.stats["loss"] == 0.25
+
+
+def test_weights_with_nan_are_rejected():
+    bad = {"w": np.array([1.0, np.nan], dtype=np.float32)}
+    with pytest.raises(p.ProtocolError) as err:
+        p.decode_weights(p.encode_weights(1, "paper", bad))
+    assert err.value.reason == "non_finite"
+
+
+def corrupt_array(body, name, index, value):
+    body["chunk"]["fields"][name][index] = value
+    return body
+
+
+@pytest.mark.parametrize(
+    ("make", "reason"),
+    [
+        (lambda c: b"\xc1not msgpack", "not_msgpack"),
+        (lambda c: msgpack.packb([1, 2, 3]), "bad_schema"),
+        (lambda c: msgpack.packb(wire(c, v=99)), "bad_version"),
+        (lambda c: msgpack.packb(wire(c, type="pickle")), "unknown_type"),
+        (lambda c: msgpack.packb(wire(c, rid="x")), "bad_schema"),
+        (lambda c: msgpack.packb(corrupt_array(wire(c), "pose", 0, "<f4")), "bad_dtype"),
+        (lambda c: msgpack.packb(corrupt_array(wire(c), "pose", 0, "|O")), "bad_dtype"),
+        (lambda c: msgpack.packb(corrupt_array(wire(c), "pose", 1, [40, 2])), "bad_shape"),
+        (lambda c: msgpack.packb(corrupt_array(wire(c), "pose", 2, b"\x00" * 8)), "bad_shape"),
+        (
+            lambda c: msgpack.packb(
+                corrupt_array(wire(c), "reward", 2, np.full(40, np.inf, "<f4").tobytes())
+            ),
+            "non_finite",
+        ),
+        (lambda c: msgpack.packb(corrupt_array(wire(c), "action", 2, b"\x07" * 40)), "bad_value"),
+        (lambda c: msgpack.packb(wire(c, chunk={**wire(c)["chunk"], "width": 20})), "bad_value"),
+        (lambda c: b"\x00" * (p.MAX_FRAME_BYTES + 1), "oversized"),
+    ],
+)
+def test_malformed_frames_are_rejected_by_reason(chunk, make, reason):
+    with pytest.raises(p.ProtocolError) as err:
+        p.decode_message(make(chunk), width=30)
+    assert err.value.reason == reason
+
+
+def test_rejected_request_keeps_its_rid_for_an_error_reply(chunk):
+    frame = msgpack.packb(corrupt_array(wire(chunk), "pose", 0, "<f4"))
+    with pytest.raises(p.ProtocolError) as err:
+        p.decode_message(frame)
+    assert err.value.rid == 7

@@ -1,0 +1,184 @@
+"""Replay storage: FIFO eviction, priorities by id, importance weights, HER relabelling."""
+
+import numpy as np
+import pytest
+
+from common.protocol import make_chunk
+from common.reward import compute_reward
+from common.sensing import body_frame_target
+from services.replay.buffer import PRIORITY_EPS, ReplayBuffer, SamplingConfig
+from services.replay.rate_limiter import SampleToInsertRatio
+from services.replay.snapshot import load_snapshot, save_snapshot
+
+
+def episode_chunk(episode_id, steps, first_id, rng, n_steps=1, width=30):
+    """One episode's consecutive steps: a random walk with its world target at (50, 50)."""
+    n = len(steps)
+    xy = np.cumsum(rng.normal(0, 1.0, (n + 1, 2)), axis=0) + 10
+    theta = rng.uniform(-np.pi, np.pi, n + 1)
+    pose = np.c_[xy, theta]
+    return make_chunk(
+        ids=np.arange(first_id, first_id + n),
+        actor_id=1,
+        episode_id=episode_id,
+        step=steps,
+        weights_version=3,
+        image=rng.random((n, width, width)) < 0.3,
+        next_image=rng.random((n, width, width)) < 0.3,
+        pose=pose[:-1],
+        next_pose=pose[1:],
+        target=np.tile([50.0, 50.0], (n, 1)),
+        action=rng.integers(0, 2, n),
+        reward=np.zeros(n),
+        terminated=np.zeros(n, bool),
+        truncated=np.zeros(n, bool),
+        n_steps=n_steps,
+        width=width,
+    )
+
+
+def test_fifo_eviction_keeps_the_newest():
+    rng = np.random.default_rng(0)
+    buffer = ReplayBuffer(100, sampling=SamplingConfig(prioritized=False, her_k=0), seed=0)
+    for e in range(5):
+        buffer.insert(episode_chunk(e, np.arange(30), 30 * e, rng))
+    assert buffer.size == 100 and buffer.inserted == 150
+    stored = set(buffer.data["id"].tolist())
+    assert stored == set(range(50, 150))
+    ids = buffer.sample(500)["ids"]
+    assert set(ids.tolist()) <= stored
+
+
+def test_default_capacity_fits_in_300_mb():
+    buffer = ReplayBuffer(500_000)
+    assert buffer.capacity == 500_000
+    assert buffer.nbytes <= 300e6
+
+
+def test_importance_weights_match_the_formula():
+    rng = np.random.default_rng(1)
+    cfg = SamplingConfig(prioritized=True, alpha=0.7, beta=0.5, her_k=0)
+    buffer = ReplayBuffer(64, sampling=cfg, seed=1)
+    buffer.insert(episode_chunk(0, np.arange(40), 0, rng))
+    td = rng.uniform(0, 3, 40)
+    assert buffer.update_priorities(np.arange(40, dtype=np.uint64), td) == 40
+    batch = buffer.sample(256)
+    p = (td + PRIORITY_EPS) ** cfg.alpha
+    prob = p / p.sum()
+    n = 40
+    w = (n * prob) ** -cfg.beta
+    expected = (w / w.max())[batch["ids"].astype(int)]
+    np.testing.assert_allclose(batch["weights"], expected, rtol=1e-5)
+    # Frequent (high-priority) transitions are drawn more often.
+    counts = np.bincount(buffer.sample(20_000)["ids"].astype(int), minlength=n)
+    assert np.corrcoef(counts, prob)[0, 1] > 0.95
+
+
+def test_uniform_sampling_has_unit_weights():
+    rng = np.random.default_rng(2)
+    buffer = ReplayBuffer(64, sampling=SamplingConfig(prioritized=False, her_k=0), seed=2)
+    buffer.insert(episode_chunk(0, np.arange(20), 0, rng))
+    assert (buffer.sample(100)["weights"] == 1).all()
+
+
+def test_priority_updates_for_evicted_ids_are_ignored():
+    rng = np.random.default_rng(3)
+    buffer = ReplayBuffer(50, sampling=SamplingConfig(alpha=1.0, her_k=0), seed=3)
+    buffer.insert(episode_chunk(0, np.arange(50), 0, rng))
+    buffer.insert(episode_chunk(1, np.arange(20), 1000, rng))  # evicts ids 0..19
+    before = buffer.tree.leaf_values()
+    applied = buffer.update_priorities(np.arange(20, dtype=np.uint64), np.full(20, 500.0))
+    assert applied == 0
+    np.testing.assert_array_equal(buffer.tree.leaf_values(), before)
+    # A mix: only the still-stored ids change, in their own slots.
+    ids = np.array([5, 25, 1003], dtype=np.uint64)
+    assert buffer.update_priorities(ids, np.array([9.0, 7.0, 4.0])) == 2
+    slots = buffer.slots_of(ids)
+    assert slots[0] == -1
+    np.testing.assert_allclose(buffer.tree.get(slots[1:]), np.array([7.0, 4.0]) + PRIORITY_EPS)
+
+
+def test_hindsight_relabels_match_the_environment_reward():
+    rng = np.random.default_rng(4)
+    buffer = ReplayBuffer(400, sampling=SamplingConfig(prioritized=False, her_k=1e9), seed=4)
+    # Two interleaved episodes arriving in chunks, as from one actor with two particles.
+    for k in range(4):
+        buffer.insert(episode_chunk(7, np.arange(10 * k, 10 * k + 10), 100 * k, rng))
+        buffer.insert(episode_chunk(8, np.arange(10 * k, 10 * k + 10), 100 * k + 50, rng))
+    d = buffer.data
+    slot_of_id = {int(i): s for s, i in enumerate(d["id"][: buffer.size])}
+    batch = buffer.sample(2000)
+    assert batch["relabelled"].mean() > 0.99
+    hits = 0
+    for row in np.flatnonzero(batch["relabelled"]):
+        s = slot_of_id[int(batch["ids"][row])]
+        goal = batch["goal"][row]
+        # The goal is the achieved next position of the same episode at this or a later step.
+        same = np.flatnonzero(d["episode_id"][: buffer.size] == d["episode_id"][s])
+        later = same[d["step"][same] >= d["step"][s]]
+        assert any(np.array_equal(goal, d["next_pose"][j, :2]) for j in later)
+        reward = compute_reward(d["next_pose"][s, :2], goal)
+        assert batch["reward"][row] == reward
+        assert batch["terminated"][row] == bool(reward)
+        hits += int(reward)
+        x, y, th = d["pose"][s]
+        nx, ny, nth = d["next_pose"][s]
+        np.testing.assert_array_equal(
+            batch["target"][row], body_frame_target(x, y, th, *goal, radius=30.0)
+        )
+        np.testing.assert_array_equal(
+            batch["next_target"][row], body_frame_target(nx, ny, nth, *goal, radius=30.0)
+        )
+    assert hits > 0  # relabelled goals do pay rewards the original far target never did
+
+
+def test_hindsight_ratio_and_n_step_transitions():
+    rng = np.random.default_rng(5)
+    buffer = ReplayBuffer(400, sampling=SamplingConfig(prioritized=False, her_k=4), seed=5)
+    buffer.insert(episode_chunk(1, np.arange(100), 0, rng))
+    buffer.insert(episode_chunk(2, np.arange(100), 1000, rng, n_steps=3))
+    batch = buffer.sample(8000)
+    one_step = batch["n_steps"] == 1
+    assert batch["relabelled"][one_step].mean() == pytest.approx(0.8, abs=0.03)
+    assert not batch["relabelled"][~one_step].any()
+    # Not relabelled: the stored goal and reward, targets from the stored pose.
+    keep = ~batch["relabelled"]
+    np.testing.assert_array_equal(batch["goal"][keep], np.tile([50.0, 50.0], (keep.sum(), 1)))
+    assert (batch["reward"][keep] == 0).all()
+
+
+def test_hindsight_survives_eviction_of_an_episode_start():
+    rng = np.random.default_rng(6)
+    buffer = ReplayBuffer(64, sampling=SamplingConfig(prioritized=False, her_k=1e9), seed=6)
+    for k in range(10):  # a long episode: its first steps leave the buffer
+        buffer.insert(episode_chunk(3, np.arange(20 * k, 20 * k + 20), 20 * k, rng))
+    batch = buffer.sample(1000)
+    assert batch["relabelled"].all()
+    live_goals = {tuple(g) for g in buffer.data["next_pose"][:, :2]}
+    assert all(tuple(g) in live_goals for g in batch["goal"])
+
+
+def test_snapshot_round_trip_restores_order_priorities_and_counters(tmp_path):
+    rng = np.random.default_rng(7)
+    cfg = SamplingConfig(alpha=1.0, her_k=4)
+    buffer, limiter = ReplayBuffer(80, sampling=cfg), SampleToInsertRatio(2.0, 10, 50.0)
+    for e in range(4):
+        buffer.insert(episode_chunk(e, np.arange(30), 100 * e, rng))
+        limiter.inserted(30)
+    limiter.sampled(64)
+    buffer.update_priorities(np.array([310, 320], dtype=np.uint64), np.array([5.0, 6.0]))
+    save_snapshot(tmp_path, buffer, limiter)
+    restored, lim2 = ReplayBuffer(80, sampling=cfg), SampleToInsertRatio(2.0, 10, 50.0)
+    assert load_snapshot(tmp_path, restored, lim2) == 80
+    assert set(restored.data["id"].tolist()) == set(buffer.data["id"].tolist())
+    assert (lim2.inserts, lim2.samples) == (120, 64)
+    assert restored.inserted == 120
+    np.testing.assert_allclose(
+        restored.tree.get(restored.slots_of(np.array([310, 320]))),
+        [5.0 + PRIORITY_EPS, 6.0 + PRIORITY_EPS],
+    )
+    # New inserts evict the oldest restored transitions first.
+    restored.insert(episode_chunk(9, np.arange(10), 5000, rng))
+    oldest = sorted(buffer.data["id"].tolist())[:10]
+    assert not set(oldest) & set(restored.data["id"].tolist())
+    assert restored.sample(200)["relabelled"].any()

@@ -39,6 +39,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--resume", action="store_true", help="continue the run in --run-dir from its checkpoint"
     )
+    parser.add_argument(
+        "--seed", type=int, default=None, help="seed of the learner and actors (default: config)"
+    )
     parser.add_argument("--no-evaluator", action="store_true", help="do not run the evaluator")
     parser.add_argument(
         "--progress-interval", type=float, default=2.0, help="seconds between progress updates"
@@ -99,7 +102,10 @@ class Launcher:
                 )
         for sub in ("checkpoints", "replay", "logs", "prometheus"):
             (self.run_dir / sub).mkdir(parents=True, exist_ok=True)
-        self.config = load_config(args.config, args.set)
+        sets = list(args.set)
+        if args.seed is not None:
+            sets.append(f"learner.seed={args.seed}")
+        self.config = load_config(args.config, sets)
         self.config_path = self.run_dir / "config.toml"
         save_config(self.config, self.config_path)
         self.replay_address = f"tcp://{HOST}:{free_port()}"
@@ -150,6 +156,7 @@ class Launcher:
                         "--replay", self.replay_address,
                         "--learner", self.weights_address,
                         "--actor-id", str(i),
+                        "--seed", str(self.config.learner.seed * 1000 + i),
                     ],
                 )
             )

@@ -313,7 +313,7 @@ def _advance_kernel(
         collided[p] = st[_HITS * n + p] > 0.0
 
 
-def _grid_of(obstacle_map: GridMap) -> np.ndarray:
+def grid_as_uint8(obstacle_map: GridMap) -> np.ndarray:
     """The map's grid as C-contiguous uint8 (a view of a contiguous bool grid)."""
     grid = np.ascontiguousarray(obstacle_map.grid)
     return grid.view(np.uint8) if grid.dtype == np.bool_ else grid.astype(np.uint8)
@@ -344,7 +344,7 @@ def advance(
     if not (isinstance(speeds, np.ndarray) and speeds.dtype == np.float64
             and speeds.shape == x.shape and speeds.flags.c_contiguous):
         speeds = np.ascontiguousarray(np.broadcast_to(speeds, x.shape), dtype=np.float64)
-    grid = _grid_of(obstacle_map)
+    grid = grid_as_uint8(obstacle_map)
     rows, cols = grid.shape
     dt = params.dt
     key = _keys(rng)

@@ -24,6 +24,8 @@ register("evaluator", "services.evaluator.main", "greedy evaluation of weights o
 register("mdp", "services.mdp", "plan the model-based MDP baseline on a known map and save it")
 register("replay", "services.replay.main", "replay server: stores transitions, serves batches")
 register("learner", "services.learner.main", "Double-DQN learner: pulls batches, publishes weights")
+register("evaluate", "services.report.main",
+         "regenerate the paper's figures and report from a run or checkpoint")
 register("bench", "services.bench", "benchmarks that print figures: sim, replay, learner, actor")
 
 

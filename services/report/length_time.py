@@ -1,0 +1,185 @@
+"""Fig. 3: mean path length <L> and mean first-arrival time <T> against L_s, for the policy
+under test and the MDP baseline planned on the known map, in free space and on an obstacle
+map (a crop of LargeTest, small enough for the MDP to solve in minutes)."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from common.mapgen import get_map
+from common.maps import ObstacleMap, fill_pockets
+from common.mdp import MDPPolicy, MDPResult, describe, solve_map
+from common.policies import Policy, censored_mean_time, run_episodes
+from services.report.context import (
+    Context,
+    draw_map,
+    finite_or_none,
+    new_figure,
+    save_figure,
+    write_csv,
+)
+from services.report.tasks import starts_by_length
+from services.report.trajectories import draw_trajectory
+
+FREE_MARGIN = 20
+"""Free space has no extent; the MDP plans in a box this far (a) beyond the tasks."""
+
+
+def obstacle_crop(side: int) -> ObstacleMap:
+    """The lower-left side x side a of LargeTest, sealed pockets filled."""
+    grid = get_map("LargeTest").grid[:side, :side]
+    return ObstacleMap(fill_pockets(grid), name=f"LargeTestCrop{side}")
+
+
+def _tasks(ctx: Context, name: str) -> tuple[ObstacleMap, np.ndarray, np.ndarray, np.ndarray,
+                                               tuple[int, int] | None]:
+    """map, target (2,), starts (M, 2), their L_s (M,), and the MDP lattice size."""
+    lengths = ctx.sizes.lengths
+    if name == "FreeSpace":
+        m = get_map("FreeSpace")
+        target = np.array([FREE_MARGIN + 0.5, FREE_MARGIN + 0.5])
+        ls = np.array(lengths)
+        starts = np.column_stack([target[0] + ls, np.full(ls.size, target[1])])
+        size = (int(max(lengths)) + 2 * FREE_MARGIN + 1, 2 * FREE_MARGIN + 1)
+        return m, target, starts, ls, size
+    m = obstacle_crop(ctx.sizes.obstacle_crop)
+    rng = ctx.rng(f"length_time/{name}")
+    cands = m.sample_free(rng, 200, margin=2.0)
+    corner = np.full(2, 0.2 * ctx.sizes.obstacle_crop)
+    target = cands[int(np.argmin(np.hypot(*(cands - corner).T)))]
+    starts, ls = starts_by_length(m, target, lengths, rng)
+    return m, target, starts, ls, None
+
+
+def _measure(policy: Policy, m: Any, target: np.ndarray, starts: np.ndarray, runs: int,
+             ctx: Context, tag: str) -> dict[str, list]:
+    rng = ctx.rng(tag)
+    n = len(starts) * runs
+    pose = np.column_stack([np.repeat(starts, runs, axis=0), rng.uniform(0, 2 * np.pi, n)])
+    cap = ctx.sizes.length_max_steps
+    out = run_episodes(policy, m, pose, np.tile(target, (n, 1)), ctx.params, rng, max_steps=cap)
+    res: dict[str, list] = {"T": [], "L": [], "success": []}
+    for i in range(len(starts)):
+        sel = slice(i * runs, (i + 1) * runs)
+        part = {k: v[sel] for k, v in out.items()}
+        res["T"].append(censored_mean_time(part, cap, ctx.params.control_interval))
+        res["L"].append(float(np.mean(part["path_length"])))
+        res["success"].append(float(np.mean(part["success"])))
+    return res
+
+
+def _plan(ctx: Context, m: Any, target: np.ndarray, size: tuple[int, int] | None,
+          name: str) -> MDPResult:
+    """Solve the MDP, or reuse the one saved by an earlier run of the same settings."""
+    s = ctx.sizes
+    path = ctx.path(f"fig3_mdp_{name}.npz")
+    if path.exists():
+        old = MDPResult.load(path)
+        same = (old.bins == s.mdp_bins and np.allclose(old.target, target)
+                and old.params == ctx.params and old.stats.get("jump_samples") == s.mdp_jump_samples
+                and (size is None or old.grid.shape == (size[1], size[0])))
+        if same:
+            ctx.progress(f"fig3: reusing the MDP solution in {path.name}")
+            return old
+    result = solve_map(m, tuple(target), ctx.params, bins=s.mdp_bins, size=size, seed=ctx.seed,
+                       jump_samples=s.mdp_jump_samples, resim_samples=s.mdp_resim_samples,
+                       verbose=not ctx.quick and not ctx.progress.quiet)
+    result.stats["jump_samples"] = s.mdp_jump_samples
+    result.save(path)
+    ctx.progress(f"fig3: {name}: {describe(result)}")
+    return result
+
+
+def speed(res: dict[str, list], vmax: float) -> float:
+    """Least-squares slope of <L> against <T> through the origin, in vmax."""
+    t, length = np.asarray(res["T"]), np.asarray(res["L"])
+    return float(np.sum(length * t) / np.sum(t * t) / vmax) if t.size else float("nan")
+
+
+def build(ctx: Context) -> dict[str, Any]:
+    summary: dict[str, Any] = {}
+    examples: dict[str, Any] = {}
+    rows = []
+    for name in ("FreeSpace", "Obstacles"):
+        m, target, starts, ls, size = _tasks(ctx, name)
+        ctx.progress(f"fig3: {name}: {len(ls)} starts x {ctx.sizes.length_runs} runs "
+                     f"({ctx.label})")
+        entry: dict[str, Any] = {"map": m.name, "target": target.tolist(), "L_s": ls.tolist(),
+                                 "starts": starts.tolist()}
+        entry["policy"] = _measure(ctx.policy, m, target, starts, ctx.sizes.length_runs, ctx,
+                                   f"length_time/{name}/policy")
+        entry["speed_policy_vmax"] = finite_or_none(speed(entry["policy"], ctx.params.vmax))
+        if not ctx.skip_mdp:
+            ctx.progress(f"fig3: {name}: planning the MDP baseline")
+            mdp = MDPPolicy(_plan(ctx, m, target, size, name))
+            entry["mdp"] = _measure(mdp, m, target, starts, ctx.sizes.length_runs, ctx,
+                                    f"length_time/{name}/mdp")
+            entry["speed_mdp_vmax"] = finite_or_none(speed(entry["mdp"], ctx.params.vmax))
+            entry["T_ratio"] = [a / b for a, b in zip(entry["policy"]["T"], entry["mdp"]["T"],
+                                                      strict=True)]
+        for i, length in enumerate(ls):
+            row = [name, length, entry["policy"]["L"][i], entry["policy"]["T"][i],
+                   entry["policy"]["success"][i]]
+            if "mdp" in entry:
+                row += [entry["mdp"]["L"][i], entry["mdp"]["T"][i], entry["mdp"]["success"][i]]
+            rows.append(row)
+        summary[name] = entry
+        if name == "Obstacles" and len(starts):
+            rng = ctx.rng("length_time/example")
+            pose = np.array([[*starts[-1], rng.uniform(0, 2 * np.pi)]])
+            out = run_episodes(ctx.policy, m, pose, target[None], ctx.params, rng,
+                               max_steps=ctx.sizes.length_max_steps, record=True)
+            examples = {"map": m, "target": target, "starts": starts,
+                        "xy": out["trajectories"][:, 0, :2], "actions": out["actions"][:, 0]}
+    header = ["panel", "L_s", "L_policy", "T_policy", "success_policy"]
+    if not ctx.skip_mdp:
+        header += ["L_mdp", "T_mdp", "success_mdp"]
+    write_csv(ctx.path("fig3_length_time.csv"), header, rows)
+    _draw(ctx, summary, examples)
+    return summary
+
+
+def _draw(ctx: Context, summary: dict[str, Any], example: dict[str, Any]) -> None:
+    fig, axes = new_figure(1, 4, figsize=(19, 4.6))
+    if example:
+        ax = axes[0]
+        draw_map(ax, example["map"])
+        draw_trajectory(ax, example["xy"], example["actions"])
+        ax.plot(*example["starts"].T, "o", color="tab:green", ms=5, label="starts")
+        ax.plot(*example["target"], "*", color="red", ms=15, mec="k", mew=0.5, label="target")
+        ax.set_xlim(0, example["map"].width)
+        ax.set_ylim(0, example["map"].height)
+        ax.legend(fontsize=7, loc="upper right")
+        ax.set_title(f"(a) {example['map'].name}: starts and one {ctx.label} run", fontsize=10)
+    styles = {"FreeSpace": ("f", "tab:blue", "o"), "Obstacles": ("o", "tab:orange", "s")}
+    for name, entry in summary.items():
+        tag, colour, marker = styles[name]
+        ls = entry["L_s"]
+        for who, res, fill in (("DRL" if ctx.policy_name == "drl" else ctx.label,
+                                entry["policy"], colour), ("MDP", entry.get("mdp"), "none")):
+            if res is None:
+                continue
+            kw = {"color": colour, "marker": marker, "mfc": fill, "label": f"{who} ({tag})"}
+            axes[1].plot(ls, res["L"], ls="-" if fill != "none" else "--", **kw)
+            axes[2].plot(ls, res["T"], ls="-" if fill != "none" else "--", **kw)
+        if "T_ratio" in entry:
+            axes[3].plot(ls, entry["T_ratio"], color=colour, marker=marker, label=f"({tag})")
+    axes[1].set_xlabel("L_s (a)")
+    axes[1].set_ylabel("<L> (a)")
+    axes[1].set_title("(b) mean path length", fontsize=10)
+    axes[2].set_xlabel("L_s (a)")
+    axes[2].set_ylabel("<T> (tau)")
+    axes[2].set_title("(c) mean first-arrival time (unarrived count as the cap)", fontsize=10)
+    axes[3].axhline(1.0, color="0.6", lw=0.8)
+    axes[3].axhline(1.2, color="red", ls=":", lw=1, label="1.2")
+    axes[3].set_xlabel("L_s (a)")
+    axes[3].set_ylabel("<T> / <T>_MDP")
+    axes[3].set_title("(d) arrival-time ratio to the MDP", fontsize=10)
+    for ax in axes[1:]:
+        ax.legend(fontsize=8)
+        ax.grid(alpha=0.3)
+    fig.suptitle("Fig. 3: performance across length scales, free space (f) and obstacles (o)",
+                 fontsize=11)
+    save_figure(fig, ctx.path("fig3_length_time.png"))

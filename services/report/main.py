@@ -1,0 +1,177 @@
+"""`colloidnav evaluate`: regenerate the paper's figures, summary.json and report.md.
+
+    colloidnav evaluate --run runs/exp1 --out reports/exp1       # newest checkpoint of a run
+    colloidnav evaluate --checkpoint runs/exp1/checkpoints/ckpt-00050000.pt --out rep
+    colloidnav evaluate --policy rule --out reports/rule           # no trained run needed
+    colloidnav evaluate --policy rule --quick --out /tmp/smoke     # seconds
+
+Each step writes its PNG and data (CSV/NPZ) to OUT; a step that fails is reported in
+summary.json and report.md and the others still run (exit status 1).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import shlex
+import sys
+import time
+import traceback
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+from common.cliutil import apply_env_defaults
+from common.params import PRESETS, physics_preset
+from services.report.context import DEFAULT, QUICK, Context, Progress
+
+STEPS = ("trajectories", "displacements", "length_time", "msd", "representation", "rule_fit",
+         "success", "training")
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    src = parser.add_mutually_exclusive_group()
+    src.add_argument("--run", help="run folder: its newest checkpoint, and eval.jsonl for the "
+                     "training curve")
+    src.add_argument("--checkpoint", help="checkpoint file or folder (ckpt-*.pt)")
+    parser.add_argument("--out", required=True, help="output folder (created)")
+    parser.add_argument("--policy", default="drl", choices=("drl", "rule", "always-on"),
+                        help="what to evaluate: the checkpoint's greedy Q (default), or a "
+                        "reference policy (no trained run needed)")
+    parser.add_argument("--physics", default=None, choices=sorted(PRESETS),
+                        help="physics preset (default: the run's, else 'default')")
+    parser.add_argument("--quick", action="store_true",
+                        help="tiny sizes (seconds): tests and smoke runs, not a report")
+    parser.add_argument("--skip-mdp", action="store_true",
+                        help="no MDP baseline in Fig. 3 (saves its planning time)")
+    parser.add_argument("--only", default=None,
+                        help=f"comma-separated steps to run, of: {', '.join(STEPS)}")
+    parser.add_argument("--seed", type=int, default=0, help="evaluation seed (default 0)")
+    parser.add_argument("--quiet", action="store_true", help="no progress on stderr")
+    apply_env_defaults(parser)
+
+
+def _policy(args: argparse.Namespace) -> tuple[Any, str | None, str | None]:
+    """(policy, checkpoint path, physics preset named by the checkpoint's config)."""
+    from common.policies import make_policy
+
+    if args.policy != "drl":
+        return make_policy(args.policy), None, None
+    source = args.checkpoint or args.run
+    if source is None:
+        raise ValueError("--policy drl needs --run or --checkpoint (or use --policy rule)")
+    import torch
+
+    from common.agent import find_checkpoint, load_checkpoint_payload, load_policy
+
+    torch.set_num_threads(1)
+    path = find_checkpoint(source)
+    config = load_checkpoint_payload(path).get("config", {})
+    env = config.get("env", {}) if isinstance(config, dict) else {}
+    return load_policy(path), str(path), env.get("physics") if isinstance(env, dict) else None
+
+
+def _steps(ctx: Context, run_dir: Path | None) -> dict[str, Callable[[], dict[str, Any]]]:
+    from services.report import (
+        displacements,
+        length_time,
+        msd,
+        representation,
+        rule_fit,
+        success,
+        training,
+        trajectories,
+    )
+
+    steps: dict[str, Callable[[], dict[str, Any]]] = {
+        "trajectories": lambda: trajectories.build(ctx),
+        "displacements": lambda: displacements.build(ctx),
+        "length_time": lambda: length_time.build(ctx),
+        "msd": lambda: msd.build(ctx),
+        "representation": lambda: representation.build(ctx),
+        "rule_fit": lambda: rule_fit.build(ctx),
+        "success": lambda: success.build(ctx),
+    }
+    if run_dir is not None:
+        steps["training"] = lambda: training.build(ctx, run_dir)
+    return steps
+
+
+def _command(args: argparse.Namespace) -> str:
+    """The command line that reproduces this report."""
+    parts = ["colloidnav", "evaluate"]
+    for flag in ("run", "checkpoint", "out", "policy", "physics", "only"):
+        value = getattr(args, flag)
+        if value is not None and not (flag == "policy" and value == "drl"):
+            parts += [f"--{flag}", str(value)]
+    parts += ["--quick"] * args.quick + ["--skip-mdp"] * args.skip_mdp
+    if args.seed:
+        parts += ["--seed", str(args.seed)]
+    return shlex.join(parts)
+
+
+def _json_safe(value: Any) -> Any:
+    """numpy scalars to Python, nan/inf to None, recursively."""
+    if isinstance(value, dict):
+        return {str(k): _json_safe(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_json_safe(v) for v in value]
+    if hasattr(value, "item") and not isinstance(value, str):
+        value = value.item()
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    return value
+
+
+def run(args: argparse.Namespace) -> int:
+    from services.report.report import headline, write_report
+
+    t0 = time.perf_counter()
+    progress = Progress(args.quiet)
+    try:
+        policy, checkpoint, run_physics = _policy(args)
+        physics = args.physics or run_physics or "default"
+        params = physics_preset(physics)
+        wanted = STEPS if args.only is None else tuple(x.strip() for x in args.only.split(","))
+        unknown = sorted(set(wanted) - set(STEPS))
+        if unknown:
+            raise ValueError(f"unknown steps {unknown}; choose from {', '.join(STEPS)}")
+    except (ValueError, FileNotFoundError) as err:
+        print(f"colloidnav evaluate: {err}", file=sys.stderr)
+        return 2
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    sizes = QUICK if args.quick else DEFAULT
+    ctx = Context(policy=policy, policy_name=args.policy, params=params, out=out, sizes=sizes,
+                  seed=args.seed, skip_mdp=args.skip_mdp, quick=args.quick, progress=progress)
+    steps = _steps(ctx, Path(args.run) if args.run else None)
+    sections: dict[str, Any] = {}
+    seconds: dict[str, float] = {}
+    errors: dict[str, str] = {}
+    for name in wanted:
+        if name not in steps:
+            continue
+        progress(f"{name}: start")
+        t_step = time.perf_counter()
+        try:
+            sections[name] = steps[name]()
+        except Exception as err:  # one broken figure must not cost the whole report
+            traceback.print_exc(file=sys.stderr)
+            errors[name] = f"{type(err).__name__}: {err}"
+        seconds[name] = round(time.perf_counter() - t_step, 1)
+        progress(f"{name}: done in {seconds[name]:.1f} s")
+    summary: dict[str, Any] = {
+        "command": _command(args),
+        "policy": args.policy, "checkpoint": checkpoint, "physics": physics,
+        "vmax": params.vmax, "control_interval_tau": params.control_interval,
+        "quick": args.quick, "seed": args.seed, "wanted_L_s": list(sizes.lengths),
+        "runtime_s": round(time.perf_counter() - t0, 1), "section_seconds": seconds,
+        "errors": errors, "sections": sections,
+    }
+    summary.update(headline(sections))
+    summary = _json_safe(summary)
+    (out / "summary.json").write_text(json.dumps(summary, indent=1, allow_nan=False))
+    write_report(summary, out)
+    progress(f"wrote {out / 'summary.json'} and {out / 'report.md'}")
+    return 1 if errors else 0

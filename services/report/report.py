@@ -1,0 +1,242 @@
+"""summary.json's headline numbers and report.md: our values beside the paper's, and a
+"Where we fall short" list derived from the numbers alone."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import Any
+
+PAPER = {
+    "far_mode_vmax_tau": 0.75,
+    "speed_free_vmax": 0.5,
+    "speed_obstacles_vmax": 0.36,
+    "d_c_vmax_tau": 0.4,
+    "alpha_c_deg": 30.0,
+    "msd_free": 2.0,
+    "msd_obstacles_short": 1.7,
+    "msd_obstacles_long": 2.0,
+    "crossover_sparse_tau": 10.0,
+    "crossover_dense_tau": 100.0,
+}
+RATIO_LIMIT = 1.2
+SUCCESS_LIMIT = 0.95
+SPEED_TOLERANCE = 0.2
+"""Relative difference from the paper's fitted speed beyond which we say we differ."""
+
+
+def headline(sections: dict[str, Any]) -> dict[str, Any]:
+    """The top-level keys of summary.json, from the sections' own summaries."""
+    out: dict[str, Any] = {}
+    lt = sections.get("length_time") or {}
+    out["T_ratio_drl_mdp"] = {e["map"]: e["T_ratio"] for e in lt.values() if "T_ratio" in e}
+    out["L_s"] = {e["map"]: e["L_s"] for e in lt.values()}
+    out["speed_L_over_T_vmax"] = {
+        e["map"]: {"policy": e.get("speed_policy_vmax"), "mdp": e.get("speed_mdp_vmax")}
+        for e in lt.values()}
+    success = (sections.get("success") or {}).get("maps", {})
+    out["success_rate"] = {k: v["success_rate"] for k, v in success.items()}
+    msd = sections.get("msd") or {}
+    out["msd_exponents"] = {k: v for k, v in msd.items() if k != "windows_tau"}
+    disp = sections.get("displacements") or {}
+    out["far_mode_vmax_tau"] = {k: v["far_mode_vmax_tau"] for k, v in disp.items()}
+    rule = sections.get("rule_fit")
+    if rule:
+        out["rule_fit"] = {k: rule[k] for k in ("d_c_a", "d_c_vmax_tau", "alpha_c_deg",
+                                                "agreement", "paper_rule_agreement")}
+    return out
+
+
+def _fmt(v: Any, digits: int = 2) -> str:
+    if v is None or (isinstance(v, float) and not math.isfinite(v)):
+        return "n/a"
+    if isinstance(v, float):
+        return f"{v:.{digits}f}"
+    return str(v)
+
+
+def _pct(v: Any) -> str:
+    return "n/a" if v is None else f"{100 * v:.1f}%"
+
+
+def shortfalls(summary: dict[str, Any]) -> list[str]:
+    """Plain statements of where our numbers miss the paper's or the issue's targets."""
+    out: list[str] = []
+    sections = summary["sections"]
+    if summary["policy"] != "drl":
+        out.append(f"These figures show the {summary['policy']} reference policy, not a "
+                   "trained agent; they test the pipeline and the baseline, not learning.")
+    for name, err in summary.get("errors", {}).items():
+        out.append(f"The {name} step failed ({err}); its figure and numbers are missing.")
+    for name, ratios in summary["T_ratio_drl_mdp"].items():
+        ls = summary["L_s"][name]
+        bad = [f"{length:.0f} a ({r:.2f})" for length, r in zip(ls, ratios, strict=True)
+               if r > RATIO_LIMIT]
+        if bad:
+            out.append(f"<T>/<T>_MDP exceeds {RATIO_LIMIT} on {name} at L_s = "
+                       + ", ".join(bad) + ".")
+    lt = sections.get("length_time") or {}
+    for entry in lt.values():
+        ls = entry["L_s"]
+        want = summary["wanted_L_s"]
+        missing = [w for w in want if not any(abs(w - x) <= 2.5 for x in ls)]
+        if missing:
+            out.append(f"{entry['map']} offers no start at L_s = "
+                       + ", ".join(f"{w:.0f}" for w in missing) + " a (within 2.5 a).")
+        for who in ("policy", "mdp"):
+            res = entry.get(who)
+            if res and min(res["success"], default=1.0) < 1.0:
+                worst = min(res["success"])
+                out.append(f"On {entry['map']}, {'the MDP' if who == 'mdp' else 'the policy'} "
+                           f"does not always arrive within the cap (worst L_s: {worst:.0%}); "
+                           "<T> counts those runs as the cap.")
+    if "length_time" in sections and not summary["T_ratio_drl_mdp"]:
+        out.append("The MDP baseline was skipped (--skip-mdp): no <T>/<T>_MDP ratios.")
+    for name, rate in summary["success_rate"].items():
+        if rate < SUCCESS_LIMIT:
+            out.append(f"Greedy success on {name} is {rate:.1%} (< {SUCCESS_LIMIT:.0%}).")
+    for name, mode in summary["far_mode_vmax_tau"].items():
+        if mode is None:
+            out.append(f"No far mode of the displacement at t = tau on {name}.")
+        elif abs(mode - PAPER["far_mode_vmax_tau"]) > 0.15:
+            out.append(f"The far mode on {name} is {mode:.2f} vmax tau (paper ~0.75).")
+    for name, sp in summary["speed_L_over_T_vmax"].items():
+        paper = PAPER["speed_free_vmax" if name == "FreeSpace" else "speed_obstacles_vmax"]
+        v = sp.get("policy")
+        if v is not None and abs(v - paper) > SPEED_TOLERANCE * paper:
+            out.append(f"<L>/<T> on {name} is {v:.2f} vmax (paper ~{paper}).")
+    for name, e in summary["msd_exponents"].items():
+        long, short = e.get("long"), e.get("short")
+        if long is not None and long < 1.8:
+            out.append(f"The long-time MSD exponent on {name} is {long:.2f} (paper ~2).")
+        if name == "FreeSpace" and short is not None and short < 1.8:
+            out.append(f"The short-time MSD exponent in free space is {short:.2f} (paper ~2).")
+    rule = summary.get("rule_fit")
+    if rule:
+        if abs(rule["d_c_vmax_tau"] - PAPER["d_c_vmax_tau"]) > 0.15:
+            out.append(f"The fitted d_c is {rule['d_c_vmax_tau']:.2f} vmax tau (paper ~0.4).")
+        if abs(rule["alpha_c_deg"] - PAPER["alpha_c_deg"]) > 10:
+            out.append(f"The fitted alpha_c is {rule['alpha_c_deg']:.0f} degrees (paper ~30).")
+    rep = sections.get("representation") or {}
+    if "skipped" in rep:
+        out.append(f"Fig. 5 is not drawn: {rep['skipped']}.")
+    return out
+
+
+def _table(header: list[str], rows: list[list[Any]]) -> list[str]:
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    lines += ["| " + " | ".join(_fmt(c) if not isinstance(c, str) else c for c in r) + " |"
+              for r in rows]
+    return [*lines, ""]
+
+
+def _figure(lines: list[str], out: Path, name: str, caption: str) -> None:
+    if (out / name).exists():
+        lines += [f"![{caption}]({name})", ""]
+
+
+def write_report(summary: dict[str, Any], out: Path) -> None:
+    s = summary["sections"]
+    lines = ["# colloidnav evaluation report", "",
+             f"Policy: **{summary['policy']}**"
+             + (f" (checkpoint `{summary['checkpoint']}`)" if summary.get("checkpoint") else "")
+             + f"; physics `{summary['physics']}`; seed {summary['seed']}; "
+             f"{'quick sizes' if summary['quick'] else 'default sizes'}; "
+             f"{summary['runtime_s']:.0f} s on one core.", "",
+             "Produced by:", "", f"    {summary['command']}", ""]
+    lines += ["## Where we fall short", ""]
+    falls = shortfalls(summary)
+    lines += [f"- {x}" for x in falls] if falls else ["- Nowhere, by the checks below."]
+    lines += ["", "Checks: <T>/<T>_MDP <= 1.2 at every L_s; success >= 95% per map; far mode "
+              "within 0.15 of 0.75 vmax tau; <L>/<T> within 20% of the paper's; MSD exponents "
+              ">= 1.8 where the paper has t^2; d_c within 0.15 vmax tau and alpha_c within 10 "
+              "degrees of the paper's.", ""]
+
+    if "trajectories" in s:
+        lines += ["## Fig. 2a-d: trajectories", ""]
+        lines += _table(["map", "L_s (a)", "reached", "T (tau)", "L (a)"],
+                        [[k, v["L_s"], str(v["success"]), v["arrival_time_tau"],
+                          v["path_length"]] for k, v in s["trajectories"].items()])
+        _figure(lines, out, "fig2_trajectories.png", "Fig. 2a-d")
+    if "displacements" in s:
+        lines += ["## Fig. 2e-h: displacement distributions", ""]
+        lines += _table(["map", "runs", "far mode at t = tau (vmax tau)", "paper"],
+                        [[k, v["runs"], v["far_mode_vmax_tau"], "~0.75"]
+                         for k, v in s["displacements"].items()])
+        _figure(lines, out, "fig2_displacements.png", "Fig. 2e-h")
+    if "length_time" in s:
+        lines += ["## Fig. 3: path length and arrival time against L_s", ""]
+        for entry in s["length_time"].values():
+            has_mdp = "mdp" in entry
+            header = ["L_s (a)", "<L> (a)", "<T> (tau)", "success"]
+            if has_mdp:
+                header += ["<L>_MDP", "<T>_MDP", "MDP success", "<T>/<T>_MDP"]
+            rows = []
+            for i, length in enumerate(entry["L_s"]):
+                p = entry["policy"]
+                row = [length, p["L"][i], p["T"][i], _pct(p["success"][i])]
+                if has_mdp:
+                    m = entry["mdp"]
+                    row += [m["L"][i], m["T"][i], _pct(m["success"][i]), entry["T_ratio"][i]]
+                rows.append(row)
+            lines += [f"**{entry['map']}** (target {_fmt(entry['target'][0], 1)}, "
+                      f"{_fmt(entry['target'][1], 1)})", ""]
+            lines += _table(header, rows)
+        paper = {"FreeSpace": "~0.5"}
+        lines += _table(["map", "<L>/<T> (vmax)", "MDP <L>/<T> (vmax)", "paper (DRL)"],
+                        [[e["map"], e.get("speed_policy_vmax"), e.get("speed_mdp_vmax"),
+                          paper.get(e["map"], "~0.36")] for e in s["length_time"].values()])
+        _figure(lines, out, "fig3_length_time.png", "Fig. 3")
+    if "msd" in s:
+        win = s["msd"]["windows_tau"]
+        lines += ["## Fig. 4: MSD of directed transport", "",
+                  f"Exponents fitted over t in [{win['short'][0]:g}, {win['short'][1]:g}] tau "
+                  f"(short) and [{win['long'][0]:g}, {win['long'][1]:g}] tau (long); crossover: "
+                  "first lag after which the local exponent stays >= 1.9.", ""]
+        paper = {"FreeSpace": ("2", "2", "-"), "PeriodicSparse": ("1.7", "2", "~10"),
+                 "PeriodicDense": ("1.7", "2", "~100")}
+        lines += _table(["map", "short", "long", "crossover (tau)", "drift (vmax)",
+                         "paper short", "paper long", "paper crossover (tau)"],
+                        [[k, v["short"], v["long"], v["crossover_tau"], v["drift_speed_vmax"],
+                          *paper.get(k, ("", "", ""))]
+                         for k, v in s["msd"].items() if k != "windows_tau"])
+        _figure(lines, out, "fig4_msd.png", "Fig. 4")
+    rep = s.get("representation")
+    if rep and "skipped" not in rep:
+        t, f = rep["tsne"], rep["value_field"]
+        lines += ["## Fig. 5: learned representation and value field", ""]
+        lines += _table(["quantity", "ours", "paper"],
+                        [["states in the t-SNE", t["states"], "all admissible (1, 1, pi/8)"],
+                         ["corr(V, distance to target)", t["corr_value_distance"],
+                          "V falls with distance"],
+                         ["grad V_XY descends the geodesic distance",
+                          _pct(f["geodesic_agreement"]), "arrows circumvent obstacles"]])
+        _figure(lines, out, "fig5_tsne.png", "Fig. 5a")
+        _figure(lines, out, "fig5_value_field.png", "Fig. 5b")
+    if "rule_fit" in s:
+        r = s["rule_fit"]
+        lines += ["## Free-space rule (Eq. 3) fitted to the policy", ""]
+        lines += _table(["quantity", "ours", "paper"],
+                        [["d_c (vmax tau)", r["d_c_vmax_tau"], "~0.4"],
+                         ["d_c (a)", r["d_c_a"], "~8"],
+                         ["alpha_c (degrees)", r["alpha_c_deg"], "~30"],
+                         ["agreement of the fitted rule", _pct(r["agreement"]), ""],
+                         ["agreement of the paper's rule", _pct(r["paper_rule_agreement"]), ""]])
+        _figure(lines, out, "fig_rule.png", "free-space action map")
+    if "success" in s:
+        sc = s["success"]
+        lines += [f"## Greedy success (start-target {sc['distance_range'][0]:g}-"
+                  f"{sc['distance_range'][1]:g} a, cap {sc['max_steps']} steps)", ""]
+        lines += _table(["map", "episodes", "success", "mean T of successes (tau)", "<L> (a)"],
+                        [[k, v["episodes"], _pct(v["success_rate"]), v["mean_arrival_time_tau"],
+                          v["mean_path_length"]] for k, v in sc["maps"].items()])
+    tr = s.get("training")
+    if tr and "skipped" not in tr:
+        lines += ["## Training curve", "",
+                  f"{tr['evaluations']} evaluations; {tr['env_steps']} env steps, "
+                  f"{tr['updates']} updates at the last.", ""]
+        _figure(lines, out, "fig_training.png", "training curve")
+    lines += ["## Cost", ""]
+    lines += _table(["step", "seconds"],
+                    [[k, v] for k, v in summary["section_seconds"].items()])
+    (out / "report.md").write_text("\n".join(lines))

@@ -1,0 +1,193 @@
+"""Fig. 5: what the Q-network learned. (a) t-SNE of its last hidden layer over the admissible
+states around one obstacle, coloured by V = max Q; (b) the normalised gradient of the
+orientation-averaged V (Eq. 5) over a test map."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+import torch
+from scipy import ndimage
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import dijkstra
+
+from common.mapgen import get_map
+from common.maps import ObstacleMap
+from common.params import SENSOR_WIDTH
+from common.sensing import body_frame_target
+from services.report.context import Context, draw_map, finite_or_none, new_figure, save_figure
+
+BATCH = 4096
+
+
+def single_obstacle_map(side: int = 40, block: int = 10) -> tuple[ObstacleMap, np.ndarray]:
+    """A side x side box with one block in the middle, and the target behind it."""
+    grid = np.zeros((side, side), dtype=bool)
+    lo = (side - block) // 2
+    grid[lo : lo + block, lo : lo + block] = True
+    return ObstacleMap(grid, name="SingleObstacle"), np.array([side - 6.5, side / 2])
+
+
+def _last_linear(net: torch.nn.Module) -> torch.nn.Linear:
+    linears = [m for m in net.modules() if isinstance(m, torch.nn.Linear)]
+    if not linears:
+        raise ValueError("the network has no Linear layer to read a hidden layer from")
+    return linears[-1]
+
+
+def features_and_values(policy: Any, obstacle_map: Any, pose: np.ndarray, goal: np.ndarray,
+                        hidden: bool = True) -> tuple[np.ndarray | None, np.ndarray]:
+    """Last hidden layer (the input of the final Linear, N x H) and V = max Q (N,)."""
+    from common.sensing import render_images
+
+    captured: list[np.ndarray] = []
+
+    def hook(_module: Any, inputs: tuple[torch.Tensor, ...]) -> None:
+        captured.append(inputs[0].detach().float().cpu().numpy())
+
+    handle = _last_linear(policy.net).register_forward_pre_hook(hook) if hidden else None
+    values = []
+    try:
+        for i in range(0, len(pose), BATCH):
+            p, g = pose[i : i + BATCH], goal[i : i + BATCH]
+            obs = {"image": render_images(obstacle_map, p[:, 0], p[:, 1], p[:, 2], SENSOR_WIDTH),
+                   "target": body_frame_target(p[:, 0], p[:, 1], p[:, 2], g[:, 0], g[:, 1])}
+            values.append(policy.q(obs).max(axis=1))
+    finally:
+        if handle is not None:
+            handle.remove()
+    feats = np.concatenate(captured) if captured else None
+    return feats, np.concatenate(values) if values else np.zeros(0)
+
+
+def admissible_states(obstacle_map: ObstacleMap, step: float, orientations: np.ndarray,
+                      margin: float = 1.0) -> np.ndarray:
+    """Cell-centre poses (N, 3) on a grid of `step` a, free with `margin`, every orientation."""
+    xs = np.arange(step / 2, obstacle_map.width, step)
+    ys = np.arange(step / 2, obstacle_map.height, step)
+    gx, gy = np.meshgrid(xs, ys)
+    xy = np.column_stack([gx.ravel(), gy.ravel()])
+    xy = xy[obstacle_map.clearance_ok(xy, margin)]
+    th = np.repeat(orientations[None], len(xy), axis=0).ravel()
+    return np.column_stack([np.repeat(xy, len(orientations), axis=0), th])
+
+
+def tsne(ctx: Context) -> dict[str, Any]:
+    from sklearn.manifold import TSNE
+
+    m, target = single_obstacle_map()
+    states = admissible_states(m, 1.0, np.arange(16) * (np.pi / 8))
+    # reached states would all look alike (episode over): keep those outside the target radius
+    states = states[np.hypot(*(states[:, :2] - target).T) >= 2.0]
+    rng = ctx.rng("tsne")
+    keep = rng.choice(len(states), min(ctx.sizes.tsne_points, len(states)), replace=False)
+    states = states[np.sort(keep)]
+    feats, v = features_and_values(ctx.q_policy, m, states, np.tile(target, (len(states), 1)))
+    assert feats is not None
+    ctx.progress(f"fig5a: t-SNE of {len(states)} states x {feats.shape[1]} hidden units")
+    emb = TSNE(n_components=2, perplexity=min(30.0, (len(states) - 1) / 3), init="pca",
+               random_state=ctx.seed).fit_transform(feats)
+    fig, (ax, ax_map) = new_figure(1, 2, figsize=(12, 5), width_ratios=(1.5, 1))
+    sc = ax.scatter(emb[:, 0], emb[:, 1], c=v, s=6, cmap="viridis")
+    fig.colorbar(sc, ax=ax, label="V = max_a Q")
+    ax.set_xlabel("t-SNE 1")
+    ax.set_ylabel("t-SNE 2")
+    ax.set_title(f"(a) t-SNE of the last hidden layer, {len(states)} states "
+                 "(step 1 a, pi/8)", fontsize=10)
+    draw_map(ax_map, m)
+    vxy = ax_map.scatter(states[:, 0], states[:, 1], c=v, s=4, cmap="viridis")
+    ax_map.plot(*target, "*", color="red", ms=15, mec="k", mew=0.5)
+    fig.colorbar(vxy, ax=ax_map, label="V (all orientations overlaid)")
+    ax_map.set_title("the single-obstacle task", fontsize=10)
+    save_figure(fig, ctx.path("fig5_tsne.png"))
+    np.savez_compressed(ctx.path("fig5_tsne.npz"), states=states, embedding=emb, value=v)
+    dist = np.hypot(*(states[:, :2] - target).T)
+    return {"states": len(states), "hidden_units": int(feats.shape[1]),
+            "corr_value_distance": finite_or_none(np.corrcoef(v, dist)[0, 1])}
+
+
+def geodesic_distance(grid: np.ndarray, target_cell: tuple[int, int]) -> np.ndarray:
+    """8-connected grid distance (a) of every cell to the target cell (inf: obstacle or cut
+    off); a diagonal step needs both cells beside it free (no corner cutting)."""
+    rows, cols = grid.shape
+    free = ~grid
+    idx = np.arange(rows * cols).reshape(rows, cols)
+    src, dst, w = [], [], []
+    for dr, dc in ((0, 1), (1, 0), (1, 1), (1, -1)):
+        r, c = np.meshgrid(np.arange(rows - dr), np.arange(max(0, -dc), cols - max(0, dc)),
+                           indexing="ij")
+        r2, c2 = r + dr, c + dc
+        ok = free[r, c] & free[r2, c2]
+        if dr and dc:
+            ok &= free[r2, c] & free[r, c2]
+        src.append(idx[r, c][ok])
+        dst.append(idx[r2, c2][ok])
+        w.append(np.full(int(ok.sum()), np.hypot(dr, dc)))
+    s, d, ww = np.concatenate(src), np.concatenate(dst), np.concatenate(w)
+    graph = coo_matrix((np.r_[ww, ww], (np.r_[s, d], np.r_[d, s])), shape=(idx.size,) * 2)
+    out = dijkstra(graph.tocsr(), indices=int(idx[target_cell]))
+    return out.reshape(rows, cols)
+
+
+def value_field(ctx: Context) -> dict[str, Any]:
+    m = get_map("Rectangles")
+    step = ctx.sizes.field_step
+    target = np.array([m.width - 10.5, m.height - 10.5])
+    if m.blocked(target):
+        target = m.sample_free(ctx.rng("field"), 1, margin=2.0)[0]
+    xs = np.arange(step / 2, m.width, step)
+    ys = np.arange(step / 2, m.height, step)
+    gx, gy = np.meshgrid(xs, ys)
+    xy = np.column_stack([gx.ravel(), gy.ravel()])
+    free = ~m.blocked(xy)
+    orient = np.arange(1, 9) * (np.pi / 4)  # Eq. (5): i pi / 4, i = 1..8
+    pose = np.column_stack([np.repeat(xy[free], 8, axis=0), np.tile(orient, int(free.sum()))])
+    ctx.progress(f"fig5b: V over {int(free.sum())} positions x 8 orientations")
+    _, v = features_and_values(ctx.q_policy, m, pose, np.tile(target, (len(pose), 1)),
+                               hidden=False)
+    vxy = np.full(len(xy), np.nan)
+    vxy[free] = v.reshape(-1, 8).mean(axis=1)
+    vxy = vxy.reshape(gx.shape)
+    # gradient across obstacle edges: fill obstacle points with the nearest free value
+    nearest = ndimage.distance_transform_edt(np.isnan(vxy), return_distances=False,
+                                             return_indices=True)
+    filled = vxy[tuple(nearest)]
+    gy_, gx_ = np.gradient(filled, step)
+    norm = np.hypot(gx_, gy_)
+    ok = ~np.isnan(vxy) & (norm > 0)
+    u = np.where(ok, gx_ / np.where(norm > 0, norm, 1), np.nan)
+    w = np.where(ok, gy_ / np.where(norm > 0, norm, 1), np.nan)
+    # does the field point along the way to the target? compare with the geodesic descent
+    geo = geodesic_distance(m.grid, (int(target[1]), int(target[0])))
+    cells = (gy.astype(int), gx.astype(int))
+    g_at = geo[cells]
+    gfill = np.where(np.isfinite(g_at), g_at, np.nan)
+    nearest_g = ndimage.distance_transform_edt(np.isnan(gfill), return_distances=False,
+                                               return_indices=True)
+    gdy, gdx = np.gradient(gfill[tuple(nearest_g)], step)
+    descent = -(u * gdx + w * gdy) > 0
+    far = ok & (np.hypot(gx - target[0], gy - target[1]) > 3)
+    agreement = float(np.mean(descent[far])) if far.any() else float("nan")
+    fig, ax = new_figure(figsize=(7, 6.4))
+    draw_map(ax, m)
+    im = ax.imshow(np.ma.masked_invalid(vxy), origin="lower", extent=(0, m.width, 0, m.height),
+                   cmap="viridis", alpha=0.55, interpolation="nearest")
+    fig.colorbar(im, ax=ax, label="V_XY (orientation average of max Q)")
+    ax.quiver(gx, gy, u, w, angles="xy", scale_units="xy", scale=1 / (0.8 * step), width=0.003)
+    ax.plot(*target, "*", color="red", ms=16, mec="k", mew=0.5)
+    ax.set_xlim(0, m.width)
+    ax.set_ylim(0, m.height)
+    ax.set_title(f"Fig. 5b: normalised grad V_XY on Rectangles; {agreement:.0%} of arrows "
+                 "descend the geodesic distance", fontsize=9)
+    save_figure(fig, ctx.path("fig5_value_field.png"))
+    np.savez_compressed(ctx.path("fig5_value_field.npz"), x=gx, y=gy, v_xy=vxy, u=u, w=w,
+                        target=target)
+    return {"map": "Rectangles", "target": target.tolist(), "step": step,
+            "geodesic_agreement": finite_or_none(agreement)}
+
+
+def build(ctx: Context) -> dict[str, Any]:
+    if ctx.q_policy is None:
+        return {"skipped": f"the {ctx.label} policy has no Q-network (use --policy drl)"}
+    return {"tsne": tsne(ctx), "value_field": value_field(ctx)}

@@ -1,0 +1,58 @@
+"""The training curve: greedy success per evaluation map against wall time, from a run's
+eval.jsonl (one JSON object a line, written by the evaluator)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+from services.report.context import Context, new_figure, save_figure
+
+
+def read_eval_log(path: Path) -> list[dict[str, Any]]:
+    """The records of an eval.jsonl; damaged lines (a run killed mid-write) are skipped."""
+    records = []
+    for line in path.read_text().splitlines():
+        try:
+            rec = json.loads(line)
+        except json.JSONDecodeError:
+            continue
+        if isinstance(rec, dict) and isinstance(rec.get("results"), dict):
+            records.append(rec)
+    return records
+
+
+def build(ctx: Context, run_dir: Path) -> dict[str, Any]:
+    path = run_dir / "eval.jsonl"
+    if not path.is_file():
+        return {"skipped": f"no {path}"}
+    records = read_eval_log(path)
+    if not records:
+        return {"skipped": f"no evaluation records in {path}"}
+    maps = sorted({name for r in records for name in r["results"]})
+    fig, (ax_s, ax_t) = new_figure(1, 2, figsize=(12, 4.5))
+    final: dict[str, Any] = {}
+    for name in maps:
+        pts = [(r.get("time_s", 0.0) / 3600, r["results"][name]) for r in records
+               if name in r["results"]]
+        hours = [p[0] for p in pts]
+        ax_s.plot(hours, [p[1].get("success_rate") for p in pts], "o-", ms=3, label=name)
+        ax_t.plot(hours, [p[1].get("mean_arrival_time") for p in pts], "o-", ms=3, label=name)
+        final[name] = pts[-1][1].get("success_rate")
+    ax_s.set_xlabel("training wall time (h)")
+    ax_s.set_ylabel("greedy success rate")
+    ax_s.set_ylim(-0.02, 1.02)
+    ax_t.set_xlabel("training wall time (h)")
+    ax_t.set_ylabel("mean arrival time of successes (tau)")
+    for ax in (ax_s, ax_t):
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8)
+    last = records[-1]
+    fig.suptitle(f"Training curve: {len(records)} evaluations, last at "
+                 f"{last.get('env_steps', '?')} env steps, {last.get('updates', '?')} updates",
+                 fontsize=11)
+    save_figure(fig, ctx.path("fig_training.png"))
+    return {"evaluations": len(records), "final_success_rate": final,
+            "env_steps": last.get("env_steps"), "updates": last.get("updates"),
+            "time_s": last.get("time_s")}

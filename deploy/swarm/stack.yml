@@ -8,6 +8,9 @@
 # on a one-node swarm the locally built colloidnav:latest is used as it is. Replay and learner
 # keep state in node-local volumes, so they are pinned to manager nodes (change the
 # constraints to a labelled node if you like); actors and the evaluator go anywhere.
+# Services use DNS round robin (endpoint_mode: dnsrr) rather than a virtual IP: ZeroMQ keeps
+# long-lived connections, Prometheus needs each task's own address, and it works where the
+# kernel lacks IPVS. Ports are therefore published in host mode, on the node of the task.
 version: "3.8"
 
 x-env: &env
@@ -39,10 +42,13 @@ services:
     volumes:
       - replay-snapshots:/data/replay
     ports:
-      # Published on every node through the routing mesh: actors outside the swarm join here.
-      - "${REPLAY_PORT:-5555}:5555"
+      # Actors outside the swarm join at MANAGER:5555 (host mode: on the node running replay).
+      - target: 5555
+        published: "${REPLAY_PORT:-5555}"
+        mode: host
     networks: [colloidnav]
     deploy:
+      endpoint_mode: dnsrr
       replicas: 1
       placement:
         constraints: [node.role == manager]
@@ -57,9 +63,12 @@ services:
     volumes:
       - checkpoints:/data/checkpoints
     ports:
-      - "${LEARNER_PORT:-5556}:5556"
+      - target: 5556
+        published: "${LEARNER_PORT:-5556}"
+        mode: host
     networks: [colloidnav]
     deploy:
+      endpoint_mode: dnsrr
       replicas: 1
       placement:
         constraints: [node.role == manager]
@@ -72,6 +81,7 @@ services:
     healthcheck: *healthcheck
     networks: [colloidnav]
     deploy:
+      endpoint_mode: dnsrr
       replicas: ${ACTORS:-4}
       restart_policy: *restart
 
@@ -84,6 +94,7 @@ services:
       - run:/data/run
     networks: [colloidnav]
     deploy:
+      endpoint_mode: dnsrr
       replicas: 1
       restart_policy: *restart
 
@@ -96,9 +107,12 @@ services:
     volumes:
       - prometheus-data:/prometheus
     ports:
-      - "${PROMETHEUS_PORT:-9090}:9090"
+      - target: 9090
+        published: "${PROMETHEUS_PORT:-9090}"
+        mode: host
     networks: [colloidnav]
     deploy:
+      endpoint_mode: dnsrr
       replicas: 1
       placement:
         constraints: [node.role == manager]
@@ -119,9 +133,12 @@ services:
       - source: grafana-dashboard
         target: /var/lib/grafana/dashboards/colloidnav.json
     ports:
-      - "${GRAFANA_PORT:-3000}:3000"
+      - target: 3000
+        published: "${GRAFANA_PORT:-3000}"
+        mode: host
     networks: [colloidnav]
     deploy:
+      endpoint_mode: dnsrr
       replicas: ${GRAFANA_REPLICAS:-1}
       restart_policy: *restart
 

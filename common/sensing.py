@@ -1,11 +1,21 @@
-"""Body-frame sensing: the neighbourhood image and the (proxy) target position."""
+"""Body-frame sensing: the neighbourhood image and the (proxy) target position.
+
+Image convention: `image[r, c]` samples the map at body-frame offset forward = c - (W-1)/2,
+left = r - (W-1)/2 (units of a), i.e. at world point
+(x, y) + forward * (cos th, sin th) + left * (-sin th, cos th). Drawn with origin='lower' the
+particle faces right; an obstacle on its left fills the highest-index rows. 1 = obstacle or
+off a bounded map; periodic maps wrap; free space is all 0.
+"""
 
 from __future__ import annotations
+
+import math
 
 import numpy as np
 from numba import njit
 
 from common.params import SENSOR_WIDTH
+from common.physics import GridMap, grid_as_uint8
 
 
 def body_frame_target(
@@ -32,51 +42,55 @@ def body_frame_target(
 
 
 @njit(cache=True)
-def _render_kernel(grid, cell, periodic, unbounded, x, y, theta, width, out):  # pragma: no cover
-    if unbounded:  # free space: nothing to see
-        out[:] = 0
-        return
+def _render_kernel(grid, inv_cell, periodic, x, y, theta, out):
     rows, cols = grid.shape
-    half = (width - 1) / 2.0
-    inv = 1.0 / cell
-    for i in range(x.shape[0]):
-        c, s = np.cos(theta[i]), np.sin(theta[i])
+    n, width = out.shape[0], out.shape[1]
+    half = 0.5 * (width - 1)
+    for p in range(n):
+        c = math.cos(theta[p])
+        s = math.sin(theta[p])
         for r in range(width):
             left = r - half
             for k in range(width):
                 forward = k - half
-                px = x[i] + forward * c - left * s
-                py = y[i] + forward * s + left * c
-                col = int(np.floor(px * inv))
-                row = int(np.floor(py * inv))
+                fx = (x[p] + forward * c - left * s) * inv_cell
+                fy = (y[p] + forward * s + left * c) * inv_cell
                 if periodic:
-                    col %= cols
-                    row %= rows
-                elif col < 0 or row < 0 or col >= cols or row >= rows:
-                    out[i, r, k] = 1
-                    continue
-                out[i, r, k] = 1 if grid[row, col] else 0
+                    fx -= math.floor(fx / cols) * cols
+                    fy -= math.floor(fy / rows) * rows
+                    # min: wrapping can round fx up to cols
+                    out[p, r, k] = grid[min(int(fy), rows - 1), min(int(fx), cols - 1)]
+                elif fx >= 0.0 and fy >= 0.0 and fx < cols and fy < rows:
+                    out[p, r, k] = grid[int(fy), int(fx)]
+                else:
+                    out[p, r, k] = 1
 
 
 def render_images(
-    obstacle_map,
+    obstacle_map: GridMap,
     x: np.ndarray,
     y: np.ndarray,
     theta: np.ndarray,
     width: int = SENSOR_WIDTH,
     out: np.ndarray | None = None,
 ) -> np.ndarray:
-    """Body-frame neighbourhood images, uint8 (N, W, W) of 0/1 (1 = obstacle or off-map).
+    """Body-frame images, uint8 (N, width, width) of 0/1, one per pose (x, y, theta).
 
-    `image[r, c]` is the map at body-frame offset forward = c - (W-1)/2, left = r - (W-1)/2
-    (in a), sampled at the rotated pixel centre: drawn with origin='lower' the particle faces
-    right, and a wall on its left fills the highest-index rows.
+    `out`, if given, must be C-contiguous uint8 of that shape; it is filled and returned.
     """
     x, y, theta = (np.ascontiguousarray(a, dtype=np.float64).reshape(-1) for a in (x, y, theta))
-    n = x.shape[0]
+    if not x.shape == y.shape == theta.shape:
+        raise ValueError("x, y, theta must have the same length")
+    shape = (x.shape[0], int(width), int(width))
     if out is None:
-        out = np.empty((n, width, width), dtype=np.uint8)
-    grid = np.ascontiguousarray(obstacle_map.grid, dtype=np.bool_)
-    _render_kernel(grid, float(obstacle_map.cell), bool(obstacle_map.periodic),
-                   bool(obstacle_map.unbounded), x, y, theta, int(width), out)
+        out = np.empty(shape, dtype=np.uint8)
+    elif out.shape != shape or out.dtype != np.uint8 or not out.flags.c_contiguous:
+        raise ValueError(f"out must be a C-contiguous uint8 array of shape {shape}")
+    if obstacle_map.unbounded:
+        out.fill(0)
+        return out
+    _render_kernel(
+        grid_as_uint8(obstacle_map), 1.0 / float(obstacle_map.cell),
+        bool(obstacle_map.periodic), x, y, theta, out,
+    )
     return out

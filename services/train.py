@@ -54,6 +54,12 @@ def free_port() -> int:
         return int(s.getsockname()[1])
 
 
+def write_json(path: Path, data: object) -> None:
+    tmp = path.with_suffix(".tmp")
+    tmp.write_text(json.dumps(data, indent=1))
+    os.replace(tmp, path)
+
+
 @dataclass
 class Child:
     """One supervised service process."""
@@ -195,10 +201,15 @@ class Launcher:
             for c in self.children
         ]
         groups += self._joined_actor_targets()
-        path = self.run_dir / "prometheus" / "targets.json"
-        tmp = path.with_suffix(".tmp")
-        tmp.write_text(json.dumps(groups, indent=1))
-        os.replace(tmp, path)
+        write_json(self.run_dir / "prometheus" / "targets.json", groups)
+        write_json(
+            self.run_dir / "processes.json",
+            [
+                {"name": c.name, "role": c.role, "pid": c.process.pid if c.alive() else None,
+                 "metrics": f"http://{HOST}:{c.metrics_port}/metrics", "restarts": c.restarts}
+                for c in self.children
+            ],
+        )
 
     def _joined_actor_targets(self) -> list[dict]:
         """Actors the user started by hand announce their metrics address to the replay."""
@@ -239,6 +250,7 @@ class Launcher:
                     child.restarts += 1
                 child.start(self.run_start)
                 child.next_start = 0.0
+                self.write_targets()
 
     def stop(self) -> None:
         """Stop in data-flow order: actors and evaluator, then learner, then replay."""

@@ -45,6 +45,7 @@ def synthetic_chunk(rng: np.random.Generator, n: int, width: int = SENSOR_WIDTH)
         reward=np.zeros(n),
         terminated=np.zeros(n, bool),
         truncated=np.zeros(n, bool),
+        width=width,
     )
 
 

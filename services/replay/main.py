@@ -46,6 +46,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         default=100_000.0,
         help="tolerance around the ratio, in sampled transitions",
     )
+    a(
+        "--max-frame-bytes",
+        type=int,
+        default=16 * 1024 * 1024,
+        help="larger frames are rejected (reason oversized)",
+    )
     a("--seed", type=int, default=None, help="seed of the sampler")
     a("--log-level", default="INFO", help="logging level")
     apply_env_defaults(parser)
@@ -70,6 +76,7 @@ def run(args: argparse.Namespace) -> int:
         error_buffer=args.error_buffer,
         snapshot_dir=args.snapshot_dir,
         snapshot_interval_s=args.snapshot_interval,
+        max_frame_bytes=args.max_frame_bytes,
         seed=args.seed,
     )
     log.info("config %s", config)

@@ -1,0 +1,124 @@
+"""Rate limiting in both directions, through a real server and client on loopback."""
+
+import threading
+from contextlib import contextmanager
+
+import numpy as np
+import pytest
+
+from common.replay_client import ReplayClient, ReplayTimeout, ReplayUnavailable
+from services.replay.bench import synthetic_chunk
+from services.replay.buffer import SamplingConfig
+from services.replay.rate_limiter import SampleToInsertRatio
+from services.replay.server import ReplayServer, ServerConfig
+
+
+@contextmanager
+def running_server(**overrides):
+    """A ReplayServer in a thread on an ephemeral loopback port; yields its endpoint."""
+    config = ServerConfig(
+        bind="tcp://127.0.0.1:*",
+        capacity=10_000,
+        seed=0,
+        sampling=SamplingConfig(her_k=4),
+        **overrides,
+    )
+    server = ReplayServer(config)
+    endpoint = server.bind()
+    stop = threading.Event()
+    thread = threading.Thread(target=server.serve, args=(stop.is_set,), daemon=True)
+    thread.start()
+    try:
+        yield endpoint
+    finally:
+        stop.set()
+        thread.join(10)
+        server.close()
+
+
+def chunks(n, size=50):
+    rng = np.random.default_rng(0)
+    for k in range(n):
+        chunk = synthetic_chunk(rng, size)
+        chunk.id[:] = np.arange(k * size, (k + 1) * size)
+        chunk.episode_id[:] += 1000 * k
+        yield chunk
+
+
+def test_ratio_bounds_like_reverb():
+    limiter = SampleToInsertRatio(samples_per_insert=2.0, min_size_to_sample=10, error_buffer=5)
+    assert limiter.can_insert(0) and not limiter.can_sample(9)
+    limiter.inserted(10)  # diff 20 = 2 * 10: exactly on target
+    assert limiter.can_insert(10) and limiter.can_sample(10)
+    limiter.inserted(3)  # diff 26 > 25: the learner lags
+    assert not limiter.can_insert(13) and limiter.can_sample(13)
+    limiter.sampled(12)  # diff 14 < 15: the actors lag
+    assert limiter.can_insert(13) and not limiter.can_sample(13)
+    off = SampleToInsertRatio(samples_per_insert=0, min_size_to_sample=1)
+    off.inserted(1)
+    off.sampled(10**6)
+    assert off.can_insert(1) and off.can_sample(1)
+
+
+def test_inserts_wait_while_samples_lag():
+    with running_server(samples_per_insert=1.0, min_size_to_sample=100, error_buffer=100) as ep:
+        client = ReplayClient(ep, timeout_s=5, max_in_flight=10, prefetch=1)
+        for chunk in chunks(6):
+            client.insert(chunk)
+        with pytest.raises(ReplayTimeout):
+            client.flush(max_wait_s=0.5)  # the sixth chunk's acknowledgement is held back
+        info = client.info()
+        assert info["size"] == 250 and info["pending_inserts"] == 1
+        assert client.pending_inserts == 1
+        client.sample(100)  # the learner catches up: the held chunk goes in
+        client.flush(max_wait_s=5)
+        assert client.info()["size"] == 300
+        client.close()
+
+
+def test_samples_wait_while_inserts_lag():
+    with running_server(samples_per_insert=1.0, min_size_to_sample=100, error_buffer=100) as ep:
+        client = ReplayClient(ep, timeout_s=5, max_in_flight=10, prefetch=1)
+        feed = chunks(10)
+        client.insert(next(feed))
+        client.flush()
+        with pytest.raises(ReplayTimeout):  # below min_size_to_sample
+            client.sample(64, max_wait_s=0.3)
+        client.insert(next(feed))
+        client.flush()
+        assert len(client.sample(64, max_wait_s=5)) == 64  # the held request arrives
+        client.sample(64, max_wait_s=5)  # diff 100 - 128 < 0 from here on
+        with pytest.raises(ReplayTimeout):
+            client.sample(64, max_wait_s=0.3)
+        assert client.info()["pending_samples"] == 1
+        client.insert(next(feed))  # diff -28 + 50 >= 0: released
+        client.flush()
+        assert len(client.sample(64, max_wait_s=5)) == 64
+        client.close()
+
+
+def test_client_raises_when_the_server_is_gone_and_recovers_when_back():
+    with running_server(samples_per_insert=0, min_size_to_sample=1) as ep:
+        port_endpoint = ep
+    client = ReplayClient(port_endpoint, timeout_s=0.5)
+    with pytest.raises(ReplayUnavailable):
+        client.info()
+    with pytest.raises(ReplayUnavailable):
+        client.insert(next(chunks(1)))
+        client.flush()
+    server = ReplayServer(
+        ServerConfig(bind=port_endpoint, capacity=1000, samples_per_insert=0, min_size_to_sample=1)
+    )
+    server.bind()
+    stop = threading.Event()
+    thread = threading.Thread(target=server.serve, args=(stop.is_set,), daemon=True)
+    thread.start()
+    try:
+        client.insert(next(chunks(1)))
+        client.flush()
+        assert client.info()["size"] == 50
+    finally:
+        stop.set()
+        thread.join(10)
+        server.close()
+        client.close()

@@ -1,9 +1,9 @@
 """`colloidnav bench learner`: Double-DQN updates/s and inference samples/s, per network.
 
-One core (torch threads = 1), synthetic batches whose images hold random disc-shaped
-obstacles. Rows: `paper` as the paper ran it (fp32), `paper_bf16` (the same net with bf16
-autocast and channels_last, for a fair comparison) and the default `fast`. The last line is
-a JSON object with `--json`.
+One core (torch threads = 1; rates per CPU second), synthetic batches whose images hold
+random disc-shaped obstacles. Rows: `paper` as the paper ran it (fp32), `paper_bf16` (the
+same net with bf16 autocast and channels_last, for a fair comparison) and the default
+`fast`. The last line is a JSON object with `--json`.
 """
 
 from __future__ import annotations
@@ -56,12 +56,16 @@ def synthetic_batch(rng: np.random.Generator, n: int) -> dict[str, np.ndarray]:
     }
 
 
-def rate(step: Callable[[], object], seconds: float, warmup: int = 3) -> float:
-    """Calls per second of `step` over about `seconds` (after a few warm-up calls)."""
+def rate(step: Callable[[], object], seconds: float, warmup: int = 2) -> float:
+    """Calls per CPU second of this thread (after a few warm-up calls).
+
+    CPU time, not wall time: on a shared box the process is descheduled at times, and
+    what we want is the throughput of one core.
+    """
     for _ in range(warmup):
         step()
-    calls, start = 0, time.perf_counter()
-    while (elapsed := time.perf_counter() - start) < seconds:
+    calls, start = 0, time.thread_time()
+    while (elapsed := time.thread_time() - start) < seconds:
         step()
         calls += 1
     return calls / elapsed
@@ -77,34 +81,57 @@ def make_learner(variant: str) -> DoubleDQN:
     return DoubleDQN(config=DQNConfig(network=variant))
 
 
-def measure(variant: str, seconds: float, rng: np.random.Generator) -> dict[str, float]:
+def workloads(variant: str, rng: np.random.Generator) -> dict[str, tuple[Callable, int]]:
+    """figure name -> (one call, samples per call) for one network variant."""
     learner = make_learner(variant)
-    figures: dict[str, float] = {}
+    work: dict[str, tuple[Callable, int]] = {}
     for batch_size in UPDATE_BATCHES:
         batches = itertools.cycle([synthetic_batch(rng, batch_size) for _ in range(4)])
-        ups = rate(lambda batches=batches: learner.update(next(batches)), seconds)
-        figures[f"updates_per_s_b{batch_size}"] = ups
-        figures[f"samples_per_s_b{batch_size}"] = ups * batch_size
+        work[f"b{batch_size}"] = (lambda b=batches: learner.update(next(b)), batch_size)
     for batch_size in INFERENCE_BATCHES:
         obs = synthetic_batch(rng, batch_size)
         act = functools.partial(greedy_actions, learner.online, obs["image"], obs["target"])
-        calls = rate(act, seconds)
-        figures[f"inference_per_s_b{batch_size}"] = calls * batch_size
-    # The headline figures: the paper's batch of 64, actors' largest batch.
-    figures["updates_per_s"] = figures["updates_per_s_b64"]
-    figures["samples_per_s"] = figures["samples_per_s_b64"]
-    figures["inference_per_s"] = figures["inference_per_s_b256"]
-    figures["parameters"] = float(sum(p.numel() for p in learner.online.parameters()))
-    return figures
+        work[f"inference_b{batch_size}"] = (act, batch_size)
+    work["parameters"] = (lambda: None, sum(p.numel() for p in learner.online.parameters()))
+    return work
+
+
+def measure_all(variants: tuple[str, ...], seconds: float, rounds: int = 3) -> dict:
+    """Interleave the variants over `rounds` and keep each figure's best round, so a burst
+    of load from other processes does not decide a comparison."""
+    rng = np.random.default_rng(0)
+    work = {v: workloads(v, rng) for v in variants}
+    best: dict[str, dict[str, float]] = {v: {} for v in variants}
+    for _ in range(rounds):
+        for variant in variants:
+            for name, (call, samples) in work[variant].items():
+                if name == "parameters":
+                    continue
+                per_s = rate(call, seconds / rounds) * samples
+                best[variant][name] = max(best[variant].get(name, 0.0), per_s)
+    nets: dict[str, dict[str, float]] = {}
+    for variant in variants:
+        b = best[variant]
+        figures = {}
+        for size in UPDATE_BATCHES:
+            figures[f"updates_per_s_b{size}"] = b[f"b{size}"] / size
+            figures[f"samples_per_s_b{size}"] = b[f"b{size}"]
+        for size in INFERENCE_BATCHES:
+            figures[f"inference_per_s_b{size}"] = b[f"inference_b{size}"]
+        # The headline figures: the paper's batch of 64, the actors' largest batch.
+        figures["updates_per_s"] = figures["updates_per_s_b64"]
+        figures["samples_per_s"] = figures["samples_per_s_b64"]
+        figures["inference_per_s"] = figures["inference_per_s_b256"]
+        figures["parameters"] = float(work[variant]["parameters"][1])
+        nets[variant] = figures
+    return nets
 
 
 def run(args: argparse.Namespace) -> int:
     torch.set_num_threads(1)
     seconds = float(getattr(args, "seconds", 5.0))
-    rng = np.random.default_rng(0)
-    nets: dict[str, dict[str, float]] = {}
-    for variant in ("paper", "paper_bf16", DEFAULT_NETWORK):
-        figures = nets[variant] = measure(variant, seconds, rng)
+    nets = measure_all(("paper", "paper_bf16", DEFAULT_NETWORK), seconds)
+    for variant, figures in nets.items():
         print(
             f"{variant:11s} {figures['parameters']:>7,.0f} params  "
             f"update b64 {figures['updates_per_s_b64']:7.1f}/s "
@@ -122,6 +149,7 @@ def run(args: argparse.Namespace) -> int:
         "speedup_vs_paper_bf16": fast["samples_per_s"] / paper_bf16["samples_per_s"],
         "inference_speedup": fast["inference_per_s"] / paper["inference_per_s"],
         "threads": torch.get_num_threads(),
+        "clock": "thread CPU time, best of 3 interleaved rounds",
     }
     print(
         f"{DEFAULT_NETWORK} vs paper: {results['speedup']:.1f}x learner samples/s at batch 64 "

@@ -470,6 +470,8 @@ class Heartbeat:
     sender: str
     time: float
     stats: dict[str, float] = field(default_factory=dict)
+    metrics_address: str = ""
+    """host:port of the sender's /metrics, so a launcher can find processes started by hand."""
 
 
 @dataclass
@@ -569,8 +571,17 @@ def decode_weights(frame: bytes) -> Weights:
     return msg
 
 
-def encode_heartbeat(role: str, sender: str, time: float, stats: dict | None = None) -> bytes:
-    return _pack("heartbeat", role=role, sender=sender, time=float(time), stats=stats or {})
+def encode_heartbeat(
+    role: str, sender: str, time: float, stats: dict | None = None, metrics_address: str = ""
+) -> bytes:
+    return _pack(
+        "heartbeat",
+        role=role,
+        sender=sender,
+        time=float(time),
+        stats=stats or {},
+        metrics_address=metrics_address,
+    )
 
 
 def encode_stats(role: str, sender: str, time: float, stats: dict) -> bytes:
@@ -615,11 +626,17 @@ def _numbers(obj: Any) -> dict[str, float]:
     return obj
 
 
-def _info_map(obj: Any) -> dict:
+def _info_map(obj: Any, depth: int = 0) -> dict:
+    """str -> scalar, or (one level down) a list of such maps (e.g. the actors heard from)."""
     if not isinstance(obj, dict) or len(obj) > MAX_STATS_ITEMS:
         raise ProtocolError("bad_schema", "info must be a small map")
     for k, v in obj.items():
-        if not isinstance(k, str) or type(v) not in (int, float, str, bool):
+        if not isinstance(k, str):
+            raise ProtocolError("bad_schema", "info keys are strings")
+        if isinstance(v, list) and depth == 0 and len(v) <= 4096:
+            for item in v:
+                _info_map(item, depth + 1)
+        elif type(v) not in (int, float, str, bool):
             raise ProtocolError("bad_schema", "info maps str -> scalar")
     return obj
 
@@ -687,7 +704,11 @@ _PARSERS: dict[str, Any] = {
     "error": lambda b, w: _parse_error(b),
     "weights": lambda b, w: _parse_weights(b),
     "heartbeat": lambda b, w: Heartbeat(
-        _str(b, "role", 40), _str(b, "sender"), _time(b), _numbers(b.get("stats"))
+        _str(b, "role", 40),
+        _str(b, "sender"),
+        _time(b),
+        _numbers(b.get("stats")),
+        _str({"a": b.get("metrics_address", "")}, "a"),
     ),
     "stats": lambda b, w: Stats(
         _str(b, "role", 40), _str(b, "sender"), _time(b), _numbers(b.get("stats"))

@@ -207,6 +207,12 @@ class ReplayClient:
         """New priorities (e.g. |TD error|) by transition id; no reply."""
         self._send(p.encode_priorities(ids, priorities))
 
+    def heartbeat(
+        self, role: str, sender: str, stats: dict | None = None, metrics_address: str = ""
+    ) -> None:
+        """Tell the server who we are (listed in info()["actors"] for actors); no reply."""
+        self._send(p.encode_heartbeat(role, sender, time.time(), stats, metrics_address))
+
     def _call(self, payload: Callable[[int], bytes], max_wait_s: float | None) -> dict:
         rid = next(self._rids)
         self._waiting.add(rid)

@@ -1,16 +1,20 @@
 """Rate limiting in both directions, through a real server and client on loopback."""
 
-import threading
 from contextlib import contextmanager
 
 import numpy as np
 import pytest
 
-from common.replay_client import ReplayClient, ReplayTimeout, ReplayUnavailable
+from common.replay_client import (
+    PrefetchingSampler,
+    ReplayClient,
+    ReplayTimeout,
+    ReplayUnavailable,
+)
 from services.replay.bench import synthetic_chunk
 from services.replay.buffer import SamplingConfig
 from services.replay.rate_limiter import SampleToInsertRatio
-from services.replay.server import ReplayServer, ServerConfig
+from services.replay.server import ServerConfig, serve_in_thread
 
 
 @contextmanager
@@ -23,17 +27,8 @@ def running_server(**overrides):
         sampling=SamplingConfig(her_k=4),
         **overrides,
     )
-    server = ReplayServer(config)
-    endpoint = server.bind()
-    stop = threading.Event()
-    thread = threading.Thread(target=server.serve, args=(stop.is_set,), daemon=True)
-    thread.start()
-    try:
-        yield endpoint
-    finally:
-        stop.set()
-        thread.join(10)
-        server.close()
+    with serve_in_thread(config) as server:
+        yield server.endpoint
 
 
 def chunks(n, size=50):
@@ -106,19 +101,32 @@ def test_client_raises_when_the_server_is_gone_and_recovers_when_back():
     with pytest.raises(ReplayUnavailable):
         client.insert(next(chunks(1)))
         client.flush()
-    server = ReplayServer(
-        ServerConfig(bind=port_endpoint, capacity=1000, samples_per_insert=0, min_size_to_sample=1)
+    config = ServerConfig(
+        bind=port_endpoint, capacity=1000, samples_per_insert=0, min_size_to_sample=1
     )
-    server.bind()
-    stop = threading.Event()
-    thread = threading.Thread(target=server.serve, args=(stop.is_set,), daemon=True)
-    thread.start()
-    try:
+    with serve_in_thread(config):
         client.insert(next(chunks(1)))
         client.flush()
         assert client.info()["size"] == 50
-    finally:
-        stop.set()
-        thread.join(10)
-        server.close()
+    client.close()
+
+
+def test_heartbeats_list_actors_and_prefetching_sampler_serves_batches():
+    with running_server(samples_per_insert=0, min_size_to_sample=1) as ep:
+        client = ReplayClient(ep, timeout_s=5)
+        client.heartbeat("actor", "actor-7", {"actor_id": 7, "steps": 10}, "127.0.0.1:9107")
+        for chunk in chunks(2):
+            client.insert(chunk)
+        client.flush()
+        (actor,) = client.info()["actors"]
+        assert actor["sender"] == "actor-7" and actor["metrics_address"] == "127.0.0.1:9107"
+        assert actor["actor_id"] == 7
+        sampler = PrefetchingSampler(ep, 32, depth=2)
+        try:
+            batch = sampler.get(timeout=10)
+            assert len(batch) == 32 and set(batch.ids.tolist()) <= set(range(100))
+            sampler.update_priorities(batch.ids, np.full(32, 5.0))
+            assert len(sampler.get(timeout=10)) == 32
+        finally:
+            sampler.close()
         client.close()

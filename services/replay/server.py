@@ -10,8 +10,10 @@ from __future__ import annotations
 
 import contextlib
 import logging
+import threading
 import time
 from collections import deque
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -64,6 +66,7 @@ class ReplayServer:
         self._pending_bytes = 0
         self._actors: dict[bytes, float] = {}
         self._learners: dict[bytes, float] = {}
+        self._heartbeats: dict[str, tuple[float, p.Heartbeat]] = {}
         self._rejected_logged: set[str] = set()
         self._stop = False
         self.last_snapshot_time = 0.0
@@ -187,6 +190,15 @@ class ReplayServer:
             applied = self.buffer.update_priorities(msg.ids, msg.priorities)
             self.metrics.priority_updates.labels(result="applied").inc(applied)
             self.metrics.priority_updates.labels(result="stale").inc(len(msg.ids) - applied)
+        elif isinstance(msg, p.Heartbeat):
+            if msg.sender not in self._heartbeats:
+                log.info(
+                    "heartbeat from new %s sender=%s metrics=%s",
+                    msg.role,
+                    msg.sender,
+                    msg.metrics_address or "-",
+                )
+            self._heartbeats[msg.sender] = (now, msg)
         elif isinstance(msg, p.InfoRequest):
             self._send(identity, p.encode_info(msg.rid, self.info()))
         elif isinstance(msg, p.Ping):
@@ -252,6 +264,8 @@ class ReplayServer:
             for identity in [i for i, t in clients.items() if now - t > CLIENT_SEEN_S]:
                 del clients[identity]
             gauge.set(len(clients))
+        for sender in [s for s, (t, _) in self._heartbeats.items() if now - t > CLIENT_SEEN_S]:
+            del self._heartbeats[sender]
         interval = self.config.snapshot_interval_s
         if (
             self.config.snapshot_dir is not None
@@ -295,4 +309,35 @@ class ReplayServer:
             "her_k": b.sampling.her_k,
             "snapshot_inserted": self.last_snapshot_inserted,
             "protocol_version": p.PROTOCOL_VERSION,
+            "actors": self._heard_from("actor"),
         }
+
+    def _heard_from(self, role: str) -> list[dict]:
+        """Senders of recent heartbeats of one role, with their last stats."""
+        now = time.monotonic()
+        return [
+            {
+                "sender": hb.sender,
+                "age_s": now - t,
+                "metrics_address": hb.metrics_address,
+                **{k: v for k, v in list(hb.stats.items())[:32]},
+            }
+            for t, hb in list(self._heartbeats.values())[:1000]
+            if hb.role == role
+        ]
+
+
+@contextlib.contextmanager
+def serve_in_thread(config: ServerConfig) -> Iterator[ReplayServer]:
+    """Run a server in a daemon thread (tests, single-process tools); stops on exit."""
+    server = ReplayServer(config)
+    server.bind()
+    stop = threading.Event()
+    thread = threading.Thread(target=server.serve, args=(stop.is_set,), daemon=True)
+    thread.start()
+    try:
+        yield server
+    finally:
+        stop.set()
+        thread.join(10)
+        server.close()

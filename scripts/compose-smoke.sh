@@ -34,9 +34,10 @@ free_port() {
 PROMETHEUS_PORT=$(free_port); REPLAY_PORT=$(free_port); LEARNER_PORT=$(free_port)
 export PROMETHEUS_PORT REPLAY_PORT LEARNER_PORT
 
-dc() { docker compose -p "$PROJECT" -f docker-compose.yml -f scripts/compose.smoke.yml "$@"; }
+DC=(docker compose --ansi never -p "$PROJECT" -f docker-compose.yml -f scripts/compose.smoke.yml)
+dc() { "${DC[@]}" "$@"; }
 
-scripts/docker-setup.sh
+timeout "$(left)" scripts/docker-setup.sh
 rc=$?
 if [ "$rc" = 77 ]; then
     echo "SKIP: compose smoke test: no Docker engine can run on this machine" >&2
@@ -50,22 +51,22 @@ cleanup() {
         log "last log lines of every service:"
         dc logs --no-color --tail 25 >&2 2>&1 || true
     fi
-    timeout 120 docker compose -p "$PROJECT" -f docker-compose.yml -f scripts/compose.smoke.yml \
-        down -v --remove-orphans -t 5 >/dev/null 2>&1 || true
+    timeout 120 "${DC[@]}" down -v --remove-orphans -t 5 >/dev/null 2>&1 || true
 }
 trap cleanup EXIT
 trap 'fail "interrupted"' INT TERM
 
 # Leftovers of an earlier, interrupted run would confuse the counts below.
-timeout 120 dc down -v --remove-orphans -t 5 >/dev/null 2>&1
+timeout 120 "${DC[@]}" down -v --remove-orphans -t 5 >/dev/null 2>&1
 
 log "building images (one colloidnav image for all four services, Prometheus from Debian)"
-timeout "$(left)" dc build replay prometheus >/tmp/compose-smoke-build.log 2>&1 \
+timeout "$(left)" "${DC[@]}" build replay prometheus >/tmp/compose-smoke-build.log 2>&1 \
     || { tail -n 30 /tmp/compose-smoke-build.log >&2; fail "image build failed (log above)"; }
 
 log "docker compose up -d --scale actor=$ACTORS (waits for health checks)"
-timeout "$(left)" dc up -d --no-build --scale actor="$ACTORS" \
-    || fail "docker compose up failed"
+timeout "$(left)" "${DC[@]}" up -d --no-build --scale actor="$ACTORS" \
+    >/tmp/compose-smoke-up.log 2>&1 \
+    || { tail -n 20 /tmp/compose-smoke-up.log >&2; fail "docker compose up failed"; }
 
 # Sum of every sample of METRIC served at :9100/metrics inside CONTAINER ("" if unreachable).
 metric_sum() {

@@ -52,10 +52,10 @@ class Sizes:
 
 
 QUICK = Sizes(
-    trajectory_steps=150, displacement_runs=60, lengths=(10.0, 20.0), length_runs=6,
-    length_max_steps=300, obstacle_crop=40, mdp_bins=8, mdp_jump_samples=300,
-    mdp_resim_samples=8, msd_particles=4, msd_time=6.0, tsne_points=120, field_step=10,
-    rule_step=3.0, success_episodes=6, success_max_steps=150,
+    trajectory_steps=60, displacement_runs=40, lengths=(10.0, 20.0), length_runs=4,
+    length_max_steps=200, obstacle_crop=30, mdp_bins=8, mdp_jump_samples=200,
+    mdp_resim_samples=4, msd_particles=3, msd_time=4.0, tsne_points=80, field_step=16,
+    rule_step=3.0, success_episodes=4, success_max_steps=100,
 )
 DEFAULT = Sizes(
     trajectory_steps=2000, displacement_runs=500,

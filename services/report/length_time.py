@@ -24,7 +24,8 @@ from services.report.tasks import starts_by_length
 from services.report.trajectories import draw_trajectory
 
 FREE_MARGIN = 20
-"""Free space has no extent; the MDP plans in a box this far (a) beyond the tasks."""
+"""Free space has no extent; the MDP plans in a box this far (a) beyond the tasks (half as far
+with --quick)."""
 
 
 def obstacle_crop(side: int) -> ObstacleMap:
@@ -39,10 +40,11 @@ def _tasks(ctx: Context, name: str) -> tuple[ObstacleMap, np.ndarray, np.ndarray
     lengths = ctx.sizes.lengths
     if name == "FreeSpace":
         m = get_map("FreeSpace")
-        target = np.array([FREE_MARGIN + 0.5, FREE_MARGIN + 0.5])
+        margin = FREE_MARGIN // 2 if ctx.quick else FREE_MARGIN
+        target = np.array([margin + 0.5, margin + 0.5])
         ls = np.array(lengths)
         starts = np.column_stack([target[0] + ls, np.full(ls.size, target[1])])
-        size = (int(max(lengths)) + 2 * FREE_MARGIN + 1, 2 * FREE_MARGIN + 1)
+        size = (int(max(lengths)) + 2 * margin + 1, 2 * margin + 1)
         return m, target, starts, ls, size
     m = obstacle_crop(ctx.sizes.obstacle_crop)
     rng = ctx.rng(f"length_time/{name}")

@@ -1,0 +1,165 @@
+"""`colloidnav evaluate`: every figure builder on a tiny run, and builders' numbers on cases
+with known answers."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from common.agent import QNetworkPolicy
+from common.maps import ObstacleMap
+from common.params import PhysicsParams
+from common.policies import AlwaysOnPolicy, RulePolicy
+from services.cli import main
+from services.report import displacements, msd, rule_fit, training
+from services.report.report import shortfalls
+
+PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
+PARAMS = PhysicsParams()
+FIGURES = ("fig2_trajectories.png", "fig2_displacements.png", "fig3_length_time.png",
+           "fig4_msd.png", "fig5_tsne.png", "fig5_value_field.png", "fig_rule.png",
+           "fig_training.png")
+
+
+def _write_run(root: Path) -> Path:
+    """A run folder as training leaves it: an (untrained) checkpoint and an eval log."""
+    torch.manual_seed(0)
+    net = QNetworkPolicy.untrained("fast").net
+    (root / "checkpoints").mkdir(parents=True)
+    torch.save({"learner": {"online": net.state_dict(), "config": {"network": "fast"}},
+                "counters": {"weights_version": 7}, "config": {"env": {"physics": "default"}}},
+               root / "checkpoints" / "ckpt-00000010.pt")
+    with (root / "eval.jsonl").open("w") as f:
+        for i in range(3):
+            results = {m: {"success_rate": 0.3 * i, "mean_arrival_time": 20.0 - i,
+                           "mean_path_length": 80.0, "episodes": 16}
+                       for m in ("FreeSpace", "Rectangles")}
+            f.write(json.dumps({"time_s": 600.0 * i, "env_steps": 10_000 * i,
+                                "updates": 100 * i, "weights_version": i,
+                                "results": results}) + "\n")
+        f.write('{"time_s": 1800, "results": {"FreeSp')  # killed mid-write
+    return root
+
+
+@pytest.fixture(scope="module")
+def drl_report(tmp_path_factory: pytest.TempPathFactory) -> tuple[int, Path]:
+    root = tmp_path_factory.mktemp("report")
+    run = _write_run(root / "run")
+    out = root / "out"
+    rc = main(["evaluate", "--run", str(run), "--out", str(out), "--quick", "--quiet"])
+    return rc, out
+
+
+def test_quick_report_of_a_checkpoint_writes_every_figure(drl_report: tuple[int, Path]):
+    rc, out = drl_report
+    assert rc == 0
+    for name in FIGURES:
+        assert (out / name).read_bytes()[:8] == PNG_MAGIC, name
+    for name in ("fig2_displacements.csv", "fig3_length_time.csv", "fig4_msd.csv",
+                 "fig2_trajectories.npz", "fig5_tsne.npz", "success.csv"):
+        assert (out / name).stat().st_size > 0, name
+    report = (out / "report.md").read_text()
+    assert "## Where we fall short" in report
+    assert "colloidnav evaluate --run" in report
+    for name in FIGURES:
+        assert f"]({name})" in report, name
+
+
+def test_summary_holds_the_headline_numbers(drl_report: tuple[int, Path]):
+    _, out = drl_report
+    s = json.loads((out / "summary.json").read_text())
+    assert s["errors"] == {}
+    assert set(s["success_rate"]) >= {"FreeSpace", "Rectangles", "Reentrant", "Moon"}
+    assert all(0.0 <= v <= 1.0 for v in s["success_rate"].values())
+    assert set(s["T_ratio_drl_mdp"]) == set(s["L_s"]) and len(s["T_ratio_drl_mdp"]) == 2
+    for name, ratios in s["T_ratio_drl_mdp"].items():
+        assert len(ratios) == len(s["L_s"][name]) >= 1
+        assert all(math.isfinite(r) and r > 0 for r in ratios)
+    for name in ("FreeSpace", "PeriodicSparse", "PeriodicDense"):
+        assert math.isfinite(s["msd_exponents"][name]["short"])
+    assert set(s["far_mode_vmax_tau"]) == {"FreeSpace", "Rectangles"}
+    assert {"d_c_vmax_tau", "alpha_c_deg", "agreement"} <= set(s["rule_fit"])
+    assert s["sections"]["training"]["evaluations"] == 3  # the torn last line is skipped
+    assert s["sections"]["representation"]["tsne"]["hidden_units"] == 128
+    # an untrained agent does not navigate: the report must say so
+    assert any("Greedy success" in line for line in shortfalls(s))
+
+
+def test_rule_policy_needs_no_run_and_skips_fig5(tmp_path: Path):
+    out = tmp_path / "rule"
+    rc = main(["evaluate", "--policy", "rule", "--out", str(out), "--quick", "--quiet",
+               "--only", "representation,rule_fit"])
+    assert rc == 0
+    s = json.loads((out / "summary.json").read_text())
+    assert "skipped" in s["sections"]["representation"]
+    assert not (out / "fig5_tsne.png").exists()
+    report = (out / "report.md").read_text()
+    assert "Fig. 5 is not drawn" in report and "rule reference policy" in report
+
+
+def test_drl_without_a_checkpoint_is_a_usage_error(tmp_path: Path, capsys):
+    assert main(["evaluate", "--out", str(tmp_path), "--quiet"]) == 2
+    assert "--run or --checkpoint" in capsys.readouterr().err
+
+
+def test_rule_fit_recovers_the_rule_it_is_shown():
+    offsets, actions = rule_fit.body_frame_actions(RulePolicy(d_c=8.0, alpha_c=math.radians(30)),
+                                                   step=0.5)
+    d_c, alpha_c, agreement = rule_fit.fit_rule(offsets, actions)
+    assert agreement == 1.0
+    assert d_c == pytest.approx(8.0, abs=0.5)
+    assert math.degrees(alpha_c) == pytest.approx(30.0, abs=2.0)
+    # and a different rule is told apart
+    _, other = rule_fit.body_frame_actions(RulePolicy(d_c=14.0, alpha_c=math.radians(60)), 0.5)
+    d2, a2, _ = rule_fit.fit_rule(offsets, other)
+    assert d2 == pytest.approx(14.0, abs=0.5) and math.degrees(a2) == pytest.approx(60, abs=2)
+
+
+def test_always_on_displacement_along_the_heading_matches_the_persistent_walk():
+    # heading along the start-target line: <x_par(t)> = vmax (1 - exp(-Dr t)) / Dr
+    n = 400
+    start, goal = np.array([0.0, 0.0]), np.array([100.0, 0.0])
+    par, perp = displacements.displacement_samples(
+        AlwaysOnPolicy(), ObstacleMap.free_space(), start, goal, np.zeros(n), (1.0,), PARAMS,
+        np.random.default_rng(0))
+    expected = PARAMS.vmax * (1 - math.exp(-1.0))
+    assert np.mean(par[0]) == pytest.approx(expected, abs=0.8)
+    assert abs(np.mean(perp[0])) < 0.8
+    assert displacements.far_mode(par[0], PARAMS.vmax) > 0.4
+
+
+def test_always_on_msd_is_ballistic_then_diffusive():
+    # ABP: MSD = 4 Dt t + 2 v^2 (t - 1 + exp(-t)) with Dr = 1: exponent ~2 early, ~1 late
+    xy = msd.directed_runs(AlwaysOnPolicy(), ObstacleMap.free_space(), 40, 600, PARAMS,
+                           np.random.default_rng(1))
+    t, curve = msd.msd_curve(xy, PARAMS.control_interval)
+    exact = 4 * PARAMS.trans_diffusivity * t + 2 * PARAMS.vmax**2 * (t - 1 + np.exp(-t))
+    at = int(np.argmin(np.abs(t - 1.0)))
+    assert curve[at] == pytest.approx(exact[at], rel=0.15)
+    assert msd.exponent(t, curve, (0.2, 0.5)) > 1.5
+    assert msd.exponent(t, curve, (10.0, 30.0)) == pytest.approx(1.0, abs=0.2)
+
+
+def test_shortfalls_follow_from_the_numbers():
+    summary = {
+        "policy": "drl", "errors": {}, "sections": {}, "wanted_L_s": [10.0, 40.0],
+        "T_ratio_drl_mdp": {"FreeSpace": [1.05, 1.31]}, "L_s": {"FreeSpace": [10.0, 40.0]},
+        "success_rate": {"Moon": 0.9, "Rectangles": 0.99},
+        "far_mode_vmax_tau": {"FreeSpace": 0.74}, "speed_L_over_T_vmax": {},
+        "msd_exponents": {"PeriodicDense": {"short": 1.6, "long": 1.95}},
+    }
+    lines = shortfalls(summary)
+    assert any("exceeds 1.2 on FreeSpace at L_s = 40 a (1.31)" in x for x in lines)
+    assert any("Moon is 90.0%" in x for x in lines)
+    assert not any("Rectangles" in x or "far mode" in x or "MSD" in x for x in lines)
+
+
+def test_eval_log_reader_skips_damaged_lines(tmp_path: Path):
+    log = _write_run(tmp_path / "run") / "eval.jsonl"
+    records = training.read_eval_log(log)
+    assert [r["updates"] for r in records] == [0, 100, 200]

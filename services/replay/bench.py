@@ -123,6 +123,9 @@ def run(args: argparse.Namespace) -> int:
     try:
         chunk = synthetic_chunk(np.random.default_rng(0), CHUNK)
         with ReplayClient(endpoint, max_in_flight=8, prefetch=4) as client:
+            client.insert(chunk)  # warm-up: the server compiles its sum tree on first use
+            client.flush()
+            client.sample(BATCH)
             inserts = measure_inserts(client, chunk, seconds)
             print(f"inserts_per_s {inserts:,.0f} (chunks of {CHUNK})", flush=True)
             samples = measure_samples(client, seconds)

@@ -145,9 +145,12 @@ class ReplayBuffer:
             hit = reached(next_pose[relabelled, :2], goal[relabelled])
             reward[relabelled] = hit.astype(np.float32)
             terminated[relabelled] = hit
-        radius = d["radius"][slots].astype(np.float64)
-        target = body_frame_target(*pose.T, *goal.T, radius=radius)
-        next_target = body_frame_target(*next_pose.T, *goal.T, radius=radius)
+        # s and s' in one call: the proxy projection of the goal seen from both poses.
+        both = np.concatenate([pose, next_pose])
+        goals = np.concatenate([goal, goal])
+        radius = np.tile(d["radius"][slots].astype(np.float64), 2)
+        targets = body_frame_target(*both.T, *goals.T, radius=radius)
+        target, next_target = targets[: len(slots)], targets[len(slots) :]
         return {
             "ids": d["id"][slots],
             "image": d["image"][slots],

@@ -4,7 +4,8 @@ Each episode keeps the slots of its transitions in arrival order (actors send an
 steps in order). Because eviction is FIFO, every transition that arrived after one still in
 the buffer is in the buffer too, so "a uniformly chosen transition at the same or a later
 step of the same episode" is a uniform pick from that episode's list from the transition's
-own position to the end. Inserts and evictions handle a whole chunk, grouped by episode.
+own position to the end. Inserts and evictions group a whole chunk by episode at once; the
+only per-item Python work is list indexing at sample time.
 """
 
 from __future__ import annotations
@@ -13,36 +14,31 @@ import numpy as np
 
 
 class _Episode:
-    """Slots in arrival order; positions are logical (they survive compaction)."""
+    """Slots in arrival order; positions are logical, so they survive compaction."""
 
     __slots__ = ("base", "end", "slots", "start")
 
     def __init__(self) -> None:
-        self.slots = np.empty(8, dtype=np.int64)
+        self.slots: list[int] = []
         self.base = 0  # logical position of slots[0]
         self.start = 0  # first logical position still in the buffer
         self.end = 0  # one past the last logical position
 
-    def append(self, slots: np.ndarray) -> int:
-        """Append slots; return the logical position of the first."""
-        need = self.end - self.base + len(slots)
-        if need > len(self.slots):
-            live = self.slots[self.start - self.base : self.end - self.base]
-            grown = np.empty(max(8, 2 * (len(live) + len(slots))), dtype=np.int64)
-            grown[: len(live)] = live
-            self.slots, self.base = grown, self.start
-        first = self.end
-        self.slots[first - self.base : first - self.base + len(slots)] = slots
-        self.end += len(slots)
-        return first
+    def compact(self) -> None:
+        """Drop evicted slots once they are most of the list."""
+        dead = self.start - self.base
+        if dead > 64 and dead > len(self.slots) // 2:
+            del self.slots[:dead]
+            self.base = self.start
 
 
-def group_by(keys: np.ndarray) -> tuple[np.ndarray, list[np.ndarray]]:
-    """Unique keys and, for each, the indices (in original order) holding it."""
+def _groups(keys: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[int]]:
+    """Stable sort order, group starts and lengths (in that order), and the group keys."""
     order = np.argsort(keys, kind="stable")
     sorted_keys = keys[order]
-    cuts = np.flatnonzero(sorted_keys[1:] != sorted_keys[:-1]) + 1
-    return sorted_keys[np.r_[0, cuts]], np.split(order, cuts)
+    starts = np.flatnonzero(np.r_[True, sorted_keys[1:] != sorted_keys[:-1]])
+    lengths = np.diff(np.r_[starts, len(keys)])
+    return order, starts, lengths, sorted_keys[starts].tolist()
 
 
 class EpisodeIndex:
@@ -57,38 +53,46 @@ class EpisodeIndex:
 
     def add(self, episode_ids: np.ndarray, slots: np.ndarray) -> None:
         """Record newly written slots (in arrival order) of their episodes."""
-        keys, groups = group_by(episode_ids)
-        for key, idx in zip(keys.tolist(), groups, strict=True):
-            episode = self._episodes.get(key)
+        order, starts, lengths, keys = _groups(episode_ids)
+        sorted_slots = slots[order]
+        slot_list = sorted_slots.tolist()
+        firsts = []
+        episodes = self._episodes
+        for key, a, n in zip(keys, starts.tolist(), lengths.tolist(), strict=True):
+            episode = episodes.get(key)
             if episode is None:
-                episode = self._episodes[key] = _Episode()
-            first = episode.append(slots[idx])
-            self.position[slots[idx]] = np.arange(first, first + len(idx))
+                episode = episodes[key] = _Episode()
+            firsts.append(episode.end)
+            episode.slots.extend(slot_list[a : a + n])
+            episode.end += n
+        rank = np.arange(len(slots)) - np.repeat(starts, lengths)
+        self.position[sorted_slots] = np.repeat(firsts, lengths) + rank
 
     def evict(self, episode_ids: np.ndarray, slots: np.ndarray) -> None:
         """Forget slots about to be overwritten (the oldest of their episodes)."""
-        keys, groups = group_by(episode_ids)
-        for key, idx in zip(keys.tolist(), groups, strict=True):
-            episode = self._episodes.get(key)
+        order, starts, _, keys = _groups(episode_ids)
+        newest = np.maximum.reduceat(self.position[slots[order]], starts).tolist()
+        episodes = self._episodes
+        for key, last in zip(keys, newest, strict=True):
+            episode = episodes.get(key)
             if episode is None:
                 continue
-            episode.start = max(episode.start, int(self.position[slots[idx]].max()) + 1)
+            episode.start = max(episode.start, last + 1)
             if episode.start >= episode.end:
-                del self._episodes[key]
+                del episodes[key]
+            else:
+                episode.compact()
 
     def future(
         self, episode_ids: np.ndarray, slots: np.ndarray, rng: np.random.Generator
     ) -> np.ndarray:
         """For each slot, a uniformly chosen slot of its episode at or after it (-1 if none)."""
-        out = np.full(len(slots), -1, dtype=np.int64)
-        draws = rng.random(len(slots))
-        positions = self.position[slots]
-        for i, (key, pos, u) in enumerate(
-            zip(episode_ids.tolist(), positions.tolist(), draws.tolist(), strict=True)
-        ):
-            episode = self._episodes.get(key)
-            if episode is None or not episode.start <= pos < episode.end:
-                continue
-            pick = pos + int(u * (episode.end - pos))
-            out[i] = episode.slots[pick - episode.base]
-        return out
+        out = [-1] * len(slots)
+        episodes = self._episodes
+        positions = self.position[slots].tolist()
+        draws = rng.random(len(slots)).tolist()
+        for i, (key, pos, u) in enumerate(zip(episode_ids.tolist(), positions, draws, strict=True)):
+            episode = episodes.get(key)
+            if episode is not None and episode.start <= pos < episode.end:
+                out[i] = episode.slots[pos - episode.base + int(u * (episode.end - pos))]
+        return np.array(out, dtype=np.int64)

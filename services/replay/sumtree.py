@@ -1,15 +1,16 @@
-"""Sum tree (and min tree) over priorities, with vectorised updates and prefix-sum search."""
+"""Sum tree (and min tree) over priorities: batched updates and prefix-sum search (numba)."""
 
 from __future__ import annotations
 
 import numpy as np
+from numba import njit
 
 
 class SumTree:
     """Binary tree in one array: node i has children 2i and 2i+1; leaves start at `leaves`.
 
     Holds a sum tree for proportional sampling and a min tree for the largest importance
-    weight. Every operation takes arrays, so a batch costs one numpy pass per tree level.
+    weight. Every operation takes a whole batch of leaves in one compiled loop.
     """
 
     def __init__(self, capacity: int) -> None:
@@ -27,44 +28,26 @@ class SumTree:
 
     @property
     def min(self) -> float:
-        """Smallest priority ever set on a leaf still holding one (inf when empty)."""
+        """Smallest leaf value (inf when empty); leaves are overwritten, never cleared."""
         return float(self._min[1])
 
     def get(self, index: np.ndarray) -> np.ndarray:
         return self._sum[np.asarray(index) + self.leaves]
 
     def set(self, index: np.ndarray, value: np.ndarray) -> None:
-        """Set leaves `index` to `value` (non-negative) and refresh their ancestors."""
-        index = np.asarray(index, dtype=np.int64)
-        if index.size == 0:
-            return
-        node = index + self.leaves
-        self._sum[node] = value
-        self._min[node] = value
-        node = np.unique(node)
-        while node[0] > 1:
-            node = node >> 1
-            # `node` stays sorted, so adjacent duplicates are all the duplicates.
-            keep = np.empty(len(node), dtype=bool)
-            keep[0] = True
-            np.not_equal(node[1:], node[:-1], out=keep[1:])
-            node = node[keep]
-            left, right = node << 1, (node << 1) + 1
-            self._sum[node] = self._sum[left] + self._sum[right]
-            self._min[node] = np.minimum(self._min[left], self._min[right])
+        """Set leaves `index` to `value` (non-negative; the last wins for duplicates)."""
+        index = np.ascontiguousarray(index, dtype=np.int64)
+        value = np.ascontiguousarray(np.broadcast_to(value, index.shape), dtype=np.float64)
+        if index.size and (index.min() < 0 or index.max() >= self.capacity):
+            raise IndexError("leaf index out of range")
+        _set_leaves(self._sum, self._min, self.leaves, index, value)
 
     def find(self, mass: np.ndarray) -> np.ndarray:
         """Leaf index whose prefix-sum interval holds each `mass` in [0, total)."""
-        mass = np.array(mass, dtype=np.float64)
-        node = np.ones(len(mass), dtype=np.int64)
-        for _ in range(self.depth):
-            left = node << 1
-            left_sum = self._sum[left]
-            # Going right needs mass there: rounding must never land on an empty leaf.
-            right = (mass >= left_sum) & (self._sum[left + 1] > 0)
-            mass -= np.where(right, left_sum, 0.0)
-            node = left + right
-        return node - self.leaves
+        mass = np.ascontiguousarray(mass, dtype=np.float64)
+        out = np.empty(len(mass), dtype=np.int64)
+        _find_leaves(self._sum, self.depth, mass, out)
+        return out - self.leaves
 
     def sample(self, n: int, rng: np.random.Generator) -> np.ndarray:
         """n leaves drawn with probability proportional to their value (stratified)."""
@@ -76,3 +59,33 @@ class SumTree:
 
     def leaf_values(self) -> np.ndarray:
         return self._sum[self.leaves : self.leaves + self.capacity].copy()
+
+
+@njit(cache=True)
+def _set_leaves(sums, mins, leaves, index, value):  # pragma: no cover - compiled
+    for j in range(index.size):
+        sums[index[j] + leaves] = value[j]
+        mins[index[j] + leaves] = value[j]
+    for j in range(index.size):
+        node = (index[j] + leaves) >> 1
+        while node >= 1:
+            left = node << 1
+            sums[node] = sums[left] + sums[left + 1]
+            mins[node] = min(mins[left], mins[left + 1])
+            node >>= 1
+
+
+@njit(cache=True)
+def _find_leaves(sums, depth, mass, out):  # pragma: no cover - compiled
+    for j in range(mass.size):
+        m = mass[j]
+        node = 1
+        for _ in range(depth):
+            left = node << 1
+            # Going right needs mass there: rounding must never land on an empty leaf.
+            if m >= sums[left] and sums[left + 1] > 0:
+                m -= sums[left]
+                node = left + 1
+            else:
+                node = left
+        out[j] = node

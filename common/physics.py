@@ -11,11 +11,12 @@ periodic maps; only the grid lookup wraps them.
 
 Speed notes (one core, N = 256). A substep needs three normals; numpy's generator gives only
 ~6e7 normals/s here and a numba-side `np.random.Generator` ~1.6e8/s. So the kernel makes its
-own: SplitMix64 indexed by a counter (each draw independent of the last, so the loop
-vectorises) feeding a ziggurat whose rare rejections are finished afterwards on a second
-SplitMix64 stream. Both are keyed per call by two words from the caller's Generator: same
-Generator state, same trajectory. The heading (cos, sin) is rotated by each small increment
-instead of calling sin/cos per substep, and every loop is branch-free so that it vectorises.
+own float32 normals: SplitMix64 indexed by a counter (each draw independent of the last, so
+the loop vectorises) feeding a 512-layer ziggurat whose rare (0.8%) rejections are finished
+afterwards on a second SplitMix64 stream. Both are keyed per call by two words from the
+caller's Generator: same Generator state, same trajectory. The heading (cos, sin) is rotated
+by each small increment instead of calling sin/cos per substep, and the loops over particles
+are branch-free so that they vectorise. `colloidnav bench sim` measures it.
 """
 
 from __future__ import annotations
@@ -40,9 +41,11 @@ class GridMap(Protocol):
 
 # --- ziggurat tables for the standard normal (Marsaglia & Tsang), computed once at import ---
 
-_ZIG_LAYERS = 256
-"""256 layers: 1.5% of draws leave the fast path (2.8% with 128). A draw takes 32 bits (layer
-8, signed uniform 24), so one 64-bit word makes two float32 normals."""
+_ZIG_BITS = 9
+_ZIG_LAYERS = 1 << _ZIG_BITS
+"""512 layers: 0.75% of draws leave the fast path (1.5% with 256, whose slow path then cost as
+much as the fast one). A draw takes 32 bits (layer 9, signed uniform 23: steps of 2.4e-7 of
+the layer width, float32 resolution), so one 64-bit word makes two float32 normals."""
 
 
 def _ziggurat_tables(n: int) -> tuple[np.ndarray, np.ndarray]:
@@ -128,10 +131,10 @@ def _normal_tail_or_wedge(i, z, v):
 
 @njit
 def _fill_half(word, out, miss, j):
-    """Ziggurat fast path from 32 random bits: layer from the low 8, a signed uniform from the
-    top 24. A draw outside its layer's inner box is marked miss = layer + 1 (uint16)."""
-    i = word & 0xFF
-    z = np.float32(word >> 8) * np.float32(1.0 / 2**23) * _ZIG_X32[i]
+    """Ziggurat fast path from 32 random bits: layer from the low 9, a signed uniform from the
+    top 23. A draw outside its layer's inner box is marked miss = layer + 1 (uint16)."""
+    i = word & (_ZIG_LAYERS - 1)
+    z = np.float32(word >> _ZIG_BITS) * np.float32(2.0 ** (_ZIG_BITS - 31)) * _ZIG_X32[i]
     out[j] = z
     miss[j] = np.uint16(i + 1) if abs(z) >= _ZIG_INNER32[i] else np.uint16(0)
 

@@ -52,8 +52,8 @@ def numpy_substeps(
     obstacle_map: ObstacleMap, params: PhysicsParams, rng: np.random.Generator,
 ) -> None:
     """The same control interval as a plain numpy loop over substeps: the baseline."""
-    grid = obstacle_map.grid
-    rows, cols = grid.shape
+    rows, cols = obstacle_map.grid.shape
+    padded = np.pad(obstacle_map.grid, 1, constant_values=True)  # the border is off-map
     dt = params.dt
     sig_t = math.sqrt(2 * params.trans_diffusivity * dt)
     sig_r = math.sqrt(2 * params.rot_diffusivity * dt)
@@ -61,11 +61,9 @@ def numpy_substeps(
         noise = rng.standard_normal((3, x.size))
         nx = x + speeds * dt * np.cos(theta) + sig_t * noise[0]
         ny = y + speeds * dt * np.sin(theta) + sig_t * noise[1]
-        c = np.floor(nx / obstacle_map.cell).astype(np.int64)
-        r = np.floor(ny / obstacle_map.cell).astype(np.int64)
-        inside = (c >= 0) & (r >= 0) & (c < cols) & (r < rows)
-        blocked = ~inside
-        blocked[inside] = grid[r[inside], c[inside]]
+        c = np.clip(np.floor(nx / obstacle_map.cell), -1, cols).astype(np.int64) + 1
+        r = np.clip(np.floor(ny / obstacle_map.cell), -1, rows).astype(np.int64) + 1
+        blocked = padded[r, c]
         x[:] = np.where(blocked, x, nx)
         y[:] = np.where(blocked, y, ny)
         theta += sig_r * noise[2]

@@ -462,6 +462,8 @@ class Weights:
     version: int
     arch: str
     tensors: dict[str, np.ndarray] = field(default_factory=dict)
+    meta: dict[str, float] = field(default_factory=dict)
+    """Learner counters at publication (updates, env_steps, time): for lag and eval logs."""
 
 
 @dataclass
@@ -558,10 +560,13 @@ def encode_error(rid: int, reason: str, detail: str) -> bytes:
     return _pack("error", rid=rid, reason=reason, detail=detail[:200])
 
 
-def encode_weights(version: int, arch: str, tensors: dict[str, np.ndarray]) -> bytes:
+def encode_weights(
+    version: int, arch: str, tensors: dict[str, np.ndarray], meta: dict | None = None
+) -> bytes:
     """The learner's broadcast: versioned named tensors (numpy in, numpy out)."""
     wire = [[name, *encode_array(np.asarray(t))] for name, t in tensors.items()]
-    return _pack("weights", version=int(version), arch=str(arch), tensors=wire)
+    return _pack("weights", version=int(version), arch=str(arch), tensors=wire,
+                 meta=meta or {})
 
 
 def decode_weights(frame: bytes) -> Weights:
@@ -683,7 +688,7 @@ def _parse_weights(body: dict) -> Weights:
     out = dict(_decode_tensor(t) for t in tensors)
     if len(out) != len(tensors):
         raise ProtocolError("bad_schema", "duplicate tensor names")
-    return Weights(version, _str(body, "arch"), out)
+    return Weights(version, _str(body, "arch"), out, _numbers(body.get("meta", {})))
 
 
 def _parse_error(body: dict) -> ErrorReply:

@@ -27,9 +27,11 @@ class WeightsPublisher:
         self._socket.bind(bind)
         self.published = 0
 
-    def publish(self, version: int, arch: str, tensors: dict[str, np.ndarray]) -> None:
+    def publish(
+        self, version: int, arch: str, tensors: dict[str, np.ndarray], meta: dict | None = None
+    ) -> None:
         try:
-            self._socket.send(encode_weights(version, arch, tensors), zmq.NOBLOCK)
+            self._socket.send(encode_weights(version, arch, tensors, meta), zmq.NOBLOCK)
             self.published += 1
         except zmq.Again:  # a subscriber's queue is full: it gets the next version
             pass

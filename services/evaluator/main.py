@@ -154,16 +154,17 @@ def run_service(args: argparse.Namespace, config: Config) -> int:
     log.info("evaluating %s every %.0f s (%d episodes each); weights %s; metrics :%d",
              ",".join(maps), cfg.interval_s, episodes, args.learner, port)
     evaluated_version = -2
+    meta: dict[str, float] = {}
     next_eval = time.monotonic()
     while not stop:
         weights = subscriber.poll(timeout_ms=200)
         if weights is not None:
             policy.load_weights(weights.version, weights.arch, weights.tensors)
+            meta = weights.meta
         if time.monotonic() < next_eval or policy.version in (evaluated_version, -1):
             continue
         t0 = time.monotonic()
         results = evaluate_all(policy, config, maps, episodes, seed)
-        meta = getattr(weights, "meta", None) or getattr(subscriber, "meta", {}) or {}
         record = {
             "time_s": round(time.time() - run_start, 2),
             "env_steps": int(meta.get("env_steps", -1)),

@@ -111,7 +111,8 @@ class Learner:
         self.checkpoint_dir = checkpoint_dir
         self.dqn = DoubleDQN(config=dqn_config(config.learner, device))
         self.weights_version = 0
-        self.env_steps = 0  # transitions the replay server had received, at the last checkpoint
+        self.env_steps = 0  # transitions the replay server had received, at the last check
+        self._env_steps_at = 0.0
         if checkpoint_dir is not None:
             if resume:
                 self._resume(checkpoint_dir)
@@ -143,7 +144,11 @@ class Learner:
         if new_version:
             self.weights_version += 1
         tensors = state_dict_to_numpy(self.dqn.online)
-        self.publisher.publish(self.weights_version, self.dqn.config.network, tensors)
+        if time.monotonic() - self._env_steps_at > 10.0:  # for the evaluator's log
+            self.env_steps = self._replay_inserted() or self.env_steps
+            self._env_steps_at = time.monotonic()
+        meta = {"updates": self.dqn.updates, "env_steps": self.env_steps, "time": time.time()}
+        self.publisher.publish(self.weights_version, self.dqn.config.network, tensors, meta)
         if new_version and self.checkpoint_dir is not None:
             record_weights_version(self.checkpoint_dir, self.weights_version)
         self.metrics.weights_version.set(self.weights_version)

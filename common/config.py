@@ -68,6 +68,7 @@ class LearnerConfig:
     loss: str = opt("mse", "'mse' (as the authors' code) or 'huber'")
     grad_clip: float = opt(1.0, "gradient-norm clip")
     target_update_period: int = opt(100, "updates between hard target-network copies")
+    target_tau: float = opt(0.0, "Polyak factor per update (0 = hard copies instead)")
     publish_period: int = opt(20, "updates between weight broadcasts")
     checkpoint_interval_s: float = opt(60.0, "seconds between checkpoints")
     keep_checkpoints: int = opt(3, "newest checkpoints kept")

@@ -64,6 +64,7 @@ def dqn_config(cfg: LearnerConfig, device: str | None = None) -> DQNConfig:
         loss=cfg.loss,
         max_grad_norm=cfg.grad_clip,
         target_update_interval=cfg.target_update_period,
+        tau=cfg.target_tau or None,
         bf16=cfg.bf16,
         device=device or cfg.device,
         seed=cfg.seed,

@@ -565,8 +565,7 @@ def encode_weights(
 ) -> bytes:
     """The learner's broadcast: versioned named tensors (numpy in, numpy out)."""
     wire = [[name, *encode_array(np.asarray(t))] for name, t in tensors.items()]
-    return _pack("weights", version=int(version), arch=str(arch), tensors=wire,
-                 meta=meta or {})
+    return _pack("weights", version=int(version), arch=str(arch), tensors=wire, meta=meta or {})
 
 
 def decode_weights(frame: bytes) -> Weights:

@@ -2,11 +2,14 @@
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from common.protocol import make_chunk
 from common.reward import compute_reward
 from common.sensing import body_frame_target
 from services.replay.buffer import PRIORITY_EPS, ReplayBuffer, SamplingConfig
+from services.replay.id_index import IdIndex
 from services.replay.rate_limiter import SampleToInsertRatio
 from services.replay.snapshot import load_snapshot, save_snapshot
 
@@ -182,3 +185,37 @@ def test_snapshot_round_trip_restores_order_priorities_and_counters(tmp_path):
     oldest = sorted(buffer.data["id"].tolist())[:10]
     assert not set(oldest) & set(restored.data["id"].tolist())
     assert restored.sample(200)["relabelled"].any()
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.lists(st.tuples(st.booleans(), st.integers(0, 40), st.integers(0, 9)), max_size=300))
+def test_id_index_matches_a_dict(ops):
+    index, reference = IdIndex(8), {}
+    for is_insert, key, slot in ops:
+        ids, slots = np.array([key], dtype=np.uint64), np.array([slot])
+        if is_insert:
+            if index.filled_after(1) > index.max_filled:
+                index.rebuild(
+                    np.array(list(reference), dtype=np.uint64),
+                    np.array(list(reference.values()), dtype=np.int64),
+                )
+            index.insert(ids, slots)
+            reference[key] = slot
+        else:
+            index.remove(ids, slots)
+            if reference.get(key) == slot:
+                del reference[key]
+    probe = np.arange(41, dtype=np.uint64)
+    expected = [reference.get(k, -1) for k in range(41)]
+    assert index.lookup(probe).tolist() == expected
+
+
+def test_ids_stay_addressable_through_many_wraps():
+    rng = np.random.default_rng(8)
+    buffer = ReplayBuffer(50, sampling=SamplingConfig(her_k=0), seed=8)
+    for k in range(100):  # 2000 inserts through 50 slots: many tombstone rebuilds
+        buffer.insert(episode_chunk(k, np.arange(20), 20 * k, rng))
+    live = buffer.data["id"].astype(np.int64)
+    slots = buffer.slots_of(np.arange(2000, dtype=np.uint64))
+    assert (slots[live] == np.arange(50)).all()
+    assert (np.delete(slots, live) == -1).all()

@@ -11,6 +11,7 @@ from common.protocol import CHUNK_FIELDS, TransitionChunk, packed_len
 from common.reward import reached
 from common.sensing import body_frame_target
 from services.replay.hindsight import EpisodeIndex
+from services.replay.id_index import IdIndex
 from services.replay.sumtree import SumTree
 
 PRIORITY_EPS = 1e-6
@@ -56,7 +57,7 @@ class ReplayBuffer:
         self.data["radius"] = np.zeros(capacity, dtype=np.float32)
         self.tree = SumTree(capacity)
         self.episodes = EpisodeIndex(capacity)
-        self._slot_of: dict[int, int] = {}
+        self.ids = IdIndex(capacity)
         self.max_priority = 1.0
         self.size = 0
         self.next_slot = 0
@@ -66,7 +67,7 @@ class ReplayBuffer:
     def nbytes(self) -> int:
         """Bytes held by the preallocated arrays (storage, trees, episode positions)."""
         arrays = [*self.data.values(), self.tree._sum, self.tree._min, self.episodes.position]
-        return sum(a.nbytes for a in arrays)
+        return sum(a.nbytes for a in arrays) + self.ids.nbytes
 
     # ------------------------------------------------------------ insert and evict
 
@@ -84,18 +85,27 @@ class ReplayBuffer:
             self.data[name][slots] = values
         self.data["radius"][slots] = chunk.radius
         self.tree.set(slots, np.full(n, self._leaf_priority(self.max_priority)))
-        self._slot_of.update(zip(arrays["id"].tolist(), slots.tolist(), strict=True))
+        if self.ids.filled_after(n) > self.ids.max_filled:
+            self._rebuild_ids()
+        self.ids.insert(arrays["id"], slots)
         self.episodes.add(arrays["episode_id"], slots)
         self.next_slot = int((self.next_slot + n) % self.capacity)
         self.size = min(self.size + n, self.capacity)
         self.inserted += n
 
     def _evict(self, slots: np.ndarray) -> None:
-        slot_of = self._slot_of
-        for key, slot in zip(self.data["id"][slots].tolist(), slots.tolist(), strict=True):
-            if slot_of.get(key) == slot:
-                del slot_of[key]
+        self.ids.remove(self.data["id"][slots], slots)
         self.episodes.evict(self.data["episode_id"][slots], slots)
+
+    def _arrival_order(self) -> np.ndarray:
+        if self.size < self.capacity:
+            return np.arange(self.size)
+        return (self.next_slot + np.arange(self.capacity)) % self.capacity
+
+    def _rebuild_ids(self) -> None:
+        """Clear the id table's tombstones (rarely: after about capacity / 2 evictions)."""
+        order = self._arrival_order()
+        self.ids.rebuild(self.data["id"][order], order)
 
     # ------------------------------------------------------------ priorities
 
@@ -104,12 +114,11 @@ class ReplayBuffer:
 
     def update_priorities(self, ids: np.ndarray, priorities: np.ndarray) -> int:
         """Set priorities (|TD error|) by id; return how many ids were still stored."""
-        slot_of = self._slot_of
-        found = [(i, slot_of.get(key, -1)) for i, key in enumerate(ids.tolist())]
-        rows = np.array([i for i, s in found if s >= 0], dtype=np.int64)
+        slots = self.ids.lookup(ids)
+        rows = np.flatnonzero(slots >= 0)
         if len(rows) == 0:
             return 0
-        slots = np.array([s for _, s in found if s >= 0], dtype=np.int64)
+        slots = slots[rows]
         values = np.asarray(priorities, dtype=np.float64)[rows]
         self.tree.set(slots, self._leaf_priority(values))
         self.max_priority = max(self.max_priority, float(values.max()))
@@ -117,7 +126,7 @@ class ReplayBuffer:
 
     def slots_of(self, ids: np.ndarray) -> np.ndarray:
         """Slot of each id, -1 if not stored."""
-        return np.array([self._slot_of.get(k, -1) for k in ids.tolist()], dtype=np.int64)
+        return self.ids.lookup(ids)
 
     # ------------------------------------------------------------ sampling
 
@@ -198,10 +207,7 @@ class ReplayBuffer:
 
     def state(self) -> dict[str, np.ndarray]:
         """Arrays that restore this buffer: stored rows in arrival order plus priorities."""
-        if self.size < self.capacity:
-            order = np.arange(self.size)
-        else:
-            order = (self.next_slot + np.arange(self.capacity)) % self.capacity
+        order = self._arrival_order()
         state = {name: a[order] for name, a in self.data.items()}
         state["priority"] = self.tree.get(order)
         state["meta"] = np.array([self.inserted, self.width], dtype=np.int64)
@@ -216,7 +222,7 @@ class ReplayBuffer:
         for name, a in self.data.items():
             a[slots] = state[name][rows]
         self.tree.set(slots, state["priority"][rows])
-        self._slot_of = dict(zip(self.data["id"][:n].tolist(), range(n), strict=True))
+        self.ids.rebuild(self.data["id"][:n], slots)
         self.episodes = EpisodeIndex(self.capacity)
         if n:
             self.episodes.add(self.data["episode_id"][:n], slots)

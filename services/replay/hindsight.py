@@ -5,10 +5,12 @@ steps in order). Because eviction is FIFO, every transition that arrived after o
 the buffer is in the buffer too, so "a uniformly chosen transition at the same or a later
 step of the same episode" is a uniform pick from that episode's list from the transition's
 own position to the end. Inserts and evictions group a whole chunk by episode at once; the
-only per-item Python work is list indexing at sample time.
+only per-item Python work is an array lookup at sample time.
 """
 
 from __future__ import annotations
+
+from array import array
 
 import numpy as np
 
@@ -19,7 +21,7 @@ class _Episode:
     __slots__ = ("base", "end", "slots", "start")
 
     def __init__(self) -> None:
-        self.slots: list[int] = []
+        self.slots = array("q")  # 8 bytes a slot, cheap item access
         self.base = 0  # logical position of slots[0]
         self.start = 0  # first logical position still in the buffer
         self.end = 0  # one past the last logical position
@@ -54,8 +56,7 @@ class EpisodeIndex:
     def add(self, episode_ids: np.ndarray, slots: np.ndarray) -> None:
         """Record newly written slots (in arrival order) of their episodes."""
         order, starts, lengths, keys = _groups(episode_ids)
-        sorted_slots = slots[order]
-        slot_list = sorted_slots.tolist()
+        sorted_slots = np.ascontiguousarray(slots[order], dtype=np.int64)
         firsts = []
         episodes = self._episodes
         for key, a, n in zip(keys, starts.tolist(), lengths.tolist(), strict=True):
@@ -63,7 +64,7 @@ class EpisodeIndex:
             if episode is None:
                 episode = episodes[key] = _Episode()
             firsts.append(episode.end)
-            episode.slots.extend(slot_list[a : a + n])
+            episode.slots.frombytes(sorted_slots[a : a + n].tobytes())
             episode.end += n
         rank = np.arange(len(slots)) - np.repeat(starts, lengths)
         self.position[sorted_slots] = np.repeat(firsts, lengths) + rank

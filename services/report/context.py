@@ -140,13 +140,14 @@ def new_figure(*args: Any, **kw: Any):  # type: ignore[no-untyped-def]
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    kw.setdefault("layout", "constrained")
     return plt.subplots(*args, **kw)
 
 
 def save_figure(fig: Any, path: Path) -> None:
     import matplotlib.pyplot as plt
 
-    fig.savefig(path, dpi=130, bbox_inches="tight")
+    fig.savefig(path, dpi=130)
     plt.close(fig)
 
 

@@ -87,12 +87,14 @@ def build(ctx: Context) -> dict[str, Any]:
                                                "long": list(long_window)}}
     rows = []
     data: dict[str, np.ndarray] = {}
+    curves: list[tuple[np.ndarray, np.ndarray]] = []
     for name in MAPS:
         m = get_map(name)
         ctx.progress(f"fig4: {name}: {ctx.sizes.msd_particles} particles x {steps} steps")
         xy = directed_runs(ctx.policy, m, ctx.sizes.msd_particles, steps, ctx.params,
                            ctx.rng(f"msd/{name}"), ctx.progress)
         t, msd = msd_curve(xy, dt)
+        curves.append((t, msd))
         short, long = exponent(t, msd, SHORT_WINDOW), exponent(t, msd, long_window)
         drift = float(np.mean((xy[-1] - xy[0]) @ DIRECTION) / (steps * dt))
         summary[name] = {"short": finite_or_none(short), "long": finite_or_none(long),
@@ -106,9 +108,11 @@ def build(ctx: Context) -> dict[str, Any]:
                 ax_traj.plot(*(xy[:, i] - xy[0, i]).T, lw=0.7)
             reach = float(np.max(np.abs(xy[-1] - xy[0]))) if xy.size else 1.0
             ax_traj.plot([0, reach], [0, reach], "k--", lw=1, label="45-degree ray")
+    # guides through the lowest curve's value at the start of the short window, shifted down
     t_ref = np.array([SHORT_WINDOW[0], ctx.sizes.msd_time / 2])
-    ax.loglog(t_ref, 40 * t_ref**2, color="0.5", ls=":", label="t^2")
-    ax.loglog(t_ref, 40 * t_ref**1.7, color="0.5", ls="-.", label="t^1.7")
+    anchor = 0.3 * min(float(np.interp(t_ref[0], t, c)) for t, c in curves)
+    ax.loglog(t_ref, anchor * (t_ref / t_ref[0]) ** 2, color="0.5", ls=":", label="t^2")
+    ax.loglog(t_ref, anchor * (t_ref / t_ref[0]) ** 1.7, color="0.5", ls="-.", label="t^1.7")
     ax.set_xlabel("t (tau)")
     ax.set_ylabel("MSD (a^2)")
     ax.set_title(f"(a) MSD of directed transport along 45 degrees ({ctx.label})", fontsize=10)
@@ -117,7 +121,8 @@ def build(ctx: Context) -> dict[str, Any]:
     ax_traj.set_aspect("equal")
     ax_traj.set_xlabel("x - x0 (a)")
     ax_traj.set_ylabel("y - y0 (a)")
-    ax_traj.set_title(f"(b) ten {ctx.sizes.msd_time:g} tau trajectories, PeriodicDense "
+    shown = min(10, ctx.sizes.msd_particles)
+    ax_traj.set_title(f"(b) {shown} trajectories of {ctx.sizes.msd_time:g} tau, PeriodicDense "
                       "(obstacles not shown)", fontsize=10)
     ax_traj.legend(fontsize=8)
     save_figure(fig, ctx.path("fig4_msd.png"))

@@ -21,6 +21,8 @@ PAPER = {
 }
 RATIO_LIMIT = 1.2
 SUCCESS_LIMIT = 0.95
+BASELINE_SLACK = 0.9
+"""A ratio below this says more about the MDP's discretisation than about the policy."""
 SPEED_TOLERANCE = 0.2
 """Relative difference from the paper's fitted speed beyond which we say we differ."""
 
@@ -75,6 +77,15 @@ def shortfalls(summary: dict[str, Any]) -> list[str]:
         if bad:
             out.append(f"<T>/<T>_MDP exceeds {RATIO_LIMIT} on {name} at L_s = "
                        + ", ".join(bad) + ".")
+    for name, ratios in summary["T_ratio_drl_mdp"].items():
+        ls = summary["L_s"][name]
+        low = [f"{length:.0f} a ({r:.2f})" for length, r in zip(ls, ratios, strict=True)
+               if r < BASELINE_SLACK]
+        if low:
+            out.append(f"On {name} the MDP baseline is beaten by more than "
+                       f"{1 - BASELINE_SLACK:.0%} at L_s = " + ", ".join(low) + ": the "
+                       "discretised MDP is not optimal in the continuous simulator there: the "
+                       "ratio reflects the MDP's model error, not an advantage of the policy.")
     lt = sections.get("length_time") or {}
     for entry in lt.values():
         ls = entry["L_s"]

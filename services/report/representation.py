@@ -178,8 +178,8 @@ def value_field(ctx: Context) -> dict[str, Any]:
     ax.plot(*target, "*", color="red", ms=16, mec="k", mew=0.5)
     ax.set_xlim(0, m.width)
     ax.set_ylim(0, m.height)
-    ax.set_title(f"Fig. 5b: normalised grad V_XY on Rectangles; {agreement:.0%} of arrows "
-                 "descend the geodesic distance", fontsize=9)
+    ax.set_title(f"Fig. 5b: normalised gradient of V_XY (Eq. 5), Rectangles\n{agreement:.0%} "
+                 "of the arrows descend the geodesic distance to the target", fontsize=9)
     save_figure(fig, ctx.path("fig5_value_field.png"))
     np.savez_compressed(ctx.path("fig5_value_field.npz"), x=gx, y=gy, v_xy=vxy, u=u, w=w,
                         target=target)

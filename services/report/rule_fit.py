@@ -57,11 +57,12 @@ def fit_rule(offsets: np.ndarray, actions: np.ndarray) -> tuple[float, float, fl
     agree = np.array([np.mean((cone | (offsets[:, 0] >= d_c)[None, :]) == on[None, :], axis=1)
                       for d_c in d_grid])  # (D, A)
     best = float(agree.max())
-    # a finite grid of offsets leaves a plateau of equally good parameters: take its middle
-    tied_d, tied_a = np.nonzero(agree >= best - 1e-12)
-    d_c = 0.5 * (d_grid[tied_d.min()] + d_grid[tied_d.max()])
-    alpha_c = 0.5 * (a_grid[tied_a.min()] + a_grid[tied_a.max()])
-    return float(d_c), float(alpha_c), best
+    # a finite grid of offsets leaves a plateau of equally good parameters: take the tied
+    # pair nearest its centroid (its middle when the plateau is a rectangle)
+    tied = np.argwhere(agree >= best - 1e-12).astype(float)
+    scale = np.array([len(d_grid), len(a_grid)], dtype=float)
+    i, j = tied[np.argmin(np.sum(((tied - tied.mean(axis=0)) / scale) ** 2, axis=1))]
+    return float(d_grid[int(i)]), float(a_grid[int(j)]), best
 
 
 def build(ctx: Context) -> dict[str, Any]:
@@ -72,7 +73,7 @@ def build(ctx: Context) -> dict[str, Any]:
                           == actions))
     fig, ax = new_figure(figsize=(6.2, 6))
     colours = np.where(actions == 1, ON_COLOUR, OFF_COLOUR)
-    ax.scatter(-offsets[:, 1], offsets[:, 0], c=colours, s=max(2.0, 6 * ctx.sizes.rule_step**2),
+    ax.scatter(-offsets[:, 1], offsets[:, 0], c=colours, s=(6.5 * ctx.sizes.rule_step) ** 2,
                marker="s", lw=0)
     for dc, ac, style, label in ((d_c, alpha_c, "-", "fitted"),
                                  (paper_d, math.radians(PAPER_ALPHA_C_DEG), "--", "paper")):

@@ -23,6 +23,11 @@ def read_eval_log(path: Path) -> list[dict[str, Any]]:
     return records
 
 
+def _num(value: Any) -> float:
+    """A plottable number: null (no successes yet) becomes a gap."""
+    return float("nan") if value is None else float(value)
+
+
 def build(ctx: Context, run_dir: Path) -> dict[str, Any]:
     path = run_dir / "eval.jsonl"
     if not path.is_file():
@@ -33,25 +38,29 @@ def build(ctx: Context, run_dir: Path) -> dict[str, Any]:
     maps = sorted({name for r in records for name in r["results"]})
     fig, (ax_s, ax_t) = new_figure(1, 2, figsize=(12, 4.5))
     final: dict[str, Any] = {}
+    longest = max(float(r.get("time_s") or 0.0) for r in records)
+    unit, per = ("h", 3600.0) if longest > 7200 else ("min", 60.0)
     for name in maps:
-        pts = [(r.get("time_s", 0.0) / 3600, r["results"][name]) for r in records
+        pts = [(float(r.get("time_s") or 0.0) / per, r["results"][name]) for r in records
                if name in r["results"]]
-        hours = [p[0] for p in pts]
-        ax_s.plot(hours, [p[1].get("success_rate") for p in pts], "o-", ms=3, label=name)
-        ax_t.plot(hours, [p[1].get("mean_arrival_time") for p in pts], "o-", ms=3, label=name)
+        when = [p[0] for p in pts]
+        ax_s.plot(when, [_num(p[1].get("success_rate")) for p in pts], "o-", ms=3, label=name)
+        ax_t.plot(when, [_num(p[1].get("mean_arrival_time")) for p in pts], "o-", ms=3,
+                  label=name)
         final[name] = pts[-1][1].get("success_rate")
-    ax_s.set_xlabel("training wall time (h)")
+    ax_s.set_xlabel(f"training wall time ({unit})")
     ax_s.set_ylabel("greedy success rate")
     ax_s.set_ylim(-0.02, 1.02)
-    ax_t.set_xlabel("training wall time (h)")
+    ax_t.set_xlabel(f"training wall time ({unit})")
     ax_t.set_ylabel("mean arrival time of successes (tau)")
     for ax in (ax_s, ax_t):
         ax.grid(alpha=0.3)
         ax.legend(fontsize=8)
     last = records[-1]
-    fig.suptitle(f"Training curve: {len(records)} evaluations, last at "
-                 f"{last.get('env_steps', '?')} env steps, {last.get('updates', '?')} updates",
-                 fontsize=11)
+    counts = [f"{last[k]} {k.replace('_', ' ')}" for k in ("env_steps", "updates")
+              if isinstance(last.get(k), int) and last[k] >= 0]  # -1: not known to the log
+    fig.suptitle(f"Training curve: {len(records)} greedy evaluations"
+                 + (f", the last at {', '.join(counts)}" if counts else ""), fontsize=11)
     save_figure(fig, ctx.path("fig_training.png"))
     return {"evaluations": len(records), "final_success_rate": final,
             "env_steps": last.get("env_steps"), "updates": last.get("updates"),

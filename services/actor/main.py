@@ -17,7 +17,6 @@ import zlib
 
 import numpy as np
 import torch
-from common.replay_client import ReplayClient, ReplayUnavailable
 from prometheus_client import CollectorRegistry, Counter, Gauge
 
 from common.cliutil import apply_env_defaults
@@ -26,6 +25,7 @@ from common.envs import ColloidNavVectorEnv
 from common.metrics import serve_metrics
 from common.network import build_network, greedy_actions, load_numpy_state_dict
 from common.protocol import make_chunk
+from common.replay_client import ReplayClient, ReplayUnavailable
 from common.weights import WeightsSubscriber
 from services.actor.exploration import curriculum_range, epsilon_greedy, ladder_epsilons
 
@@ -50,6 +50,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--max-steps", type=int, default=None, help="stop after this many vector steps"
     )
     apply_env_defaults(parser)
+
+
+def advertised_host(replay_address: str) -> str:
+    """Where Prometheus can reach our metrics: loopback when replay is local, else our name."""
+    host = replay_address.split("://", 1)[-1].rsplit(":", 1)[0]
+    if host in ("127.0.0.1", "localhost", "[::1]"):
+        return "127.0.0.1"
+    return os.environ.get("COLLOIDNAV_ADVERTISE_HOST", socket.gethostname())
 
 
 def default_actor_id() -> int:
@@ -159,6 +167,8 @@ class Actor:
         self.buffer = ChunkBuffer()
         self.stop = False
         self.steps = 0
+        self.metrics_address = ""
+        self._last_heartbeat = 0.0
         self.obs, _ = self.env.reset(seed=seed)
         metrics.epsilon.set(float(self.epsilons.mean()))
 
@@ -252,10 +262,21 @@ class Actor:
         self.metrics.transitions_sent.inc(n)
         self.next_id += n
 
+    def heartbeat(self) -> None:
+        """Tell the replay server we are alive and where our metrics are (for Prometheus)."""
+        self._last_heartbeat = time.monotonic()
+        stats = {"env_steps": self.steps * self.env.num_envs, "weights_version": self.version}
+        try:
+            self.replay.heartbeat("actor", str(self.actor_id), stats, self.metrics_address)
+        except Exception as e:  # a heartbeat is best effort; inserts report real trouble
+            log.debug("heartbeat failed: %s", e)
+
     def run(self, max_steps: int | None = None) -> None:
         self.update_curriculum()
         while not self.stop and (max_steps is None or self.steps < max_steps):
             self.poll_weights()
+            if time.monotonic() - self._last_heartbeat > self.config.actor.heartbeat_s:
+                self.heartbeat()
             self.step()
             self.metrics.policy_lag.set(time.monotonic() - self.weights.received_at)
             if self.steps % 50 == 0:
@@ -279,7 +300,7 @@ def run(args: argparse.Namespace) -> int:
     seed = actor_id * 7919 + 1 if args.seed is None else args.seed
     actor = Actor(config=config, actor_id=actor_id, replay=args.replay, learner=args.learner,
                   metrics=metrics, seed=seed)
-    actor.metrics_port = port
+    actor.metrics_address = f"{advertised_host(args.replay)}:{port}"
 
     def stop(signum: int, _frame: object) -> None:
         actor.stop = True

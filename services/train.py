@@ -122,11 +122,9 @@ class Launcher:
         self.run_start = time.time()
         self._build_children()
 
-    def _child(self, name: str, role: str, extra: list[str], config: bool = True) -> Child:
+    def _child(self, name: str, role: str, extra: list[str]) -> Child:
         port = free_port()
-        common_args = ["--metrics-port", str(port)]
-        if config:
-            common_args += ["--config", str(self.config_path)]
+        common_args = ["--metrics-port", str(port), "--config", str(self.config_path)]
         log_path = self.run_dir / "logs" / f"{name}.log"
         return Child(name, role, [*common_args, *extra], port, log_path)
 
@@ -136,9 +134,7 @@ class Launcher:
             self._child(
                 "replay",
                 "replay",
-                ["--bind", self.replay_address, "--snapshot-dir", str(run / "replay"),
-                 *self._replay_flags()],
-                config=False,
+                ["--bind", self.replay_address, "--snapshot-dir", str(run / "replay")],
             )
         )
         self.children.append(
@@ -174,22 +170,6 @@ class Launcher:
                     ["--learner", self.weights_address, "--run-dir", str(run)],
                 )
             )
-
-    def _replay_flags(self) -> list[str]:
-        """The replay server takes its settings as flags (it has no use for the rest)."""
-        r = self.config.replay
-        return [
-            "--capacity", str(r.capacity),
-            "--sampling", "prioritized" if r.prioritized else "uniform",
-            "--alpha", str(r.alpha),
-            "--beta", str(r.beta),
-            "--her-k", str(r.her_k),
-            "--min-size", str(r.min_size),
-            "--samples-per-insert", str(r.samples_per_insert),
-            "--error-buffer", str(r.error_buffer),
-            "--snapshot-interval", str(r.snapshot_interval_s),
-            "--width", str(self.config.env.sensor_width),
-        ]
 
     # --- Prometheus file-based service discovery -------------------------------------------
     def write_targets(self) -> None:

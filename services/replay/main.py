@@ -8,8 +8,8 @@ import signal
 from pathlib import Path
 
 from common.cliutil import apply_env_defaults
+from common.config import add_config_arguments, load_config
 from common.metrics import serve_metrics
-from common.params import SENSOR_WIDTH
 from services.replay.buffer import SamplingConfig
 from services.replay.server import ReplayServer, ServerConfig
 
@@ -17,33 +17,35 @@ log = logging.getLogger("colloidnav.replay")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Settings left unset come from the config's [replay] section (`colloidnav config`)."""
+    add_config_arguments(parser)
     a = parser.add_argument
     a("--bind", default="tcp://127.0.0.1:5555", help="ZeroMQ endpoint (port * = any free)")
     a("--metrics-port", type=int, default=0, help="Prometheus port (0 = any free; -1 = off)")
     a("--snapshot-dir", type=Path, default=None, help="snapshot folder (restored on start)")
-    a("--snapshot-interval", type=float, default=300.0, help="seconds between snapshots")
-    a("--capacity", type=int, default=500_000, help="transitions kept (FIFO eviction)")
-    a("--width", type=int, default=SENSOR_WIDTH, help="sensor width W of the images")
+    a("--snapshot-interval", type=float, default=None, help="seconds between snapshots")
+    a("--capacity", type=int, default=None, help="transitions kept (FIFO eviction)")
+    a("--width", type=int, default=None, help="sensor width W of the images")
     a(
         "--sampling",
         choices=("prioritized", "uniform"),
-        default="prioritized",
+        default=None,
         help="proportional prioritised or uniform sampling",
     )
-    a("--alpha", type=float, default=0.6, help="priority exponent")
-    a("--beta", type=float, default=0.4, help="importance-weight exponent")
-    a("--her-k", type=float, default=4.0, help="HER future ratio k (relabel k/(k+1)); 0 = off")
-    a("--min-size", type=int, default=1000, help="transitions stored before sampling starts")
+    a("--alpha", type=float, default=None, help="priority exponent")
+    a("--beta", type=float, default=None, help="importance-weight exponent")
+    a("--her-k", type=float, default=None, help="HER future ratio k (relabel k/(k+1)); 0 = off")
+    a("--min-size", type=int, default=None, help="transitions stored before sampling starts")
     a(
         "--samples-per-insert",
         type=float,
-        default=8.0,
+        default=None,
         help="target samples per inserted transition; 0 = no rate limit",
     )
     a(
         "--error-buffer",
         type=float,
-        default=100_000.0,
+        default=None,
         help="tolerance around the ratio, in sampled transitions",
     )
     a(
@@ -57,10 +59,32 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     apply_env_defaults(parser)
 
 
+def resolve_from_config(args: argparse.Namespace) -> None:
+    """Fill every flag left unset from the config file / COLLOIDNAV_SET / --set."""
+    config = load_config(args.config, args.set)
+    r = config.replay
+    defaults = {
+        "snapshot_interval": r.snapshot_interval_s,
+        "capacity": r.capacity,
+        "width": config.env.sensor_width,
+        "sampling": "prioritized" if r.prioritized else "uniform",
+        "alpha": r.alpha,
+        "beta": r.beta,
+        "her_k": r.her_k,
+        "min_size": r.min_size,
+        "samples_per_insert": r.samples_per_insert,
+        "error_buffer": r.error_buffer,
+    }
+    for name, value in defaults.items():
+        if getattr(args, name) is None:
+            setattr(args, name, value)
+
+
 def run(args: argparse.Namespace) -> int:
     logging.basicConfig(
         level=args.log_level.upper(), format="%(asctime)s %(name)s %(levelname)s %(message)s"
     )
+    resolve_from_config(args)
     config = ServerConfig(
         bind=args.bind,
         capacity=args.capacity,

@@ -98,7 +98,7 @@ def tsne(ctx: Context) -> dict[str, Any]:
     draw_map(ax_map, m)
     vxy = ax_map.scatter(states[:, 0], states[:, 1], c=v, s=4, cmap="viridis")
     ax_map.plot(*target, "*", color="red", ms=15, mec="k", mew=0.5)
-    fig.colorbar(vxy, ax=ax_map, label="V (all orientations overlaid)")
+    fig.colorbar(vxy, ax=ax_map, label="V (sampled states, orientations overlaid)")
     ax_map.set_title("the single-obstacle task", fontsize=10)
     save_figure(fig, ctx.path("fig5_tsne.png"))
     np.savez_compressed(ctx.path("fig5_tsne.npz"), states=states, embedding=emb, value=v)
@@ -170,9 +170,14 @@ def value_field(ctx: Context) -> dict[str, Any]:
     far = ok & (np.hypot(gx - target[0], gy - target[1]) > 3)
     agreement = float(np.mean(descent[far])) if far.any() else float("nan")
     fig, ax = new_figure(figsize=(7, 6.4))
-    draw_map(ax, m)
-    im = ax.imshow(np.ma.masked_invalid(vxy), origin="lower", extent=(0, m.width, 0, m.height),
-                   cmap="viridis", alpha=0.55, interpolation="nearest")
+    # V under the obstacles is the nearest free value (drawn over): no gaps at their edges
+    im = ax.imshow(filled, origin="lower", extent=(0, m.width, 0, m.height), cmap="viridis",
+                   alpha=0.55, interpolation="nearest")
+    ax.imshow(np.ma.masked_where(~m.grid, m.grid), origin="lower", cmap="Greys", vmin=0,
+              vmax=1.6, extent=(0, m.width, 0, m.height), interpolation="nearest")
+    ax.set_aspect("equal")
+    ax.set_xlabel("x (a)")
+    ax.set_ylabel("y (a)")
     fig.colorbar(im, ax=ax, label="V_XY (orientation average of max Q)")
     ax.quiver(gx, gy, u, w, angles="xy", scale_units="xy", scale=1 / (0.8 * step), width=0.003)
     ax.plot(*target, "*", color="red", ms=16, mec="k", mew=0.5)

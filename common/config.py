@@ -62,13 +62,13 @@ class ReplayConfig:
 @dataclass
 class LearnerConfig:
     network: str = opt("fast", "Q-network: 'fast' (CPU-optimised) or 'paper'")
-    batch_size: int = opt(64, "transitions per update")
-    lr: float = opt(2.5e-4, "Adam learning rate")
+    batch_size: int = opt(128, "transitions per update")
+    lr: float = opt(1e-4, "Adam learning rate (the authors' code: 2.5e-4)")
     gamma: float = opt(0.99, "discount")
     loss: str = opt("mse", "'mse' (as the authors' code) or 'huber'")
     grad_clip: float = opt(1.0, "gradient-norm clip")
     target_update_period: int = opt(100, "updates between hard target-network copies")
-    target_tau: float = opt(0.0, "Polyak factor per update (0 = hard copies instead)")
+    target_tau: float = opt(0.005, "Polyak factor per update (0 = hard copies every period)")
     publish_period: int = opt(20, "updates between weight broadcasts")
     checkpoint_interval_s: float = opt(60.0, "seconds between checkpoints")
     keep_checkpoints: int = opt(3, "newest checkpoints kept")

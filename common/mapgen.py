@@ -109,12 +109,12 @@ def wall_band(
     canvas[pos : pos + thick, :length] = True
     x = int(rng.integers(6, 10))
     while x < length - 6:
-        tooth = int(rng.integers(4, 8))
+        tooth = int(rng.integers(6, 12))  # deep enough to make dead-end bays
         side = 1 if rng.random() < 0.5 else -1
         y_lo = pos + thick if side > 0 else pos - tooth
         canvas[max(y_lo, 0) : max(y_lo + tooth, 0), x : x + thick] = True
         x += int(rng.integers(8, 13))
-    hook = int(rng.integers(5, 9))
+    hook = int(rng.integers(8, 13))
     side = 1 if rng.random() < 0.5 else -1
     y_lo = pos + thick if side > 0 else pos - hook
     canvas[max(y_lo, 0) : max(y_lo + hook, 0), length - thick : length] = True

@@ -183,6 +183,13 @@ class Launcher:
         groups += self._joined_actor_targets()
         write_json(self.run_dir / "prometheus" / "targets.json", groups)
         write_json(
+            self.run_dir / "run.json",
+            {"replay": self.replay_address, "learner": self.weights_address,
+             "config": str(self.config_path),
+             "join": f"colloidnav actor --replay {self.replay_address} "
+                     f"--learner {self.weights_address} --config {self.config_path}"},
+        )
+        write_json(
             self.run_dir / "processes.json",
             [
                 {"name": c.name, "role": c.role, "pid": c.process.pid if c.alive() else None,
@@ -205,7 +212,7 @@ class Launcher:
         for actor in actors:
             addr = actor.get("metrics_address") if isinstance(actor, dict) else None
             if addr and addr not in known:
-                labels = {"service": "actor", "process": f"actor-{actor.get('actor_id')}"}
+                labels = {"service": "actor", "process": f"actor-{actor.get('sender')}"}
                 out.append({"targets": [addr], "labels": {**labels, "run": self.run_dir.name}})
         return out
 
@@ -326,6 +333,8 @@ class Launcher:
         signal.signal(signal.SIGINT, request_stop)
         signal.signal(signal.SIGTERM, request_stop)
         self.log(f"run folder {self.run_dir}  (logs in {self.run_dir / 'logs'})")
+        self.log(f"more actors: colloidnav actor --replay {self.replay_address} "
+                 f"--learner {self.weights_address} --config {self.config_path}")
         for child in self.children:
             child.start(self.run_start)
         self.write_targets()

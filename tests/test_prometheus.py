@@ -88,12 +88,9 @@ def wait_until(
 
 
 def run_addresses(run_dir: Path) -> tuple[str, str]:
-    """The replay and weight-broadcast addresses, from the line each actor logs at its start."""
-    log = (run_dir / "logs" / "actor-0.log").read_text()
-    found = re.search(r"replay (tcp://\S+); weights (tcp://\S+);", log)
-    if found is None:
-        raise OSError("actor-0 has not logged its addresses yet")
-    return found.group(1), found.group(2)
+    """The replay and weight-broadcast addresses, as the launcher publishes them for joiners."""
+    info = json.loads((run_dir / "run.json").read_text())
+    return info["replay"], info["learner"]
 
 
 def start(cmd: list[str], log: Path) -> subprocess.Popen:

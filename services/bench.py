@@ -17,6 +17,7 @@ BENCHES = {
     "learner": "services.learner.bench",
     "actor": "services.actor.bench",
     "training": "services.bench_training",
+    "scaling": "services.bench_scaling",
 }
 
 

@@ -41,7 +41,7 @@ class ActorConfig:
     curriculum_end: list = opt([10.0, 45.0], "distance range once the curriculum is done")
     curriculum_env_steps: int = opt(200_000, "env steps (this actor) to go from start to end")
     chunk_size: int = opt(256, "transitions per message to the replay server")
-    n_step: int = opt(1, "n-step returns accumulated in the actor (1 = one-step, as the paper)")
+    n_step: int = opt(1, "n-step returns built in the actor (1 = the paper; HER: 1-step only)")
     gamma: float = opt(0.99, "discount for n-step accumulation (same as the learner's)")
     heartbeat_s: float = opt(5.0, "seconds between heartbeats to the replay server")
 

@@ -28,6 +28,7 @@ from common.protocol import make_chunk
 from common.replay_client import ReplayClient, ReplayUnavailable
 from common.weights import WeightsSubscriber
 from services.actor.exploration import curriculum_range, epsilon_greedy, ladder_epsilons
+from services.actor.nstep import NStepAccumulator
 
 log = logging.getLogger("colloidnav.actor")
 
@@ -117,7 +118,7 @@ class ChunkBuffer:
     """Collects per-step arrays of all particles until a chunk is full."""
 
     FIELDS = ("episode_id", "step", "image", "next_image", "pose", "next_pose", "target",
-              "action", "reward", "terminated", "truncated")
+              "action", "reward", "terminated", "truncated", "n_steps")
 
     def __init__(self) -> None:
         self.parts: dict[str, list[np.ndarray]] = {k: [] for k in self.FIELDS}
@@ -165,6 +166,9 @@ class Actor:
         self.incarnation = int.from_bytes(os.urandom(4), "little")
         self.next_id = 0
         self.buffer = ChunkBuffer()
+        self.nstep = (
+            NStepAccumulator(cfg.n_step, cfg.gamma, cfg.num_envs) if cfg.n_step > 1 else None
+        )
         self.stop = False
         self.steps = 0
         self.metrics_address = ""
@@ -210,7 +214,7 @@ class Actor:
                     env.maps[m].name, int(sel.sum()), int((terminated & sel).sum())
                 )
         next_pose = np.concatenate([info["position"], info["orientation"][:, None]], axis=1)
-        self.buffer.add(
+        transitions = dict(
             episode_id=(self.incarnation << 32) | episode_id.astype(np.uint64),
             step=step_index,
             image=self.obs["image"],
@@ -222,7 +226,12 @@ class Actor:
             reward=reward,
             terminated=terminated,
             truncated=truncated,
+            n_steps=np.ones(env.num_envs, dtype=np.uint8),
         )
+        if self.nstep is not None:
+            transitions = self.nstep.add(transitions)
+        if transitions is not None:
+            self.buffer.add(**transitions)
         self.obs = obs
         self.steps += 1
         self.metrics.env_steps.inc(env.num_envs)

@@ -18,7 +18,7 @@ def test_gymnasium_env_checker_passes(env_id):
     assert hasattr(env.map, "blocked")
 
 
-@pytest.mark.parametrize("env_id", ENV_IDS[:4])
+@pytest.mark.parametrize("env_id", ENV_IDS)
 def test_stable_baselines3_env_checker_passes(env_id):
     from stable_baselines3.common.env_checker import check_env as sb3_check_env
 

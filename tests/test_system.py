@@ -85,7 +85,7 @@ def test_training_learns_free_space_navigation(tmp_path):
 
 def test_kill_actor_and_learner_the_run_recovers(tmp_path):
     run_dir = tmp_path / "run"
-    proc = start_training(run_dir, duration=150)
+    proc = start_training(run_dir, duration=300)
     try:
         wait_for(lambda: (run_dir / "processes.json").exists(), 30, "processes.json")
         wait_for(lambda: metric(run_dir, "learner", "colloidnav_learner_updates_total") > 200,
@@ -115,6 +115,18 @@ def test_kill_actor_and_learner_the_run_recovers(tmp_path):
             90, "the resumed learner to publish past its version before the kill",
         )
         assert metric(run_dir, "replay", "colloidnav_replay_size") >= size_before
+
+        # kill -9 the replay server: it comes back (from its snapshot, if one was written),
+        # actors reconnect and insert again, and the learner resumes updating.
+        replay_pid = processes(run_dir)["replay"]["pid"]
+        os.kill(replay_pid, signal.SIGKILL)
+        wait_for(lambda: processes(run_dir)["replay"]["pid"] not in (None, replay_pid),
+                 30, "the replay server to be restarted")
+        wait_for(lambda: metric(run_dir, "replay", "colloidnav_replay_inserts_total") > 2000,
+                 90, "actors to insert into the restarted replay server")
+        updates_after = metric(run_dir, "learner", "colloidnav_learner_updates_total")
+        wait_for(lambda: metric(run_dir, "learner", "colloidnav_learner_updates_total")
+                 > updates_after + 50, 90, "the learner to update from the new replay")
     finally:
         proc.send_signal(signal.SIGTERM)
         out, _ = proc.communicate(timeout=120)

@@ -431,12 +431,15 @@ class Ack:
     rid: int
     n: int
     size: int
+    instance: int = 0
+    """The server process's random id: a change tells clients the server restarted."""
 
 
 @dataclass
 class BatchReply:
     rid: int
     batch: SampleBatch
+    instance: int = 0
 
 
 @dataclass
@@ -448,6 +451,7 @@ class InfoReply:
 @dataclass
 class Pong:
     rid: int
+    instance: int = 0
 
 
 @dataclass
@@ -534,26 +538,30 @@ def encode_snapshot_request(rid: int) -> bytes:
     return _pack("snapshot", rid=rid)
 
 
-def encode_ack(rid: int, n: int, size: int) -> bytes:
-    return _pack("ack", rid=rid, n=n, size=size)
+def encode_ack(rid: int, n: int, size: int, instance: int = 0) -> bytes:
+    return _pack("ack", rid=rid, n=n, size=size, instance=instance)
 
 
-def encode_batch(rid: int, width: int, arrays: dict[str, np.ndarray]) -> bytes:
+def encode_batch(
+    rid: int, width: int, arrays: dict[str, np.ndarray], instance: int = 0
+) -> bytes:
     """`arrays` follow BATCH_FIELDS (images already bit-packed, as the server stores them)."""
     n = len(arrays["ids"])
     fields = {
         name: encode_array(np.asarray(arrays[name], dtype=d))
         for name, (d, _) in BATCH_FIELDS.items()
     }
-    return _pack("batch", rid=rid, batch={"width": width, "n": n, "fields": fields})
+    return _pack(
+        "batch", rid=rid, batch={"width": width, "n": n, "fields": fields}, instance=instance
+    )
 
 
 def encode_info(rid: int, info: dict) -> bytes:
     return _pack("info_reply", rid=rid, info=info)
 
 
-def encode_pong(rid: int) -> bytes:
-    return _pack("pong", rid=rid)
+def encode_pong(rid: int, instance: int = 0) -> bytes:
+    return _pack("pong", rid=rid, instance=instance)
 
 
 def encode_error(rid: int, reason: str, detail: str) -> bytes:
@@ -645,6 +653,13 @@ def _info_map(obj: Any, depth: int = 0) -> dict:
     return obj
 
 
+def _instance(body: dict) -> int:
+    value = body.get("instance", 0)
+    if type(value) is not int or not 0 <= value < 2**63:
+        raise ProtocolError("bad_schema", "instance must be a non-negative int")
+    return value
+
+
 def _positive_int(body: dict, key: str, upper: int) -> int:
     v = body.get(key)
     if type(v) is not int:
@@ -701,10 +716,12 @@ _PARSERS: dict[str, Any] = {
     "info": lambda b, w: InfoRequest(_rid(b)),
     "ping": lambda b, w: Ping(_rid(b)),
     "snapshot": lambda b, w: SnapshotRequest(_rid(b)),
-    "ack": lambda b, w: Ack(_rid(b), _positive_int(b, "n", 2**62), _positive_int(b, "size", 2**62)),
-    "batch": lambda b, w: BatchReply(_rid(b), _batch_from_wire(b.get("batch"))),
+    "ack": lambda b, w: Ack(
+        _rid(b), _positive_int(b, "n", 2**62), _positive_int(b, "size", 2**62), _instance(b)
+    ),
+    "batch": lambda b, w: BatchReply(_rid(b), _batch_from_wire(b.get("batch")), _instance(b)),
     "info_reply": lambda b, w: InfoReply(_rid(b), _info_map(b.get("info"))),
-    "pong": lambda b, w: Pong(_rid(b)),
+    "pong": lambda b, w: Pong(_rid(b), _instance(b)),
     "error": lambda b, w: _parse_error(b),
     "weights": lambda b, w: _parse_weights(b),
     "heartbeat": lambda b, w: Heartbeat(

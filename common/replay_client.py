@@ -65,6 +65,8 @@ class ReplayClient:
         self._errors: deque[p.ErrorReply] = deque()
         self._waiting: set[int] = set()  # rids of info/snapshot calls awaiting a reply
         self._last_heard = 0.0
+        self._server_instance: int | None = None
+        self._restarted = False
         self.lost_chunks = 0
         """Chunks in flight when the socket had to be recreated (their fate is unknown)."""
         self._connect()
@@ -137,6 +139,10 @@ class ReplayClient:
                 self._last_heard = time.monotonic()
                 pinged = False
                 self._receive_all()
+                if self._restarted:
+                    self._restarted = False
+                    self._reset()
+                    raise ReplayUnavailable(f"replay server {self.address} restarted")
 
     def _receive_all(self) -> None:
         while True:
@@ -152,6 +158,10 @@ class ReplayClient:
             self._dispatch(msg)
 
     def _dispatch(self, msg: p.Message) -> None:
+        if isinstance(msg, p.Ack | p.Pong | p.BatchReply) and msg.instance:
+            if self._server_instance not in (None, msg.instance):
+                self._restarted = True  # requests sent to the old process are lost
+            self._server_instance = msg.instance
         if isinstance(msg, p.Ack):
             self._inserts.discard(msg.rid)
         elif isinstance(msg, p.BatchReply):

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import contextlib
 import logging
+import os
 import threading
 import time
 from collections import deque
@@ -54,6 +55,9 @@ class ReplayServer:
     def __init__(self, config: ServerConfig, metrics: ReplayMetrics | None = None) -> None:
         self.config = config
         self.metrics = metrics or ReplayMetrics()
+        # A fresh random id per process: clients that see it change know that requests they
+        # sent to the previous process will never be answered.
+        self.instance = int.from_bytes(os.urandom(7), "little")
         self.buffer = ReplayBuffer(
             config.capacity, width=config.width, sampling=config.sampling, seed=config.seed
         )
@@ -202,7 +206,7 @@ class ReplayServer:
         elif isinstance(msg, p.InfoRequest):
             self._send(identity, p.encode_info(msg.rid, self.info()))
         elif isinstance(msg, p.Ping):
-            self._send(identity, p.encode_pong(msg.rid))
+            self._send(identity, p.encode_pong(msg.rid, self.instance))
         elif isinstance(msg, p.SnapshotRequest):
             if self.config.snapshot_dir is None:
                 self._send(identity, p.encode_error(msg.rid, "bad_value", "no snapshot dir"))
@@ -223,7 +227,7 @@ class ReplayServer:
         t0 = time.perf_counter()
         self.buffer.insert(req.chunk)
         self.limiter.inserted(req.chunk.n)
-        self._send(identity, p.encode_ack(req.rid, req.chunk.n, self.buffer.size))
+        self._send(identity, p.encode_ack(req.rid, req.chunk.n, self.buffer.size, self.instance))
         self.metrics.insert_latency.observe(time.perf_counter() - t0)
         self.metrics.inserts.inc(req.chunk.n)
 
@@ -231,7 +235,7 @@ class ReplayServer:
         t0 = time.perf_counter()
         batch = self.buffer.sample(req.batch_size)
         self.limiter.sampled(req.batch_size)
-        self._send(identity, p.encode_batch(req.rid, self.buffer.width, batch))
+        self._send(identity, p.encode_batch(req.rid, self.buffer.width, batch, self.instance))
         self.metrics.sample_latency.observe(time.perf_counter() - t0)
         self.metrics.samples.inc(req.batch_size)
         self.metrics.relabelled.inc(int(batch["relabelled"].sum()))

@@ -85,7 +85,8 @@ class ReplayClient:
         if self._inserts:
             self.lost_chunks += len(self._inserts)
             log.warning(
-                "replay server silent; dropped %d unacknowledged chunks", len(self._inserts)
+                "replay server silent or restarted; dropped %d unacknowledged chunks",
+                len(self._inserts),
             )
         self._inserts.clear()
         self._samples.clear()

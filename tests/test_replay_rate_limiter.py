@@ -1,9 +1,11 @@
 """Rate limiting in both directions, through a real server and client on loopback."""
 
+import time
 from contextlib import contextmanager
 
 import numpy as np
 import pytest
+import zmq
 
 from common.replay_client import (
     PrefetchingSampler,
@@ -129,4 +131,36 @@ def test_heartbeats_list_actors_and_prefetching_sampler_serves_batches():
             assert len(sampler.get(timeout=10)) == 32
         finally:
             sampler.close()
+        client.close()
+
+
+@pytest.mark.timeout(60)
+def test_client_notices_a_restarted_server_and_carries_on():
+    """A new server process on the same address answers pings, but never the requests the
+    old one held: the client must notice (instance id), drop them and reconnect."""
+    held = dict(samples_per_insert=1.0, min_size_to_sample=100, error_buffer=10)
+    source = chunks(20)
+    with running_server(**held) as endpoint:
+        client = ReplayClient(endpoint, timeout_s=2, max_in_flight=4, prefetch=1)
+        for _ in range(4):  # the first are acknowledged; later ones wait for samples
+            client.insert(next(source))
+    config = ServerConfig(bind=endpoint, capacity=10_000, seed=0)
+    for _attempt in range(100):  # the old socket's port is released asynchronously
+        try:
+            restarted = serve_in_thread(config)
+            fresh = restarted.__enter__()
+            break
+        except zmq.ZMQError:
+            time.sleep(0.05)
+    try:
+        with pytest.raises(ReplayUnavailable, match="restarted"):
+            for _ in range(10):
+                client.insert(next(source))
+                client.flush(max_wait_s=5)
+        client.insert(next(source))
+        client.flush(max_wait_s=5)
+        assert fresh.buffer.size >= 50
+        assert client.lost_chunks >= 1
+    finally:
+        restarted.__exit__(None, None, None)
         client.close()

@@ -35,3 +35,12 @@ def apply_env_defaults(parser: argparse.ArgumentParser) -> None:
         else:
             action.default = action.type(raw) if callable(action.type) else raw
             action.required = False
+
+
+def free_port(host: str = "127.0.0.1") -> int:
+    """A TCP port free right now on `host` (for launchers and benchmarks on loopback)."""
+    import socket
+
+    with socket.socket() as s:
+        s.bind((host, 0))
+        return int(s.getsockname()[1])

@@ -28,8 +28,6 @@ from common.sensing import body_frame_target, render_images
 DEFAULT_DISTANCE_RANGE = (20.0, 40.0)
 """Start-target distance of random tasks, in a (the evaluation range of the issue)."""
 
-FREE_SPACE_BOX = 100.0
-"""Random starts in free space fall in [0, FREE_SPACE_BOX)^2 (the plane is infinite)."""
 
 
 def resolve_map(
@@ -73,7 +71,7 @@ def sample_tasks(
     targets = np.empty((n, 2))
     starts[:, 2] = rng.uniform(0.0, 2 * np.pi, n)
     if obstacle_map.unbounded:
-        starts[:, :2] = rng.uniform(0.0, FREE_SPACE_BOX, (n, 2))
+        starts[:, :2] = obstacle_map.sample_free(rng, n)
         # Uniform in the annulus' area, so short and long tasks are weighted as on a map.
         r = np.sqrt(rng.uniform(lo**2, hi**2, n))
         phi = rng.uniform(0.0, 2 * np.pi, n)
@@ -290,12 +288,14 @@ class ColloidNavVectorEnv(VectorEnv):
         self.episode_ids[idx] = self._episodes_started + np.arange(idx.size)
         self._episodes_started += idx.size
 
-    def _observe(self, pose: np.ndarray, goal: np.ndarray) -> dict[str, np.ndarray]:
-        n = pose.shape[0]
+    def _observe(self, idx: np.ndarray | None = None) -> dict[str, np.ndarray]:
+        """Observations of particles `idx` (default: all) in their current state."""
+        idx = np.arange(self.num_envs) if idx is None else idx
+        pose, goal, map_index = self.pose[idx], self.goal[idx], self.map_index[idx]
         w = self.sensor_width
-        image = np.empty((n, w, w), dtype=np.uint8)
-        for m in np.unique(self.map_index):
-            sel = np.flatnonzero(self.map_index == m)
+        image = np.empty((idx.size, w, w), dtype=np.uint8)
+        for m in np.unique(map_index):
+            sel = np.flatnonzero(map_index == m)
             image[sel] = render_images(self.maps[m], pose[sel, 0], pose[sel, 1], pose[sel, 2], w)
         target = body_frame_target(
             pose[:, 0], pose[:, 1], pose[:, 2], goal[:, 0], goal[:, 1], float(w)
@@ -310,7 +310,7 @@ class ColloidNavVectorEnv(VectorEnv):
         if seed is not None:
             self._rng = np.random.default_rng(seed)
         self._new_episodes(np.arange(self.num_envs), options)
-        return self._observe(self.pose, self.goal), {"episode_id": self.episode_ids.copy()}
+        return self._observe(), {"episode_id": self.episode_ids.copy()}
 
     def step(
         self, actions: np.ndarray
@@ -343,11 +343,16 @@ class ColloidNavVectorEnv(VectorEnv):
             "episode_step": self.steps.copy(),
             "map_index": self.map_index.copy(),
         }
+        obs = self._observe()
         if done.any():
-            info["final_obs"] = self._observe(self.pose, self.goal)
+            # Render once: the reached states are the final observations; only the particles
+            # that start a new episode need a fresh one.
+            info["final_obs"] = {k: v.copy() for k, v in obs.items()}
             info["_final_obs"] = done
-            self._new_episodes(np.flatnonzero(done))
-        obs = self._observe(self.pose, self.goal)
+            ended = np.flatnonzero(done)
+            self._new_episodes(ended)
+            for k, v in self._observe(ended).items():
+                obs[k][ended] = v
         return obs, terminated.astype(np.float32), terminated, truncated, info
 
     def set_distance_range(self, distance_range: tuple[float, float]) -> None:

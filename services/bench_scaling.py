@@ -17,6 +17,7 @@ import sys
 import time
 from pathlib import Path
 
+from common.cliutil import free_port
 from common.metrics import scrape, total
 
 
@@ -42,8 +43,6 @@ def counters(run_dir: Path, extra_ports: list[int]) -> tuple[float, float]:
 
 
 def run(args: argparse.Namespace) -> int:
-    from services.train import free_port
-
     run_dir = Path(args.out).resolve()
     subprocess.run(["rm", "-rf", str(run_dir)], check=True)
     train = subprocess.Popen(

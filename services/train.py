@@ -14,15 +14,16 @@ import contextlib
 import json
 import os
 import signal
-import socket
 import subprocess
 import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from common.cliutil import free_port
 from common.config import add_config_arguments, load_config, save_config
 from common.metrics import scrape, total
+from common.replay_client import ReplayClient
 
 HOST = "127.0.0.1"
 
@@ -46,12 +47,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--progress-interval", type=float, default=2.0, help="seconds between progress updates"
     )
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind((HOST, 0))
-        return int(s.getsockname()[1])
 
 
 def write_json(path: Path, data: object) -> None:
@@ -117,6 +112,7 @@ class Launcher:
         self.replay_address = f"tcp://{HOST}:{free_port()}"
         self.weights_address = f"tcp://{HOST}:{free_port()}"
         self.children: list[Child] = []
+        self._replay: ReplayClient | None = None  # asks replay which actors joined by hand
         self.stop_requested = False
         self.started = time.monotonic()
         self.run_start = time.time()
@@ -183,13 +179,6 @@ class Launcher:
         groups += self._joined_actor_targets()
         write_json(self.run_dir / "prometheus" / "targets.json", groups)
         write_json(
-            self.run_dir / "run.json",
-            {"replay": self.replay_address, "learner": self.weights_address,
-             "config": str(self.config_path),
-             "join": f"colloidnav actor --replay {self.replay_address} "
-                     f"--learner {self.weights_address} --config {self.config_path}"},
-        )
-        write_json(
             self.run_dir / "processes.json",
             [
                 {"name": c.name, "role": c.role, "pid": c.process.pid if c.alive() else None,
@@ -202,11 +191,10 @@ class Launcher:
         """Actors the user started by hand announce their metrics address to the replay."""
         known = {f"{HOST}:{c.metrics_port}" for c in self.children}
         try:
-            from common.replay_client import ReplayClient
-
-            with ReplayClient(self.replay_address, timeout_s=1.0) as client:
-                actors = client.info().get("actors", [])
-        except Exception:
+            if self._replay is None:
+                self._replay = ReplayClient(self.replay_address, timeout_s=1.0)
+            actors = self._replay.info(max_wait_s=1.0).get("actors", [])
+        except Exception:  # replay down or restarting: list the known processes only
             return []
         out = []
         for actor in actors:
@@ -335,6 +323,13 @@ class Launcher:
         self.log(f"run folder {self.run_dir}  (logs in {self.run_dir / 'logs'})")
         self.log(f"more actors: colloidnav actor --replay {self.replay_address} "
                  f"--learner {self.weights_address} --config {self.config_path}")
+        write_json(
+            self.run_dir / "run.json",
+            {"replay": self.replay_address, "learner": self.weights_address,
+             "config": str(self.config_path),
+             "join": f"colloidnav actor --replay {self.replay_address} "
+                     f"--learner {self.weights_address} --config {self.config_path}"},
+        )
         for child in self.children:
             child.start(self.run_start)
         self.write_targets()
@@ -363,6 +358,8 @@ class Launcher:
         finally:
             last = self.snapshot()
             self.log("stopping: final checkpoint and replay snapshot ...")
+            if self._replay is not None:
+                self._replay.close()
             self.stop()
             self.write_summary(last)
             self.log(f"summary written to {self.run_dir / 'summary.json'}")

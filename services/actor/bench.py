@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import socket
 import subprocess
 import sys
 import time
@@ -16,14 +15,9 @@ import time
 import torch
 from prometheus_client import CollectorRegistry
 
+from common.cliutil import free_port
 from common.config import load_config
 from services.actor.main import Actor, ActorMetrics
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 def measure(actor: Actor, seconds: float) -> float:
@@ -36,7 +30,7 @@ def measure(actor: Actor, seconds: float) -> float:
 
 def run(args: argparse.Namespace) -> int:
     torch.set_num_threads(1)
-    address = f"tcp://127.0.0.1:{_free_port()}"
+    address = f"tcp://127.0.0.1:{free_port()}"
     server = subprocess.Popen(
         [sys.executable, "-m", "services.cli", "replay", "--bind", address,
          "--metrics-port", "-1", "--samples-per-insert", "0", "--capacity", "200000"],

@@ -78,6 +78,6 @@ def load_policy(path: str | Path) -> QNetworkPolicy:
     learner = payload["learner"]
     arch = learner["config"]["network"]
     net = build_network(arch)
-    net.load_state_dict(learner["online"])
+    net.load_state_dict(learner.get("acting", learner["online"]))  # what actors act on
     version = int(payload.get("counters", {}).get("weights_version", learner.get("updates", -1)))
     return QNetworkPolicy(net, arch, version)

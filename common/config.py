@@ -26,7 +26,7 @@ def opt(default: Any, doc: str) -> Any:
 class EnvConfig:
     physics: str = opt("default", "physics preset: 'default' (Dt = 4/3) or 'low-noise' (0.133)")
     max_episode_steps: int = opt(500, "control steps before an episode is truncated (50 tau)")
-    sensor_width: int = opt(30, "W: body-frame image size in a, also the proxy-target radius")
+    sensor_width: int = opt(30, "W: body-frame image size in a")
 
 
 @dataclass
@@ -39,6 +39,9 @@ class ActorConfig:
     map_weights: list = opt([0.4, 0.3, 0.3], "probability of each training map per episode")
     curriculum_start: list = opt([5.0, 20.0], "start-target distance range (a) at the start")
     curriculum_end: list = opt([15.0, 60.0], "distance range once the curriculum is done")
+    detour_fraction: float = opt(
+        0.0, "share of obstacle-map tasks drawn among those with L_s >= 1.15 x distance"
+    )
     curriculum_env_steps: int = opt(100_000, "env steps (this actor) to go from start to end")
     chunk_size: int = opt(256, "transitions per message to the replay server")
     n_step: int = opt(1, "n-step returns built in the actor (1 = the paper; HER: 1-step only)")
@@ -53,6 +56,9 @@ class ReplayConfig:
     alpha: float = opt(0.6, "priority exponent")
     beta: float = opt(0.4, "importance-weight exponent")
     her_k: float = opt(4.0, "hindsight 'future' ratio: k relabelled per original")
+    n_step: int = opt(
+        1, "n-step returns built at sample time, for own and relabelled goals (1 = the paper)"
+    )
     min_size: int = opt(2_000, "transitions stored before any sample is served")
     samples_per_insert: float = opt(4.0, "target ratio of sampled to inserted transitions")
     error_buffer: float = opt(200_000.0, "tolerance of the ratio, in transitions")
@@ -69,6 +75,9 @@ class LearnerConfig:
     grad_clip: float = opt(1.0, "gradient-norm clip")
     target_update_period: int = opt(100, "updates between hard target-network copies")
     target_tau: float = opt(0.005, "Polyak factor per update (0 = hard copies every period)")
+    acting_tau: float = opt(
+        0.0, "Polyak factor per update of the published (acting) weights; 0 = the online net"
+    )
     publish_period: int = opt(20, "updates between weight broadcasts")
     checkpoint_interval_s: float = opt(60.0, "seconds between checkpoints")
     keep_checkpoints: int = opt(3, "newest checkpoints kept")

@@ -18,12 +18,13 @@ from gymnasium.vector.utils import batch_space
 
 from common.mapgen import get_map
 from common.maps import ObstacleMap, load_map
-from common.params import SENSOR_WIDTH, PhysicsParams, physics_preset
+from common.params import PROXY_RADIUS, SENSOR_WIDTH, PhysicsParams, physics_preset
 from common.physics import advance_actions
 from common.reward import compute_reward, reached
+from common.sensing import body_frame_target, render_images
+from common.shortest_path import shortest_path_length
 
 __all__ = ["ColloidNavEnv", "ColloidNavVectorEnv", "compute_reward", "sample_tasks"]
-from common.sensing import body_frame_target, render_images
 
 DEFAULT_DISTANCE_RANGE = (20.0, 40.0)
 """Start-target distance of random tasks, in a (the evaluation range of the issue)."""
@@ -57,16 +58,39 @@ def observation_space(sensor_width: int, channel_first: bool) -> spaces.Dict:
     )
 
 
+DETOUR_RATIO = 1.15
+"""L_s / distance from which a task counts as a detour (`sample_tasks`)."""
+
+
+def _detours(
+    obstacle_map: ObstacleMap, start: np.ndarray, candidates: np.ndarray, ok: np.ndarray,
+    d: np.ndarray, tries: int = 8,
+) -> np.ndarray:
+    """The first of (up to `tries`) candidates `ok` that need a detour, or none."""
+    for j in ok[:tries]:
+        if shortest_path_length(obstacle_map, start, candidates[j]) >= DETOUR_RATIO * d[j]:
+            return np.array([j])
+    return ok[:0]
+
+
 def sample_tasks(
     obstacle_map: ObstacleMap,
     n: int,
     rng: np.random.Generator,
     distance_range: tuple[float, float],
+    detour_fraction: float = 0.0,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Random free starts (n, 3) and free targets (n, 2) at a distance within the range."""
+    """Random free starts (n, 3) and free targets (n, 2) at a distance within the range.
+
+    On obstacle maps, each task is drawn with probability `detour_fraction` among pairs whose
+    shortest path L_s is at least DETOUR_RATIO times their distance (the tasks that need a
+    real detour), when one is found within a few tries; otherwise among all pairs.
+    """
     lo, hi = distance_range
     if not 0 <= lo <= hi:
         raise ValueError(f"distance range must satisfy 0 <= lo <= hi, got {distance_range}")
+    if not 0.0 <= detour_fraction <= 1.0:
+        raise ValueError(f"detour_fraction must lie in [0, 1], got {detour_fraction}")
     starts = np.empty((n, 3))
     targets = np.empty((n, 2))
     starts[:, 2] = rng.uniform(0.0, 2 * np.pi, n)
@@ -77,12 +101,15 @@ def sample_tasks(
         phi = rng.uniform(0.0, 2 * np.pi, n)
         targets[:] = starts[:, :2] + np.stack([r * np.cos(phi), r * np.sin(phi)], axis=1)
         return starts, targets
+    want_detour = rng.random(n) < detour_fraction
     for i in range(n):
-        for _attempt in range(200):
+        for attempt in range(200):
             start = obstacle_map.sample_free(rng, 1)[0]
             candidates = obstacle_map.sample_free(rng, 64)
             d = np.hypot(*(candidates - start).T)
             ok = np.flatnonzero((d >= lo) & (d <= hi))
+            if ok.size and want_detour[i] and attempt < 10:
+                ok = _detours(obstacle_map, start, candidates, ok, d)
             if ok.size:
                 starts[i, :2] = start
                 targets[i] = candidates[rng.choice(ok)]
@@ -130,8 +157,7 @@ class ColloidNavEnv(gym.Env):
     def _observation(self) -> dict[str, np.ndarray]:
         image = render_images(self.map, self._x, self._y, self._theta, self.sensor_width)[0]
         target = body_frame_target(
-            self._x, self._y, self._theta, self._goal[:1], self._goal[1:],
-            float(self.sensor_width),
+            self._x, self._y, self._theta, self._goal[:1], self._goal[1:], PROXY_RADIUS
         )[0]
         if self.channel_first:
             image = image[None]
@@ -238,6 +264,7 @@ class ColloidNavVectorEnv(VectorEnv):
         physics: PhysicsParams | str = "default",
         max_episode_steps: int = 500,
         distance_range: tuple[float, float] = DEFAULT_DISTANCE_RANGE,
+        detour_fraction: float = 0.0,
         sensor_width: int = SENSOR_WIDTH,
         channel_first: bool = False,
     ) -> None:
@@ -254,6 +281,7 @@ class ColloidNavVectorEnv(VectorEnv):
         self.params = resolve_physics(physics)
         self.max_episode_steps = int(max_episode_steps)
         self.distance_range = (float(distance_range[0]), float(distance_range[1]))
+        self.detour_fraction = float(detour_fraction)
         self.sensor_width = int(sensor_width)
         self.channel_first = channel_first
         self.single_observation_space = observation_space(self.sensor_width, channel_first)
@@ -277,7 +305,9 @@ class ColloidNavVectorEnv(VectorEnv):
             self.map_index[idx] = self._rng.choice(len(self.maps), idx.size, p=self.map_weights)
         for m in np.unique(self.map_index[idx]):
             sel = idx[self.map_index[idx] == m]
-            starts, goals = sample_tasks(self.maps[m], sel.size, self._rng, self.distance_range)
+            starts, goals = sample_tasks(
+                self.maps[m], sel.size, self._rng, self.distance_range, self.detour_fraction
+            )
             self.pose[sel] = starts
             self.goal[sel] = goals
         if "start" in options:
@@ -298,7 +328,7 @@ class ColloidNavVectorEnv(VectorEnv):
             sel = np.flatnonzero(map_index == m)
             image[sel] = render_images(self.maps[m], pose[sel, 0], pose[sel, 1], pose[sel, 2], w)
         target = body_frame_target(
-            pose[:, 0], pose[:, 1], pose[:, 2], goal[:, 0], goal[:, 1], float(w)
+            pose[:, 0], pose[:, 1], pose[:, 2], goal[:, 0], goal[:, 1], PROXY_RADIUS
         )
         if self.channel_first:
             image = image[:, None]

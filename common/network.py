@@ -25,7 +25,8 @@ import numpy as np
 import torch
 from torch import nn
 
-from common.params import SENSOR_WIDTH
+from common.params import SENSOR_WIDTH, TARGET_RADIUS
+from common.sensing import OVERLAY_RAY_HALF_WIDTH, overlay_target
 
 N_ACTIONS = 2
 """Q(OFF), Q(ON): action 0 switches propulsion off, 1 on."""
@@ -40,10 +41,17 @@ class QNetwork(nn.Module):
 
     def __init__(
         self, *, image_net: nn.Module, image_features: int, target_features: int, hidden: int,
-        width: int, bf16: bool, channels_last: bool,
+        width: int, bf16: bool, channels_last: bool, target_overlay: bool = False,
     ) -> None:
         super().__init__()
         self.width = width
+        self.target_overlay = target_overlay
+        if target_overlay:
+            half = 0.5 * (width - 1)
+            offsets = torch.arange(width, dtype=torch.float32) - half
+            # pixel (r, c) sits at body-frame (forward, left) = (offsets[c], offsets[r])
+            self.register_buffer("_pixel_forward", offsets.expand(width, width).reshape(-1))
+            self.register_buffer("_pixel_left", offsets[:, None].expand(width, width).reshape(-1))
         self.bf16 = bf16
         self.channels_last = channels_last
         self.image_net = image_net
@@ -62,7 +70,10 @@ class QNetwork(nn.Module):
 
     def forward(self, image: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
         """image (B, W, W) uint8 or float, target (B, 2) float -> q_BA float32 (B, 2)."""
-        image_B1WW = image.unsqueeze(1).float()
+        if self.target_overlay:
+            image_B1WW = self._overlay(image, target.float())
+        else:
+            image_B1WW = image.unsqueeze(1).float()
         if self.channels_last:
             image_B1WW = image_B1WW.contiguous(memory_format=torch.channels_last)
         target_B2 = target.float() / self.width
@@ -73,6 +84,26 @@ class QNetwork(nn.Module):
             )
             q_BA = self.head(features_BF)
         return q_BA.float()
+
+
+    def _overlay(self, image_BWW: torch.Tensor, target_B2: torch.Tensor) -> torch.Tensor:
+        """(B, 3, W, W): the image plus the two target channels of
+        `common.sensing.overlay_target`, so that convolutions see where the target lies
+        relative to the obstacles."""
+        if image_BWW.device.type == "cpu":
+            drawn = overlay_target(image_BWW.numpy(), target_B2.detach().numpy(), TARGET_RADIUS)
+            return torch.from_numpy(drawn).permute(0, 3, 1, 2)  # channels_last strides
+        return self._overlay_torch(image_BWW, target_B2)
+
+    def _overlay_torch(self, image_BWW: torch.Tensor, target_B2: torch.Tensor) -> torch.Tensor:
+        """`_overlay` in torch operations, for other devices."""
+        pf, pl = self._pixel_forward, self._pixel_left  # (P,)
+        tf, tl = target_B2[:, :1], target_B2[:, 1:]
+        along = ((pf * tf + pl * tl) / (tf * tf + tl * tl).clamp_min(1e-6)).clamp(0.0, 1.0)
+        ray = (pf - along * tf) ** 2 + (pl - along * tl) ** 2 <= OVERLAY_RAY_HALF_WIDTH**2
+        disc = (pf - tf) ** 2 + (pl - tl) ** 2 <= TARGET_RADIUS**2
+        drawn = torch.stack([ray, disc], dim=1).float().view(-1, 2, self.width, self.width)
+        return torch.cat([image_BWW.unsqueeze(1).float(), drawn], dim=1)
 
 
 def _conv_out(size: int, kernel: int, stride: int, padding: int) -> int:
@@ -100,7 +131,7 @@ def paper_network(width: int = SENSOR_WIDTH) -> QNetwork:
     )
 
 
-def fast_network(width: int = SENSOR_WIDTH) -> QNetwork:
+def fast_network(width: int = SENSOR_WIDTH, target_overlay: bool = False) -> QNetwork:
     """Non-overlapping strided convolutions 30 -> 10 -> 5 pixels, ~110k parameters, bf16.
 
     Kernel = stride (3 then 2) makes each convolution a patch-wise matmul, which oneDNN runs
@@ -116,17 +147,25 @@ def fast_network(width: int = SENSOR_WIDTH) -> QNetwork:
     measures paper against this net.
     """
     layers: list[nn.Module] = []
-    size, channels = width, 1
+    size, channels = width, 3 if target_overlay else 1
     for out_channels, kernel in ((16, 3), (32, 2)):
         layers += [nn.Conv2d(channels, out_channels, kernel, stride=kernel), nn.ReLU()]
         size, channels = _conv_out(size, kernel, kernel, 0), out_channels
     return QNetwork(
         image_net=nn.Sequential(*layers), image_features=channels * size * size,
         target_features=32, hidden=128, width=width, bf16=True, channels_last=True,
+        target_overlay=target_overlay,
     )
 
 
-NETWORKS: dict[str, Callable[[], QNetwork]] = {"paper": paper_network, "fast": fast_network}
+def fast_ray_network(width: int = SENSOR_WIDTH) -> QNetwork:
+    """`fast` with the target drawn into the image as two extra channels (see `_overlay`)."""
+    return fast_network(width, target_overlay=True)
+
+
+NETWORKS: dict[str, Callable[[], QNetwork]] = {
+    "paper": paper_network, "fast": fast_network, "fast-ray": fast_ray_network,
+}
 DEFAULT_NETWORK = "fast"
 
 

@@ -45,7 +45,11 @@ def physics_preset(name: str) -> PhysicsParams:
 
 
 SENSOR_WIDTH = 30
-"""W: the body-frame image is W x W pixels of 1 a; also the proxy-target radius."""
+"""W: the body-frame image is W x W pixels of 1 a."""
+
+PROXY_RADIUS = 30.0
+"""A target farther than this (in a) is observed projected onto the circle of this radius:
+the paper's local proxy target (its radius is not stated; the authors' code clips)."""
 
 TARGET_RADIUS = 2.0
 """A target is reached when the centre is within this Euclidean distance (the paper's R)."""

@@ -17,7 +17,7 @@ from typing import Any
 import msgpack
 import numpy as np
 
-from common.params import SENSOR_WIDTH
+from common.params import PROXY_RADIUS, SENSOR_WIDTH
 
 PROTOCOL_VERSION = 1
 MAX_FRAME_BYTES = 64 * 1024 * 1024
@@ -179,7 +179,7 @@ class TransitionChunk:
     truncated: np.ndarray
     n_steps: np.ndarray
     width: int = SENSOR_WIDTH
-    radius: float = float(SENSOR_WIDTH)
+    radius: float = PROXY_RADIUS
 
     def __post_init__(self) -> None:
         validate_chunk(self)
@@ -280,7 +280,7 @@ def make_chunk(
         truncated=col(truncated, "|b1"),
         n_steps=col(n_steps, "|u1"),
         width=int(width),
-        radius=float(width if radius is None else radius),
+        radius=float(PROXY_RADIUS if radius is None else radius),
     )
 
 

@@ -14,7 +14,7 @@ import math
 import numpy as np
 from numba import njit
 
-from common.params import SENSOR_WIDTH
+from common.params import PROXY_RADIUS, SENSOR_WIDTH
 from common.physics import GridMap, grid_as_uint8
 
 
@@ -24,7 +24,7 @@ def body_frame_target(
     theta: np.ndarray,
     target_x: np.ndarray,
     target_y: np.ndarray,
-    radius: float = float(SENSOR_WIDTH),
+    radius: float = PROXY_RADIUS,
 ) -> np.ndarray:
     """Target offset in the body frame, float32 (N, 2) as (forward, left).
 
@@ -93,4 +93,43 @@ def render_images(
         grid_as_uint8(obstacle_map), 1.0 / float(obstacle_map.cell),
         bool(obstacle_map.periodic), x, y, theta, out,
     )
+    return out
+
+
+OVERLAY_RAY_HALF_WIDTH = 0.75
+"""Pixels whose centre lies within this distance (a) of the particle-target segment form the
+ray channel of `target_overlay`."""
+
+
+@njit(cache=True)
+def _overlay_kernel(image, target, ray_half_width, disc_radius, out):
+    n, width = out.shape[0], out.shape[1]
+    half = 0.5 * (width - 1)
+    ray2, disc2 = ray_half_width * ray_half_width, disc_radius * disc_radius
+    for b in range(n):
+        tf, tl = target[b, 0], target[b, 1]
+        length2 = max(tf * tf + tl * tl, 1e-6)
+        for r in range(width):
+            pl = r - half
+            for c in range(width):
+                pf = c - half
+                along = min(max((pf * tf + pl * tl) / length2, 0.0), 1.0)
+                df, dl = pf - along * tf, pl - along * tl
+                ef, el = pf - tf, pl - tl
+                out[b, r, c, 0] = image[b, r, c]
+                out[b, r, c, 1] = 1.0 if df * df + dl * dl <= ray2 else 0.0
+                out[b, r, c, 2] = 1.0 if ef * ef + el * el <= disc2 else 0.0
+
+
+def overlay_target(image: np.ndarray, target: np.ndarray, disc_radius: float = 2.0) -> np.ndarray:
+    """Images (N, W, W) with the body-frame targets (N, 2) drawn in: float32 (N, W, W, 3),
+    channels last (the layout the CPU convolutions want). Channel 0 is the image; 1 the
+    straight segment from the particle to the (proxy) target (pixels within
+    OVERLAY_RAY_HALF_WIDTH of it); 2 the target's disc of `disc_radius` (empty when the
+    target is out of view). Pixel (r, c) is at body-frame offset as in the image."""
+    image = np.ascontiguousarray(image)
+    n, width = image.shape[0], image.shape[1]
+    target = np.ascontiguousarray(target, dtype=np.float64).reshape(n, 2)
+    out = np.empty((n, width, width, 3), dtype=np.float32)
+    _overlay_kernel(image, target, OVERLAY_RAY_HALF_WIDTH, float(disc_radius), out)
     return out

@@ -118,3 +118,23 @@ def test_make_vec_uses_native_vector_env():
     assert isinstance(env.unwrapped if hasattr(env, "unwrapped") else env, ColloidNavVectorEnv)
     obs, _ = env.reset(seed=2)
     assert obs["target"].shape == (8, 2)
+
+
+def test_detour_fraction_draws_tasks_that_need_a_detour():
+    from common.envs import DETOUR_RATIO, resolve_map, sample_tasks
+    from common.shortest_path import shortest_path_length
+
+    train = resolve_map("TrainB")
+
+    def detour_share(fraction: float) -> float:
+        starts, goals = sample_tasks(train, 60, np.random.default_rng(1), (15.0, 40.0), fraction)
+        ratios = [
+            shortest_path_length(train, s[:2], g) / np.hypot(*(g - s[:2]))
+            for s, g in zip(starts, goals, strict=True)
+        ]
+        return float(np.mean(np.array(ratios) >= DETOUR_RATIO))
+
+    assert detour_share(1.0) > 0.9
+    assert detour_share(0.0) < 0.5
+    with pytest.raises(ValueError, match="detour_fraction"):
+        sample_tasks(train, 1, np.random.default_rng(0), (15.0, 40.0), 1.5)

@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 import torch
 
+from common.agent import load_policy
 from common.network import q_values
 from common.params import SENSOR_WIDTH
 from services.learner.checkpoint import (
@@ -156,6 +157,32 @@ def test_polyak_target_moves_part_of_the_way() -> None:
     learner.update(make_batch(16))
     after, online = learner.target.head[-1].bias, learner.online.head[-1].bias
     torch.testing.assert_close(after, 0.5 * before + 0.5 * online)
+
+
+def test_acting_weights_are_a_moving_average_of_the_online_net(tmp_path) -> None:
+    learner = fp32_learner("fast", acting_tau=0.25)
+    before = learner.acting.head[-1].bias.clone()
+    learner.update(make_batch(16))
+    after, online = learner.acting.head[-1].bias, learner.online.head[-1].bias
+    torch.testing.assert_close(after, 0.75 * before + 0.25 * online)
+    assert not torch.equal(after, online)
+    # A checkpoint keeps the average, and the policy loaded from it acts on the average.
+    path = save_checkpoint(tmp_path, learner=learner, counters={}, config={})
+    resumed = fp32_learner("fast", acting_tau=0.25, seed=7)
+    load_checkpoint(path, learner=resumed)
+    torch.testing.assert_close(resumed.acting.head[-1].bias, after)
+    batch = make_batch(8, seed=3)
+    policy = load_policy(path)
+    policy.net.bf16 = False  # as the fp32 learner's nets
+    np.testing.assert_allclose(
+        policy.q({"image": batch.image, "target": batch.target}),
+        q_values(learner.acting, batch.image, batch.target), rtol=1e-5, atol=1e-6,
+    )
+
+
+def test_without_acting_tau_the_online_net_is_published() -> None:
+    learner = fp32_learner("fast")
+    assert learner.acting is learner.online
 
 
 @pytest.mark.parametrize("bf16", [False, True])

@@ -89,3 +89,30 @@ def test_loading_weights_of_another_architecture_fails() -> None:
 def test_unknown_network_name_is_a_clear_error() -> None:
     with pytest.raises(ValueError, match="choose one of"):
         build_network("resnet")
+
+
+def test_fast_ray_draws_the_target_into_the_image() -> None:
+    """The overlay channels: the segment towards the target and its disc, the same on the
+    numba (CPU) and torch (GPU) paths."""
+    net = build_network("fast-ray")
+    rng = np.random.default_rng(0)
+    image = torch.as_tensor((rng.random((200, W, W)) < 0.2).astype(np.uint8))
+    target = torch.as_tensor(rng.uniform(-2 * W, 2 * W, (200, 2)), dtype=torch.float32)
+    drawn = net._overlay(image, target)
+    assert drawn.shape == (200, 3, W, W)
+    assert torch.equal(drawn[:, 0], image.float())
+    gpu_path = net._overlay_torch(image, target)
+    assert torch.equal(drawn, gpu_path)
+    # A target 10 a straight ahead: the ray runs along the forward axis from the centre,
+    # the disc sits 10 a ahead; one behind the particle draws nothing ahead of it.
+    ahead = net._overlay(image[:1], torch.tensor([[10.0, 0.0]]))[0]
+    centre = (W - 1) / 2
+    rows = [int(np.floor(centre)), int(np.ceil(centre))]
+    cols = np.arange(W) - centre
+    ray_cols = np.flatnonzero(ahead[1, rows[0]].numpy())
+    assert cols[ray_cols].min() < 1 and 9 < cols[ray_cols].max() < 11
+    assert ahead[2, rows[0], int(centre + 10.5)] == 1 and ahead[2].sum() > 4
+    behind = net._overlay(image[:1], torch.tensor([[-10.0, 0.0]]))[0]
+    assert behind[1:, :, int(centre + 2) :].sum() == 0
+    far = net._overlay(image[:1], torch.tensor([[40.0, 0.0]]))[0]
+    assert far[2].sum() == 0 and far[1, rows[0]].sum() == W // 2 + 1  # from -0.5 a on

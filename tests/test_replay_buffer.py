@@ -150,6 +150,43 @@ def test_hindsight_ratio_and_n_step_transitions():
     assert (batch["reward"][keep] == 0).all()
 
 
+@pytest.mark.parametrize("her_k", [0.0, 1e9])
+def test_n_step_returns_at_sample_time_follow_the_episode_to_its_goal(her_k):
+    """Own and relabelled goals: up to n steps along the stored episode, stopping on arrival
+    (reward gamma^(k-1), terminal) or at the episode's end; next state from the last step."""
+    rng = np.random.default_rng(8)
+    n, gamma = 4, 0.9
+    sampling = SamplingConfig(prioritized=False, her_k=her_k, n_step=n, gamma=gamma)
+    buffer = ReplayBuffer(400, sampling=sampling, seed=8)
+    for k in range(3):
+        buffer.insert(episode_chunk(5, np.arange(12 * k, 12 * k + 12), 100 * k, rng))
+        buffer.insert(episode_chunk(6, np.arange(12 * k, 12 * k + 12), 100 * k + 50, rng))
+    d = buffer.data
+    by_step = {(int(d["episode_id"][j]), int(d["step"][j])): j for j in range(buffer.size)}
+    slot_of_id = {int(i): j for j, i in enumerate(d["id"][: buffer.size])}
+    batch = buffer.sample(3000)
+    lengths = set()
+    for row in range(3000):
+        s = slot_of_id[int(batch["ids"][row])]
+        goal = batch["goal"][row]
+        episode, step = int(d["episode_id"][s]), int(d["step"][s])
+        for k in range(n):
+            last = by_step[(episode, step + k)]
+            arrived = bool(compute_reward(d["next_pose"][last, :2], goal))
+            if arrived or (episode, step + k + 1) not in by_step:
+                break
+        assert batch["n_steps"][row] == k + 1
+        assert batch["terminated"][row] == arrived
+        assert batch["reward"][row] == pytest.approx(gamma**k if arrived else 0.0)
+        np.testing.assert_array_equal(batch["next_image"][row], d["next_image"][last])
+        nx, ny, nth = d["next_pose"][last]
+        np.testing.assert_array_equal(
+            batch["next_target"][row], body_frame_target(nx, ny, nth, *goal, radius=30.0)
+        )
+        lengths.add(k + 1)
+    assert lengths == set(range(1, n + 1))
+
+
 def test_hindsight_survives_eviction_of_an_episode_start():
     rng = np.random.default_rng(6)
     buffer = ReplayBuffer(64, sampling=SamplingConfig(prioritized=False, her_k=1e9), seed=6)

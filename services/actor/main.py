@@ -149,6 +149,7 @@ class Actor:
             physics=config.env.physics,
             max_episode_steps=config.env.max_episode_steps,
             distance_range=tuple(cfg.curriculum_start),
+            detour_fraction=cfg.detour_fraction,
             sensor_width=config.env.sensor_width,
         )
         self.epsilons = ladder_epsilons(

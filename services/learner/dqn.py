@@ -51,6 +51,9 @@ class DQNConfig:
     """Copy online -> target every this many updates (hard update; ignored when tau is set)."""
     tau: float | None = None
     """Polyak averaging factor per update, target <- (1 - tau) target + tau online."""
+    acting_tau: float | None = None
+    """Polyak factor per update of the acting weights (an exponential moving average of the
+    online net that actors and the evaluator get); None: they get the online net itself."""
     bf16: bool | None = None
     """bf16 autocast on the CPU; None takes the network's own default (fast: on, paper: off)."""
     device: str = "cpu"
@@ -63,8 +66,10 @@ class DQNConfig:
             raise ValueError(f"unknown network {self.network!r}; choose one of {sorted(NETWORKS)}")
         if self.loss not in ("mse", "huber"):
             raise ValueError(f"loss must be 'mse' or 'huber', not {self.loss!r}")
-        if self.tau is not None and not 0.0 < self.tau <= 1.0:
-            raise ValueError(f"tau must be in (0, 1], not {self.tau}")
+        for name in ("tau", "acting_tau"):
+            value = getattr(self, name)
+            if value is not None and not 0.0 < value <= 1.0:
+                raise ValueError(f"{name} must be in (0, 1], not {value}")
         if self.target_update_interval < 1:
             raise ValueError("target_update_interval must be >= 1")
 
@@ -95,6 +100,17 @@ def _field(batch: Any, name: str, default: Any = None) -> Any:
     return value
 
 
+def _polyak(average: nn.Module, source: nn.Module, tau: float) -> None:
+    """average <- (1 - tau) average + tau source, parameter by parameter."""
+    with torch.no_grad():
+        new = source.state_dict()
+        for name, value in average.state_dict().items():
+            if value.is_floating_point():
+                value.lerp_(new[name], tau)
+            else:  # e.g. BatchNorm's num_batches_tracked
+                value.copy_(new[name])
+
+
 class DoubleDQN:
     """Online and target Q-networks with their Adam optimiser; `update(batch)` is one step."""
 
@@ -108,6 +124,10 @@ class DoubleDQN:
             self.online.bf16 = config.bf16
         self.online.to(self.device).train()
         self.target = copy.deepcopy(self.online).eval().requires_grad_(False)
+        self.acting = (
+            copy.deepcopy(self.online).eval().requires_grad_(False)
+            if config.acting_tau is not None else self.online
+        )
         fused = self.device.type in ("cpu", "cuda")  # one kernel for all parameters
         self.optimizer = torch.optim.Adam(
             self.online.parameters(), lr=config.learning_rate, fused=fused
@@ -149,6 +169,8 @@ class DoubleDQN:
         self.optimizer.step()
         self.updates += 1
         self._update_target()
+        if self.acting is not self.online:
+            _polyak(self.acting, self.online, self.config.acting_tau)
 
         return {
             "loss": float(loss.detach()),
@@ -162,13 +184,7 @@ class DoubleDQN:
             if self.updates % self.config.target_update_interval == 0:
                 self.target.load_state_dict(self.online.state_dict())
             return
-        with torch.no_grad():
-            online, target = self.online.state_dict(), self.target.state_dict()
-            for name, value in target.items():
-                if value.is_floating_point():
-                    value.lerp_(online[name], self.config.tau)
-                else:  # e.g. BatchNorm's num_batches_tracked
-                    value.copy_(online[name])
+        _polyak(self.target, self.online, self.config.tau)
 
     def _tensor(
         self, batch: Any, name: str, dtype: torch.dtype | None = None, default: float | None = None
@@ -188,6 +204,7 @@ class DoubleDQN:
         return {
             "online": self.online.state_dict(),
             "target": self.target.state_dict(),
+            "acting": self.acting.state_dict(),
             "optimizer": self.optimizer.state_dict(),
             "updates": self.updates,
             "config": self.config.to_dict(),
@@ -201,5 +218,7 @@ class DoubleDQN:
             )
         self.online.load_state_dict(state["online"])
         self.target.load_state_dict(state["target"])
+        if self.acting is not self.online:
+            self.acting.load_state_dict(state.get("acting", state["online"]))
         self.optimizer.load_state_dict(state["optimizer"])
         self.updates = int(state["updates"])

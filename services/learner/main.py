@@ -65,6 +65,7 @@ def dqn_config(cfg: LearnerConfig, device: str | None = None) -> DQNConfig:
         max_grad_norm=cfg.grad_clip,
         target_update_interval=cfg.target_update_period,
         tau=cfg.target_tau or None,
+        acting_tau=cfg.acting_tau or None,
         bf16=cfg.bf16,
         device=device or cfg.device,
         seed=cfg.seed,
@@ -144,7 +145,7 @@ class Learner:
     def publish(self, new_version: bool = True) -> None:
         if new_version:
             self.weights_version += 1
-        tensors = state_dict_to_numpy(self.dqn.online)
+        tensors = state_dict_to_numpy(self.dqn.acting)
         if time.monotonic() - self._env_steps_at > 10.0:  # for the evaluator's log
             self.env_steps = self._replay_inserted() or self.env_steps
             self._env_steps_at = time.monotonic()

@@ -28,6 +28,11 @@ class SamplingConfig:
     """Importance-weight exponent: w_i = (N P(i))^-beta / max_j w_j."""
     her_k: float = 4.0
     """HER "future" ratio: a transition is relabelled with probability k / (k + 1)."""
+    n_step: int = 1
+    """Returns over up to n stored one-step transitions, built at sample time for the goal
+    each sample ends up with (its own or a relabelled one)."""
+    gamma: float = 0.99
+    """Discount of the n-step returns (the learner's gamma)."""
 
 
 class ReplayBuffer:
@@ -154,6 +159,13 @@ class ReplayBuffer:
             hit = reached(next_pose[relabelled, :2], goal[relabelled])
             reward[relabelled] = hit.astype(np.float32)
             terminated[relabelled] = hit
+        n_steps = d["n_steps"][slots]
+        last = slots
+        if self.sampling.n_step > 1:
+            last, n_steps = self._extend(slots, goal, terminated)
+            next_pose = d["next_pose"][last]
+            reward = np.where(terminated, self.sampling.gamma ** (n_steps - 1.0), 0.0)
+            reward = reward.astype(np.float32)
         # s and s' in one call: the proxy projection of the goal seen from both poses.
         both = np.concatenate([pose, next_pose])
         goals = np.concatenate([goal, goal])
@@ -166,15 +178,48 @@ class ReplayBuffer:
             "target": target,
             "action": d["action"][slots],
             "reward": reward,
-            "next_image": d["next_image"][slots],
+            "next_image": d["next_image"][last],
             "next_target": next_target,
             "terminated": terminated,
-            "n_steps": d["n_steps"][slots],
+            "n_steps": n_steps,
             "weights": weights.astype(np.float32),
             "relabelled": relabelled,
             "weights_version": d["weights_version"][slots],
             "goal": goal,
         }
+
+    def _extend(
+        self, slots: np.ndarray, goal: np.ndarray, terminated: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Follow each one-step sample up to n_step steps along its episode until it reaches
+        its goal; sets `terminated` in place, returns the last slot and the step count.
+
+        The sparse reward is paid only on arrival, so the return is gamma^(k-1) when the goal
+        is reached at step k, else 0 with a bootstrap from the last next-state. A sample
+        stops early at the end of the stored episode or at a gap in its steps.
+        """
+        d = self.data
+        last = slots.copy()
+        n_steps = np.ones(len(slots), dtype=np.uint8)
+        active = ~terminated & (d["n_steps"][slots] == 1)
+        episode_ids, first_step = d["episode_id"][slots], d["step"][slots].astype(np.int64)
+        for offset in range(1, self.sampling.n_step):
+            rows = np.flatnonzero(active)
+            if len(rows) == 0:
+                break
+            later = self.episodes.later(episode_ids[rows], slots[rows], offset)
+            ok = later >= 0
+            ok[ok] = (d["episode_id"][later[ok]] == episode_ids[rows[ok]]) & (
+                d["step"][later[ok]].astype(np.int64) == first_step[rows[ok]] + offset
+            )
+            active[rows[~ok]] = False
+            rows, later = rows[ok], later[ok]
+            last[rows] = later
+            n_steps[rows] += 1
+            hit = reached(d["next_pose"][later, :2], goal[rows])
+            terminated[rows] = hit
+            active[rows] = ~hit
+        return last, n_steps
 
     def _hindsight_goals(self, slots: np.ndarray, goal: np.ndarray) -> np.ndarray:
         """Replace goals in place for a k/(k+1) share of one-step transitions; return the mask.

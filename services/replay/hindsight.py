@@ -84,6 +84,17 @@ class EpisodeIndex:
             else:
                 episode.compact()
 
+    def later(self, episode_ids: np.ndarray, slots: np.ndarray, offset: int) -> np.ndarray:
+        """For each slot, the slot `offset` places later in its episode (-1 if none yet)."""
+        out = [-1] * len(slots)
+        episodes = self._episodes
+        positions = self.position[slots].tolist()
+        for i, (key, pos) in enumerate(zip(episode_ids.tolist(), positions, strict=True)):
+            episode = episodes.get(key)
+            if episode is not None and episode.start <= pos < pos + offset < episode.end:
+                out[i] = episode.slots[pos + offset - episode.base]
+        return np.array(out, dtype=np.int64)
+
     def future(
         self, episode_ids: np.ndarray, slots: np.ndarray, rng: np.random.Generator
     ) -> np.ndarray:

@@ -35,6 +35,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     a("--alpha", type=float, default=None, help="priority exponent")
     a("--beta", type=float, default=None, help="importance-weight exponent")
     a("--her-k", type=float, default=None, help="HER future ratio k (relabel k/(k+1)); 0 = off")
+    a(
+        "--n-step", type=int, default=None,
+        help="n-step returns built at sample time, HER-compatible (1 = one-step)",
+    )
+    a("--gamma", type=float, default=None, help="discount of the n-step returns")
     a("--min-size", type=int, default=None, help="transitions stored before sampling starts")
     a(
         "--samples-per-insert",
@@ -71,6 +76,8 @@ def resolve_from_config(args: argparse.Namespace) -> None:
         "alpha": r.alpha,
         "beta": r.beta,
         "her_k": r.her_k,
+        "n_step": r.n_step,
+        "gamma": config.learner.gamma,
         "min_size": r.min_size,
         "samples_per_insert": r.samples_per_insert,
         "error_buffer": r.error_buffer,
@@ -94,6 +101,8 @@ def run(args: argparse.Namespace) -> int:
             alpha=args.alpha,
             beta=args.beta,
             her_k=args.her_k,
+            n_step=args.n_step,
+            gamma=args.gamma,
         ),
         min_size_to_sample=args.min_size,
         samples_per_insert=args.samples_per_insert,

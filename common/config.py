@@ -44,7 +44,7 @@ class ActorConfig:
     )
     curriculum_env_steps: int = opt(100_000, "env steps (this actor) to go from start to end")
     chunk_size: int = opt(256, "transitions per message to the replay server")
-    n_step: int = opt(1, "n-step returns built in the actor (1 = the paper; HER: 1-step only)")
+    n_step: int = opt(1, "n-step returns built in the actor (not relabelled; see replay.n_step)")
     gamma: float = opt(0.99, "discount for n-step accumulation (same as the learner's)")
     heartbeat_s: float = opt(5.0, "seconds between heartbeats to the replay server")
 
@@ -57,7 +57,7 @@ class ReplayConfig:
     beta: float = opt(0.4, "importance-weight exponent")
     her_k: float = opt(4.0, "hindsight 'future' ratio: k relabelled per original")
     n_step: int = opt(
-        1, "n-step returns built at sample time, for own and relabelled goals (1 = the paper)"
+        3, "n-step returns built at sample time, for own and relabelled goals (1 = the paper)"
     )
     min_size: int = opt(2_000, "transitions stored before any sample is served")
     samples_per_insert: float = opt(4.0, "target ratio of sampled to inserted transitions")
@@ -67,7 +67,9 @@ class ReplayConfig:
 
 @dataclass
 class LearnerConfig:
-    network: str = opt("fast", "Q-network: 'fast' (CPU-optimised) or 'paper'")
+    network: str = opt(
+        "fast-ray", "Q-network: 'fast-ray' (CPU-optimised, target drawn in), 'fast' or 'paper'"
+    )
     batch_size: int = opt(128, "transitions per update")
     lr: float = opt(1e-4, "Adam learning rate (the authors' code: 2.5e-4)")
     gamma: float = opt(0.99, "discount")
@@ -76,7 +78,7 @@ class LearnerConfig:
     target_update_period: int = opt(100, "updates between hard target-network copies")
     target_tau: float = opt(0.005, "Polyak factor per update (0 = hard copies every period)")
     acting_tau: float = opt(
-        0.0, "Polyak factor per update of the published (acting) weights; 0 = the online net"
+        0.001, "Polyak factor per update of the published (acting) weights; 0 = the online net"
     )
     publish_period: int = opt(20, "updates between weight broadcasts")
     checkpoint_interval_s: float = opt(60.0, "seconds between checkpoints")

@@ -2,14 +2,19 @@
 
 Inputs, for every network:
 - `image` uint8 (B, W, W) of 0/1 (obstacle pixels), W = `SENSOR_WIDTH`;
-- `target` float32 (B, 2): body-frame (forward, left) offset of the (proxy) target, |t| <= W.
+- `target` float32 (B, 2): body-frame (forward, left) offset of the (proxy) target,
+  |t| <= PROXY_RADIUS.
   Each network divides it by W inside `forward`, so both branches see inputs of order 1 and
   callers always pass raw observations.
 
 Networks:
 - `paper`: the authors' architecture (see `docs/paper-notes.md`), fp32, BatchNorm.
-- `fast` (the default): non-overlapping strided convolutions, no BatchNorm (train and eval
-  behave the same), bf16 autocast on the CPU and channels_last; many times faster.
+- `fast`: non-overlapping strided convolutions, no BatchNorm (train and eval behave the
+  same), bf16 autocast on the CPU and channels_last; many times faster.
+- `fast-ray` (the default): `fast` whose convolutions also see the target drawn into the
+  image (the straight segment towards it and its disc), so that "the way to the target is
+  blocked by this wall" is a local image feature rather than something the MLP head must
+  compose from two separate branches. Same observation, a different input encoding.
 
 Acting always runs in eval mode under `torch.inference_mode` (`q_values`, `greedy_actions`):
 BatchNorm uses its running statistics and never updates them while acting.
@@ -166,7 +171,7 @@ def fast_ray_network(width: int = SENSOR_WIDTH) -> QNetwork:
 NETWORKS: dict[str, Callable[[], QNetwork]] = {
     "paper": paper_network, "fast": fast_network, "fast-ray": fast_ray_network,
 }
-DEFAULT_NETWORK = "fast"
+DEFAULT_NETWORK = "fast-ray"
 
 
 def build_network(name: str = DEFAULT_NETWORK) -> QNetwork:

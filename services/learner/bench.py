@@ -130,7 +130,8 @@ def measure_all(variants: tuple[str, ...], seconds: float, rounds: int = 3) -> d
 def run(args: argparse.Namespace) -> int:
     torch.set_num_threads(1)
     seconds = float(getattr(args, "seconds", 5.0))
-    nets = measure_all(("paper", "paper_bf16", DEFAULT_NETWORK), seconds)
+    # the default network, and plain `fast` beside it (what the target overlay costs)
+    nets = measure_all(("paper", "paper_bf16", *dict.fromkeys(("fast", DEFAULT_NETWORK))), seconds)
     for variant, figures in nets.items():
         print(
             f"{variant:11s} {figures['parameters']:>7,.0f} params  "

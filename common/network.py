@@ -55,8 +55,10 @@ class QNetwork(nn.Module):
             half = 0.5 * (width - 1)
             offsets = torch.arange(width, dtype=torch.float32) - half
             # pixel (r, c) sits at body-frame (forward, left) = (offsets[c], offsets[r])
-            self.register_buffer("_pixel_forward", offsets.expand(width, width).reshape(-1))
-            self.register_buffer("_pixel_left", offsets[:, None].expand(width, width).reshape(-1))
+            forward, left = offsets.expand(width, width), offsets[:, None].expand(width, width)
+            # not parameters: constants, kept out of state dicts, checkpoints and weights
+            self.register_buffer("_pixel_forward", forward.reshape(-1), persistent=False)
+            self.register_buffer("_pixel_left", left.reshape(-1), persistent=False)
         self.bf16 = bf16
         self.channels_last = channels_last
         self.image_net = image_net

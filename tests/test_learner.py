@@ -9,7 +9,7 @@ import pytest
 import torch
 
 from common.agent import load_policy
-from common.network import q_values
+from common.network import DEFAULT_NETWORK, q_values
 from common.params import SENSOR_WIDTH
 from services.learner.checkpoint import (
     latest_checkpoint,
@@ -362,8 +362,8 @@ def test_learner_service_updates_publishes_and_resumes(replay_server, tmp_path) 
         second.close()
         subscriber.close()
     assert second.dqn.updates == 25 and second.weights_version > 6
-    assert received is not None and received.version > 6 and received.arch == "fast"
-    load_numpy_state_dict(build_network("fast"), received.tensors)
+    assert received is not None and received.version > 6 and received.arch == DEFAULT_NETWORK
+    load_numpy_state_dict(build_network(DEFAULT_NETWORK), received.tensors)
 
 
 def test_learner_killed_before_any_checkpoint_continues_its_weight_versions(tmp_path) -> None:

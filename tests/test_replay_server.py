@@ -15,6 +15,8 @@ from common.replay_client import ReplayClient, ReplayError
 from services.replay.bench import start_server, synthetic_chunk
 
 PLAIN = [
+    "--n-step",
+    "1",
     "--her-k",
     "0",
     "--sampling",

@@ -79,8 +79,12 @@ def test_training_learns_free_space_navigation(tmp_path):
     free = get_map("FreeSpace")
     trained = evaluate(load_policy(run_dir), free, **kwargs)
     untrained = evaluate(QNetworkPolicy.untrained(config.learner.network), free, **kwargs)
-    assert trained["success_rate"] >= 0.6, (trained, untrained)
-    assert trained["success_rate"] >= untrained["success_rate"] + 0.3, (trained, untrained)
+    # Some untrained networks already reach 70-80% of these tasks (a random read-out of the
+    # target is often "ON when ahead"), but slowly; trained ones reach nearly all, faster.
+    assert trained["success_rate"] >= max(0.9, untrained["success_rate"] + 0.15), (
+        trained, untrained)
+    assert trained["mean_arrival_time"] < 0.8 * untrained["mean_arrival_time"], (
+        trained, untrained)
 
 
 def test_kill_actor_and_learner_the_run_recovers(tmp_path):

@@ -256,3 +256,10 @@ def test_ids_stay_addressable_through_many_wraps():
     slots = buffer.slots_of(np.arange(2000, dtype=np.uint64))
     assert (slots[live] == np.arange(50)).all()
     assert (np.delete(slots, live) == -1).all()
+
+
+def test_bad_n_step_settings_are_rejected():
+    with pytest.raises(ValueError, match="n_step"):
+        SamplingConfig(n_step=0)
+    with pytest.raises(ValueError, match="gamma"):
+        SamplingConfig(n_step=3, gamma=1.5)

@@ -116,6 +116,8 @@ def run(args: argparse.Namespace) -> int:
             "1",
             "--her-k",
             "4",
+            "--n-step",
+            "3",
             "--sampling",
             "prioritized",
         ]
@@ -130,7 +132,7 @@ def run(args: argparse.Namespace) -> int:
             print(f"inserts_per_s {inserts:,.0f} (chunks of {CHUNK})", flush=True)
             samples = measure_samples(client, seconds)
             print(
-                f"samples_per_s {samples:,.0f} (batches of {BATCH}, prioritised, HER k=4)",
+                f"samples_per_s {samples:,.0f} (batches of {BATCH}, prioritised, HER k=4, 3-step)",
                 flush=True,
             )
             size = client.info()["size"]

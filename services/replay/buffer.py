@@ -34,6 +34,12 @@ class SamplingConfig:
     gamma: float = 0.99
     """Discount of the n-step returns (the learner's gamma)."""
 
+    def __post_init__(self) -> None:
+        if not 1 <= self.n_step <= 255:  # n_steps travels as uint8
+            raise ValueError(f"n_step must be in 1..255, not {self.n_step}")
+        if not 0.0 < self.gamma <= 1.0:
+            raise ValueError(f"gamma must be in (0, 1], not {self.gamma}")
+
 
 class ReplayBuffer:
     """Transitions in preallocated arrays indexed by slot; the oldest slot is overwritten first.

@@ -263,3 +263,16 @@ def test_bad_n_step_settings_are_rejected():
         SamplingConfig(n_step=0)
     with pytest.raises(ValueError, match="gamma"):
         SamplingConfig(n_step=3, gamma=1.5)
+
+
+def test_sample_time_n_step_leaves_actor_built_n_step_rows_alone():
+    rng = np.random.default_rng(9)
+    sampling = SamplingConfig(prioritized=False, her_k=0.0, n_step=4, gamma=0.9)
+    buffer = ReplayBuffer(400, sampling=sampling, seed=9)
+    chunk = episode_chunk(4, np.arange(50), 0, rng, n_steps=3)
+    chunk.reward[:] = 0.5  # as accumulated by the actor, whatever its value
+    chunk.terminated[::2] = True
+    buffer.insert(chunk)
+    batch = buffer.sample(500)
+    assert (batch["n_steps"] == 3).all() and (batch["reward"] == 0.5).all()
+    assert batch["terminated"].mean() == pytest.approx(0.5, abs=0.1)

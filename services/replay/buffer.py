@@ -170,8 +170,11 @@ class ReplayBuffer:
         if self.sampling.n_step > 1:
             last, n_steps = self._extend(slots, goal, terminated)
             next_pose = d["next_pose"][last]
-            reward = np.where(terminated, self.sampling.gamma ** (n_steps - 1.0), 0.0)
-            reward = reward.astype(np.float32)
+            # only samples that were followed on; actor-built n-step rows keep their reward
+            extended = last != slots
+            reward[extended] = np.where(
+                terminated[extended], self.sampling.gamma ** (n_steps[extended] - 1.0), 0.0
+            )
         # s and s' in one call: the proxy projection of the goal seen from both poses.
         both = np.concatenate([pose, next_pose])
         goals = np.concatenate([goal, goal])
@@ -206,8 +209,8 @@ class ReplayBuffer:
         """
         d = self.data
         last = slots.copy()
-        n_steps = np.ones(len(slots), dtype=np.uint8)
-        active = ~terminated & (d["n_steps"][slots] == 1)
+        n_steps = d["n_steps"][slots]  # a copy; actor-built n-step rows keep theirs
+        active = ~terminated & (n_steps == 1)
         episode_ids, first_step = d["episode_id"][slots], d["step"][slots].astype(np.int64)
         for offset in range(1, self.sampling.n_step):
             rows = np.flatnonzero(active)

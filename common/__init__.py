@@ -10,6 +10,7 @@ ENV_MAP_NAMES = (
     "FreeSpace",
     "TrainA",
     "TrainB",
+    "TrainTraps",
     "Rectangles",
     "Reentrant",
     "Moon",

@@ -120,7 +120,15 @@ def _coerce(section: str, key: str, current: Any, value: Any) -> Any:
             return value.strip().lower() in ("1", "true", "yes", "on")
         return bool(value)
     if isinstance(current, list) and isinstance(value, str):
-        return [type(current[0])(v) if current else v for v in value.split(",")]
+        # "a,b,c", with or without the brackets and quotes of a TOML/JSON list
+        items = [v.strip().strip("'\"") for v in value.strip().strip("[]").split(",")]
+        try:
+            return [type(current[0])(v) if current else v for v in items if v]
+        except ValueError:
+            kind = type(current[0]).__name__
+            raise ConfigError(
+                f"{section}.{key}: cannot use {value!r} as a list of {kind} (e.g. 1,2,3)"
+            ) from None
     try:
         return type(current)(value)
     except (TypeError, ValueError):

@@ -93,6 +93,27 @@ def u_shape(
     return mask & ~rectangle(shape, inner_x0, inner_y0, inner_w, inner_h)
 
 
+def wedge(
+    shape: tuple[int, int],
+    cx: float,
+    cy: float,
+    arms: tuple[float, float],
+    direction: float,
+    opening: float,
+    thick: float,
+) -> Shape:
+    """A V/L-shaped trap: two bars of width `thick` and lengths `arms` joined at the vertex
+    (cx, cy), `opening` radians apart, the pocket between them facing `direction`."""
+    x, y = _centres(shape)
+    mask = np.zeros(shape, dtype=bool)
+    for arm, side in zip(arms, (-1.0, 1.0), strict=True):
+        a = direction + math.pi + side * (math.pi - opening) / 2  # arm points away from mouth
+        ux, uy = math.cos(a), math.sin(a)
+        t = np.clip((x - cx) * ux + (y - cy) * uy, 0.0, arm)
+        mask |= np.hypot(x - cx - t * ux, y - cy - t * uy) <= thick / 2
+    return mask
+
+
 def wall_band(
     rng: np.random.Generator, shape: tuple[int, int], thick: int = 2, reach: float = 0.55
 ) -> Shape:
@@ -230,6 +251,17 @@ def _reentrant(size: tuple[int, int], thick: tuple[int, int]) -> ShapeMaker:
     return make
 
 
+def _wedge(arm: tuple[float, float], opening: tuple[float, float]) -> ShapeMaker:
+    def make(rng: np.random.Generator, shape: tuple[int, int]) -> Shape:
+        arms = (rng.uniform(*arm), rng.uniform(*arm))
+        cx, cy = rng.uniform(0, shape[1]), rng.uniform(0, shape[0])
+        open_rad = math.radians(rng.uniform(*opening))
+        thick = float(rng.uniform(2.0, 3.2))
+        return wedge(shape, cx, cy, arms, rng.uniform(0, 2 * math.pi), open_rad, thick)
+
+    return make
+
+
 def _aim(cover: tuple[float, float]) -> float:
     """The cover to fill up to: 40% into the range, so one more shape rarely overshoots."""
     return cover[0] + 0.4 * (cover[1] - cover[0])
@@ -282,6 +314,29 @@ def training_map(
         _place_until(canvas, rng, _block((6, 12)), count=n_blocks)
         mixed = [_blob((8, 10)), _block((6, 12))]
         _place_until(canvas, rng, lambda r, s: mixed[int(r.integers(2))](r, s), cover=_aim(cover))
+        return _finish(canvas.grid, name, cover)
+
+    return _retry(build, seed)
+
+
+def trap_training_map(
+    seed: int,
+    cols: int = 76,
+    rows: int = 69,
+    cover: tuple[float, float] = (0.12, 0.20),
+    n_wedges: int = 7,
+    gap: int = 4,
+    name: str = "TrainTraps",
+) -> ObstacleMap:
+    """A training map of concave traps the particle must back out of: V- and L-shaped wedges
+    (arms 10-20 a, 40-110 degrees open) in random orientations, among a few blobs. Not the
+    test maps' U-shaped rectangles or moons, so those stay unseen shapes."""
+
+    def build(rng: np.random.Generator) -> ObstacleMap | None:
+        canvas = _Canvas(np.zeros((rows, cols), dtype=bool), gap=gap, edge_gap=3)
+        _place_until(canvas, rng, _wedge((10, 20), (40, 110)), count=n_wedges)
+        _place_until(canvas, rng, _blob((6, 10)), count=3)
+        _place_until(canvas, rng, _wedge((8, 16), (40, 110)), cover=_aim(cover))
         return _finish(canvas.grid, name, cover)
 
     return _retry(build, seed)
@@ -443,6 +498,7 @@ def periodic_lattice_map(
 _GENERATORS: dict[str, tuple[Callable[[int], ObstacleMap], int]] = {
     "TrainA": (lambda s: training_map(s, name="TrainA"), 11),
     "TrainB": (lambda s: training_map(s, name="TrainB"), 12),
+    "TrainTraps": (lambda s: trap_training_map(s), 13),
     "Rectangles": (lambda s: rectangles_map(s), 21),
     "Reentrant": (lambda s: reentrant_map(s), 22),
     "Moon": (lambda s: moon_map(s), 23),
@@ -452,7 +508,7 @@ _GENERATORS: dict[str, tuple[Callable[[int], ObstacleMap], int]] = {
 }
 
 MAP_NAMES: tuple[str, ...] = ("FreeSpace", *_GENERATORS)
-TRAINING_MAPS: tuple[str, ...] = ("TrainA", "TrainB")
+TRAINING_MAPS: tuple[str, ...] = ("TrainA", "TrainB", "TrainTraps")
 TEST_MAPS: tuple[str, ...] = ("Rectangles", "Reentrant", "Moon", "LargeTest")
 PERIODIC_MAPS: tuple[str, ...] = ("PeriodicSparse", "PeriodicDense")
 
@@ -460,6 +516,7 @@ COVER_RANGES: dict[str, tuple[float, float]] = {
     "FreeSpace": (0.0, 0.0),
     "TrainA": (0.15, 0.20),
     "TrainB": (0.15, 0.20),
+    "TrainTraps": (0.12, 0.20),
     "Rectangles": (0.15, 0.28),
     "Reentrant": (0.12, 0.25),
     "Moon": (0.12, 0.25),

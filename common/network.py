@@ -138,7 +138,12 @@ def paper_network(width: int = SENSOR_WIDTH) -> QNetwork:
     )
 
 
-def fast_network(width: int = SENSOR_WIDTH, target_overlay: bool = False) -> QNetwork:
+def fast_network(
+    width: int = SENSOR_WIDTH,
+    target_overlay: bool = False,
+    channels_out: tuple[int, int] = (16, 32),
+    hidden: int = 128,
+) -> QNetwork:
     """Non-overlapping strided convolutions 30 -> 10 -> 5 pixels, ~110k parameters, bf16.
 
     Kernel = stride (3 then 2) makes each convolution a patch-wise matmul, which oneDNN runs
@@ -155,12 +160,12 @@ def fast_network(width: int = SENSOR_WIDTH, target_overlay: bool = False) -> QNe
     """
     layers: list[nn.Module] = []
     size, channels = width, 3 if target_overlay else 1
-    for out_channels, kernel in ((16, 3), (32, 2)):
+    for out_channels, kernel in zip(channels_out, (3, 2), strict=True):
         layers += [nn.Conv2d(channels, out_channels, kernel, stride=kernel), nn.ReLU()]
         size, channels = _conv_out(size, kernel, kernel, 0), out_channels
     return QNetwork(
         image_net=nn.Sequential(*layers), image_features=channels * size * size,
-        target_features=32, hidden=128, width=width, bf16=True, channels_last=True,
+        target_features=32, hidden=hidden, width=width, bf16=True, channels_last=True,
         target_overlay=target_overlay,
     )
 
@@ -170,8 +175,14 @@ def fast_ray_network(width: int = SENSOR_WIDTH) -> QNetwork:
     return fast_network(width, target_overlay=True)
 
 
+def fast_ray_wide_network(width: int = SENSOR_WIDTH) -> QNetwork:
+    """`fast-ray` with twice the channels (32, 64) and a 256-unit hidden layer."""
+    return fast_network(width, target_overlay=True, channels_out=(32, 64), hidden=256)
+
+
 NETWORKS: dict[str, Callable[[], QNetwork]] = {
     "paper": paper_network, "fast": fast_network, "fast-ray": fast_ray_network,
+    "fast-ray-wide": fast_ray_wide_network,
 }
 DEFAULT_NETWORK = "fast-ray"
 

@@ -26,6 +26,16 @@ def test_file_env_and_flag_precedence(tmp_path, monkeypatch):
     assert config.actor.maps == ["FreeSpace"]
 
 
+def test_list_values_from_flags_with_or_without_brackets():
+    plain = load_config(sets=["actor.map_weights=0.5,0.5", "actor.maps=FreeSpace,TrainA"])
+    bracketed = load_config(
+        sets=["actor.map_weights=[0.5, 0.5]", "actor.maps=['FreeSpace','TrainA']"]
+    )
+    for config in (plain, bracketed):
+        assert config.actor.map_weights == [0.5, 0.5]
+        assert config.actor.maps == ["FreeSpace", "TrainA"]
+
+
 def test_unknown_keys_and_bad_values_are_clear_errors(tmp_path):
     with pytest.raises(ConfigError, match=r"unknown key learner\.lrr"):
         load_config(sets=["learner.lrr=1"])
@@ -33,6 +43,8 @@ def test_unknown_keys_and_bad_values_are_clear_errors(tmp_path):
         load_config(sets=["nope.x=1"])
     with pytest.raises(ConfigError, match="cannot use"):
         load_config(sets=["learner.batch_size=many"])
+    with pytest.raises(ConfigError, match="list of float"):
+        load_config(sets=["actor.map_weights=0.5,lots"])
     bad = tmp_path / "bad.toml"
     bad.write_text("[learner\n")
     with pytest.raises(ConfigError, match="not valid TOML"):

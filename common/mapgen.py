@@ -107,7 +107,7 @@ def wedge(
     x, y = _centres(shape)
     mask = np.zeros(shape, dtype=bool)
     for arm, side in zip(arms, (-1.0, 1.0), strict=True):
-        a = direction + math.pi + side * (math.pi - opening) / 2  # arm points away from mouth
+        a = direction + side * opening / 2  # each arm runs from the vertex towards the mouth
         ux, uy = math.cos(a), math.sin(a)
         t = np.clip((x - cx) * ux + (y - cy) * uy, 0.0, arm)
         mask |= np.hypot(x - cx - t * ux, y - cy - t * uy) <= thick / 2
@@ -329,14 +329,14 @@ def trap_training_map(
     name: str = "TrainTraps",
 ) -> ObstacleMap:
     """A training map of concave traps the particle must back out of: V- and L-shaped wedges
-    (arms 10-20 a, 40-110 degrees open) in random orientations, among a few blobs. Not the
+    (arms 10-20 a, 70-140 degrees open) in random orientations, among a few blobs. Not the
     test maps' U-shaped rectangles or moons, so those stay unseen shapes."""
 
     def build(rng: np.random.Generator) -> ObstacleMap | None:
         canvas = _Canvas(np.zeros((rows, cols), dtype=bool), gap=gap, edge_gap=3)
-        _place_until(canvas, rng, _wedge((10, 20), (40, 110)), count=n_wedges)
+        _place_until(canvas, rng, _wedge((10, 20), (70, 140)), count=n_wedges)
         _place_until(canvas, rng, _blob((6, 10)), count=3)
-        _place_until(canvas, rng, _wedge((8, 16), (40, 110)), cover=_aim(cover))
+        _place_until(canvas, rng, _wedge((8, 16), (70, 140)), cover=_aim(cover))
         return _finish(canvas.grid, name, cover)
 
     return _retry(build, seed)
@@ -424,6 +424,33 @@ def moon_map(
     def build(rng: np.random.Generator) -> ObstacleMap | None:
         canvas = _Canvas(np.zeros((size, size), dtype=bool), gap=gap, edge_gap=2)
         _place_until(canvas, rng, _moon(radius), cover=_aim(cover))
+        return _finish(canvas.grid, name, cover)
+
+    return _retry(build, seed)
+
+
+def trap_family_map(
+    seed: int,
+    kind: str,
+    size: tuple[float, float],
+    side: int = 80,
+    cover: tuple[float, float] = (0.10, 0.25),
+    gap: int = 4,
+) -> ObstacleMap:
+    """One trap family at one size: U-shaped rectangles ('u', sides in `size` a) or moons
+    ('moon', diameters in `size` a), free-standing, to about 16% cover. For measuring how
+    success depends on how big a trap is next to the 30 a view."""
+    if kind == "u":
+        maker = _reentrant((int(size[0]), int(size[1])), (2, 3))
+    elif kind == "moon":
+        maker = _moon((size[0] / 2, size[1] / 2))
+    else:
+        raise ValueError(f"kind must be 'u' or 'moon', got {kind!r}")
+    name = f"{'U' if kind == 'u' else 'Moon'}{size[0]:g}-{size[1]:g}"
+
+    def build(rng: np.random.Generator) -> ObstacleMap | None:
+        canvas = _Canvas(np.zeros((side, side), dtype=bool), gap=gap, edge_gap=2)
+        _place_until(canvas, rng, maker, cover=0.16)
         return _finish(canvas.grid, name, cover)
 
     return _retry(build, seed)

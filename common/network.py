@@ -47,6 +47,7 @@ class QNetwork(nn.Module):
     def __init__(
         self, *, image_net: nn.Module, image_features: int, target_features: int, hidden: int,
         width: int, bf16: bool, channels_last: bool, target_overlay: bool = False,
+        dueling: bool = False,
     ) -> None:
         super().__init__()
         self.width = width
@@ -63,10 +64,12 @@ class QNetwork(nn.Module):
         self.channels_last = channels_last
         self.image_net = image_net
         self.target_net = nn.Sequential(nn.Linear(2, target_features), nn.ReLU())
+        self.dueling = dueling
+        # dueling: one extra output, the state value V; Q = V + A - mean(A)
         self.head = nn.Sequential(
             nn.Linear(image_features + target_features, hidden),
             nn.ReLU(),
-            nn.Linear(hidden, N_ACTIONS),
+            nn.Linear(hidden, N_ACTIONS + int(dueling)),
         )
         for module in self.modules():
             if isinstance(module, nn.Conv2d | nn.Linear):
@@ -90,6 +93,9 @@ class QNetwork(nn.Module):
                 [self.image_net(image_B1WW).flatten(1), self.target_net(target_B2)], dim=1
             )
             q_BA = self.head(features_BF)
+        if self.dueling:
+            value_B1, adv_BA = q_BA[:, :1].float(), q_BA[:, 1:].float()
+            return value_B1 + adv_BA - adv_BA.mean(dim=1, keepdim=True)
         return q_BA.float()
 
 
@@ -143,6 +149,7 @@ def fast_network(
     target_overlay: bool = False,
     channels_out: tuple[int, int] = (16, 32),
     hidden: int = 128,
+    dueling: bool = False,
 ) -> QNetwork:
     """Non-overlapping strided convolutions 30 -> 10 -> 5 pixels, ~110k parameters, bf16.
 
@@ -166,7 +173,7 @@ def fast_network(
     return QNetwork(
         image_net=nn.Sequential(*layers), image_features=channels * size * size,
         target_features=32, hidden=hidden, width=width, bf16=True, channels_last=True,
-        target_overlay=target_overlay,
+        target_overlay=target_overlay, dueling=dueling,
     )
 
 
@@ -180,9 +187,14 @@ def fast_ray_wide_network(width: int = SENSOR_WIDTH) -> QNetwork:
     return fast_network(width, target_overlay=True, channels_out=(32, 64), hidden=256)
 
 
+def fast_ray_dueling_network(width: int = SENSOR_WIDTH) -> QNetwork:
+    """`fast-ray` with a dueling head: Q = V + A - mean(A)."""
+    return fast_network(width, target_overlay=True, dueling=True)
+
+
 NETWORKS: dict[str, Callable[[], QNetwork]] = {
     "paper": paper_network, "fast": fast_network, "fast-ray": fast_ray_network,
-    "fast-ray-wide": fast_ray_wide_network,
+    "fast-ray-wide": fast_ray_wide_network, "fast-ray-dueling": fast_ray_dueling_network,
 }
 DEFAULT_NETWORK = "fast-ray"
 

@@ -7,7 +7,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from common.mapgen import COVER_RANGES, MAP_NAMES, PERIODIC_MAPS, get_map
+from common.mapgen import (
+    COVER_RANGES,
+    MAP_NAMES,
+    PERIODIC_MAPS,
+    get_map,
+    trap_family_map,
+    wedge,
+)
 from common.maps import (
     FREE_SPACE_BOX,
     MapFormatError,
@@ -289,3 +296,30 @@ def test_periodic_dense_has_open_straight_channels_both_ways() -> None:
     grid = get_map("PeriodicDense").grid
     # no full walls: some row and some column are entirely free, so paths run both ways
     assert (~grid).all(axis=1).any() and (~grid).all(axis=0).any()
+
+
+def test_wedge_is_two_arms_around_a_pocket_that_opens_the_given_way() -> None:
+    shape = (60, 60)
+    # pocket opens towards +x: arms run from the vertex (20, 30) back towards +x at +-45 deg
+    mask = wedge(shape, 20.0, 30.0, (15.0, 15.0), 0.0, np.radians(90.0), 2.5)
+    def at(x: float, y: float) -> bool:
+        return bool(mask[int(y), int(x)])
+    assert at(20, 30)  # the vertex
+    assert at(20 + 7, 30 + 7) and at(20 + 7, 30 - 7)  # on both arms
+    assert not at(20 + 8, 30)  # inside the pocket
+    assert not at(20 - 5, 30)  # behind the vertex
+    assert not at(20 + 14, 30 + 14)  # beyond the arms' length (15 a)
+
+
+@pytest.mark.parametrize("kind", ["u", "moon"])
+def test_trap_family_maps_scale_their_traps(kind: str) -> None:
+    small = trap_family_map(3, kind, (8.0, 12.0))
+    large = trap_family_map(3, kind, (20.0, 24.0))
+    for m in (small, large):
+        assert 0.10 <= m.cover <= 0.25 and free_components(m.grid, False)[1] == 1
+    # more, smaller obstacles for the same cover
+    from scipy import ndimage
+
+    assert ndimage.label(small.grid)[1] > ndimage.label(large.grid)[1]
+    with pytest.raises(ValueError, match="kind"):
+        trap_family_map(3, "star", (8.0, 12.0))

@@ -116,3 +116,15 @@ def test_fast_ray_draws_the_target_into_the_image() -> None:
     assert behind[1:, :, int(centre + 2) :].sum() == 0
     far = net._overlay(image[:1], torch.tensor([[40.0, 0.0]]))[0]
     assert far[2].sum() == 0 and far[1, rows[0]].sum() == W // 2 + 1  # from -0.5 a on
+
+
+def test_dueling_head_is_value_plus_centred_advantage() -> None:
+    net = build_network("fast-ray-dueling")
+    image, target = observations(6, seed=4)
+    captured = {}
+    net.head.register_forward_hook(lambda _m, _i, out: captured.update(raw=out.float()))
+    q = torch.as_tensor(q_values(net, image, target))
+    raw = captured["raw"]
+    expected = raw[:, :1] + raw[:, 1:] - raw[:, 1:].mean(dim=1, keepdim=True)
+    torch.testing.assert_close(q, expected, rtol=1e-4, atol=1e-5)
+    assert raw.shape[1] == 3

@@ -23,7 +23,7 @@ PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 PARAMS = PhysicsParams()
 FIGURES = ("fig2_trajectories.png", "fig2_displacements.png", "fig3_length_time.png",
            "fig4_msd.png", "fig5_tsne.png", "fig5_value_field.png", "fig_rule.png",
-           "fig_training.png")
+           "fig_training.png", "fig_trap_size.png")
 
 
 def _write_run(root: Path) -> Path:
@@ -76,6 +76,11 @@ def test_summary_holds_the_headline_numbers(drl_report: tuple[int, Path]):
     assert s["errors"] == {}
     assert set(s["success_rate"]) >= {"FreeSpace", "Rectangles", "Reentrant", "Moon"}
     assert all(0.0 <= v <= 1.0 for v in s["success_rate"].values())
+    # training maps are measured too, but never count as held-out success
+    assert set(s["success_rate_training_maps"]) == {"TrainA", "TrainB"}
+    assert not set(s["success_rate"]) & set(s["success_rate_training_maps"])
+    assert set(s["success_by_trap_size"]) == {"u", "moon"}
+    assert all(len(v) == 2 for v in s["success_by_trap_size"].values())
     assert set(s["T_ratio_drl_mdp"]) == set(s["L_s"]) and len(s["T_ratio_drl_mdp"]) == 2
     for name, ratios in s["T_ratio_drl_mdp"].items():
         assert len(ratios) == len(s["L_s"][name]) >= 1

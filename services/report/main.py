@@ -27,7 +27,7 @@ from common.params import PRESETS, physics_preset
 from services.report.context import DEFAULT, QUICK, Context, Progress
 
 STEPS = ("trajectories", "displacements", "length_time", "msd", "representation", "rule_fit",
-         "success", "training")
+         "success", "trap_size", "training")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -82,6 +82,7 @@ def _steps(ctx: Context, run_dir: Path | None) -> dict[str, Callable[[], dict[st
         success,
         training,
         trajectories,
+        trap_size,
     )
 
     steps: dict[str, Callable[[], dict[str, Any]]] = {
@@ -92,6 +93,7 @@ def _steps(ctx: Context, run_dir: Path | None) -> dict[str, Callable[[], dict[st
         "representation": lambda: representation.build(ctx),
         "rule_fit": lambda: rule_fit.build(ctx),
         "success": lambda: success.build(ctx),
+        "trap_size": lambda: trap_size.build(ctx),
     }
     if run_dir is not None:
         steps["training"] = lambda: training.build(ctx, run_dir)

@@ -37,7 +37,15 @@ def headline(sections: dict[str, Any]) -> dict[str, Any]:
         e["map"]: {"policy": e.get("speed_policy_vmax"), "mdp": e.get("speed_mdp_vmax")}
         for e in lt.values()}
     success = (sections.get("success") or {}).get("maps", {})
-    out["success_rate"] = {k: v["success_rate"] for k, v in success.items()}
+    out["success_rate"] = {
+        k: v["success_rate"] for k, v in success.items() if not v.get("seen_in_training")}
+    out["success_rate_training_maps"] = {
+        k: v["success_rate"] for k, v in success.items() if v.get("seen_in_training")}
+    traps = (sections.get("trap_size") or {}).get("kinds", {})
+    out["success_by_trap_size"] = {
+        kind: {f"{lo:g}-{hi:g}": rate for lo, hi, rate in
+               zip(e["size_lo"], e["size_hi"], e["success"], strict=True)}
+        for kind, e in traps.items()}
     msd = sections.get("msd") or {}
     out["msd_exponents"] = {k: v for k, v in msd.items() if k != "windows_tau"}
     disp = sections.get("displacements") or {}
@@ -239,8 +247,26 @@ def write_report(summary: dict[str, Any], out: Path) -> None:
         lines += [f"## Greedy success (start-target {sc['distance_range'][0]:g}-"
                   f"{sc['distance_range'][1]:g} a, cap {sc['max_steps']} steps)", ""]
         lines += _table(["map", "episodes", "success", "mean T of successes (tau)", "<L> (a)"],
-                        [[k, v["episodes"], _pct(v["success_rate"]), v["mean_arrival_time_tau"],
+                        [[k + (" (training map)" if v.get("seen_in_training") else ""),
+                          v["episodes"], _pct(v["success_rate"]), v["mean_arrival_time_tau"],
                           v["mean_path_length"]] for k, v in sc["maps"].items()])
+        lines += ["The training maps are measured the same way: where they score no better "
+                  "than the test maps, the shortfall is in learning, not in generalisation.", ""]
+    if "trap_size" in s:
+        ts = s["trap_size"]
+        lines += ["## Success against trap size", "",
+                  "Maps of one trap family at one size each (80 x 80 a, ~16% cover), tasks "
+                  f"{ts['distance_range'][0]:g}-{ts['distance_range'][1]:g} a, cap "
+                  f"{ts['max_steps']} steps. The agent sees {2 * ts['view_half_width']:g} a "
+                  "across and has no memory: from the mouth of a pocket deeper than "
+                  f"{ts['view_half_width']:g} a it cannot see the pocket's end.", ""]
+        rows = []
+        for kind, e in ts["kinds"].items():
+            for lo, hi, rate, cover in zip(e["size_lo"], e["size_hi"], e["success"],
+                                           e["cover"], strict=True):
+                rows.append([kind, f"{lo:g}-{hi:g}", _pct(cover), _pct(rate)])
+        lines += _table(["trap", "size (a)", "cover", "success"], rows)
+        _figure(lines, out, "fig_trap_size.png", "success against trap size")
     tr = s.get("training")
     if tr and "skipped" not in tr:
         lines += ["## Training curve", "",

@@ -23,6 +23,7 @@ from common.physics import advance_actions
 from common.reward import compute_reward, reached
 from common.sensing import body_frame_target, render_images
 from common.shortest_path import shortest_path_length
+from common.trail import Trail
 
 __all__ = ["ColloidNavEnv", "ColloidNavVectorEnv", "compute_reward", "sample_tasks"]
 
@@ -267,6 +268,7 @@ class ColloidNavVectorEnv(VectorEnv):
         detour_fraction: float = 0.0,
         sensor_width: int = SENSOR_WIDTH,
         channel_first: bool = False,
+        trail: bool = False,
     ) -> None:
         if obstacle_map is not None:  # the keyword gymnasium.make_vec passes from the registry
             maps = obstacle_map
@@ -296,6 +298,8 @@ class ColloidNavVectorEnv(VectorEnv):
         self.episode_ids = np.zeros(n, dtype=np.int64)
         self._episodes_started = 0
         self._rng = np.random.default_rng()
+        # trail pixels in the images, for networks that read them (common.trail)
+        self.trail = Trail(n) if trail else None
 
     def _new_episodes(self, idx: np.ndarray, options: dict[str, Any] | None = None) -> None:
         options = options or {}
@@ -315,6 +319,8 @@ class ColloidNavVectorEnv(VectorEnv):
         if "target" in options:
             self.goal[idx] = np.broadcast_to(np.asarray(options["target"], float), (idx.size, 2))
         self.steps[idx] = 0
+        if self.trail is not None:
+            self.trail.reset(idx)
         self.episode_ids[idx] = self._episodes_started + np.arange(idx.size)
         self._episodes_started += idx.size
 
@@ -327,6 +333,8 @@ class ColloidNavVectorEnv(VectorEnv):
         for m in np.unique(map_index):
             sel = np.flatnonzero(map_index == m)
             image[sel] = render_images(self.maps[m], pose[sel, 0], pose[sel, 1], pose[sel, 2], w)
+        if self.trail is not None:
+            self.trail.draw(image, pose, idx)
         target = body_frame_target(
             pose[:, 0], pose[:, 1], pose[:, 2], goal[:, 0], goal[:, 1], PROXY_RADIUS
         )
@@ -360,6 +368,8 @@ class ColloidNavVectorEnv(VectorEnv):
         self.pose = np.stack([x, y, theta], axis=1)
         self.steps += 1
         position = self.pose[:, :2].copy()
+        if self.trail is not None:
+            self.trail.record(position)
         terminated = reached(position, self.goal)
         truncated = ~terminated & (self.steps >= self.max_episode_steps)
         done = terminated | truncated

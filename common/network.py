@@ -47,11 +47,12 @@ class QNetwork(nn.Module):
     def __init__(
         self, *, image_net: nn.Module, image_features: int, target_features: int, hidden: int,
         width: int, bf16: bool, channels_last: bool, target_overlay: bool = False,
-        dueling: bool = False,
+        dueling: bool = False, trail: bool = False,
     ) -> None:
         super().__init__()
         self.width = width
         self.target_overlay = target_overlay
+        self.trail = trail  # reads trail pixels (common.trail); needs target_overlay
         if target_overlay:
             half = 0.5 * (width - 1)
             offsets = torch.arange(width, dtype=torch.float32) - half
@@ -104,7 +105,8 @@ class QNetwork(nn.Module):
         `common.sensing.overlay_target`, so that convolutions see where the target lies
         relative to the obstacles."""
         if image_BWW.device.type == "cpu":
-            drawn = overlay_target(image_BWW.numpy(), target_B2.detach().numpy(), TARGET_RADIUS)
+            drawn = overlay_target(image_BWW.numpy(), target_B2.detach().numpy(), TARGET_RADIUS,
+                                   self.trail)
             return torch.from_numpy(drawn).permute(0, 3, 1, 2)  # channels_last strides
         return self._overlay_torch(image_BWW, target_B2)
 
@@ -115,8 +117,10 @@ class QNetwork(nn.Module):
         along = ((pf * tf + pl * tl) / (tf * tf + tl * tl).clamp_min(1e-6)).clamp(0.0, 1.0)
         ray = (pf - along * tf) ** 2 + (pl - along * tl) ** 2 <= OVERLAY_RAY_HALF_WIDTH**2
         disc = (pf - tf) ** 2 + (pl - tl) ** 2 <= TARGET_RADIUS**2
-        drawn = torch.stack([ray, disc], dim=1).float().view(-1, 2, self.width, self.width)
-        return torch.cat([image_BWW.unsqueeze(1).float(), drawn], dim=1)
+        channels = [ray, disc] + ([image_BWW.reshape(len(ray), -1) == 2] if self.trail else [])
+        drawn = torch.stack(channels, dim=1).float().view(-1, len(channels), self.width,
+                                                           self.width)
+        return torch.cat([(image_BWW == 1).unsqueeze(1).float(), drawn], dim=1)
 
 
 def _conv_out(size: int, kernel: int, stride: int, padding: int) -> int:
@@ -150,6 +154,7 @@ def fast_network(
     channels_out: tuple[int, int] = (16, 32),
     hidden: int = 128,
     dueling: bool = False,
+    trail: bool = False,
 ) -> QNetwork:
     """Non-overlapping strided convolutions 30 -> 10 -> 5 pixels, ~110k parameters, bf16.
 
@@ -166,14 +171,14 @@ def fast_network(
     measures paper against this net.
     """
     layers: list[nn.Module] = []
-    size, channels = width, 3 if target_overlay else 1
+    size, channels = width, (4 if trail else 3) if target_overlay else 1
     for out_channels, kernel in zip(channels_out, (3, 2), strict=True):
         layers += [nn.Conv2d(channels, out_channels, kernel, stride=kernel), nn.ReLU()]
         size, channels = _conv_out(size, kernel, kernel, 0), out_channels
     return QNetwork(
         image_net=nn.Sequential(*layers), image_features=channels * size * size,
         target_features=32, hidden=hidden, width=width, bf16=True, channels_last=True,
-        target_overlay=target_overlay, dueling=dueling,
+        target_overlay=target_overlay, dueling=dueling, trail=trail,
     )
 
 
@@ -192,9 +197,15 @@ def fast_ray_dueling_network(width: int = SENSOR_WIDTH) -> QNetwork:
     return fast_network(width, target_overlay=True, dueling=True)
 
 
+def fast_ray_trail_network(width: int = SENSOR_WIDTH) -> QNetwork:
+    """`fast-ray` that also reads the particle's trail (a 4th channel; see common.trail)."""
+    return fast_network(width, target_overlay=True, trail=True)
+
+
 NETWORKS: dict[str, Callable[[], QNetwork]] = {
     "paper": paper_network, "fast": fast_network, "fast-ray": fast_ray_network,
     "fast-ray-wide": fast_ray_wide_network, "fast-ray-dueling": fast_ray_dueling_network,
+    "fast-ray-trail": fast_ray_trail_network,
 }
 DEFAULT_NETWORK = "fast-ray"
 

@@ -104,6 +104,7 @@ ray channel of `target_overlay`."""
 @njit(cache=True)
 def _overlay_kernel(image, target, ray_half_width, disc_radius, out):
     n, width = out.shape[0], out.shape[1]
+    trail = out.shape[3] == 4
     half = 0.5 * (width - 1)
     ray2, disc2 = ray_half_width * ray_half_width, disc_radius * disc_radius
     for b in range(n):
@@ -116,20 +117,25 @@ def _overlay_kernel(image, target, ray_half_width, disc_radius, out):
                 along = min(max((pf * tf + pl * tl) / length2, 0.0), 1.0)
                 df, dl = pf - along * tf, pl - along * tl
                 ef, el = pf - tf, pl - tl
-                out[b, r, c, 0] = image[b, r, c]
+                out[b, r, c, 0] = 1.0 if image[b, r, c] == 1 else 0.0
                 out[b, r, c, 1] = 1.0 if df * df + dl * dl <= ray2 else 0.0
                 out[b, r, c, 2] = 1.0 if ef * ef + el * el <= disc2 else 0.0
+                if trail:
+                    out[b, r, c, 3] = 1.0 if image[b, r, c] == 2 else 0.0
 
 
-def overlay_target(image: np.ndarray, target: np.ndarray, disc_radius: float = 2.0) -> np.ndarray:
+def overlay_target(
+    image: np.ndarray, target: np.ndarray, disc_radius: float = 2.0, trail: bool = False
+) -> np.ndarray:
     """Images (N, W, W) with the body-frame targets (N, 2) drawn in: float32 (N, W, W, 3),
-    channels last (the layout the CPU convolutions want). Channel 0 is the image; 1 the
-    straight segment from the particle to the (proxy) target (pixels within
+    channels last (the layout the CPU convolutions want). Channel 0 is the obstacles (pixels
+    of 1); 1 the straight segment from the particle to the (proxy) target (pixels within
     OVERLAY_RAY_HALF_WIDTH of it); 2 the target's disc of `disc_radius` (empty when the
-    target is out of view). Pixel (r, c) is at body-frame offset as in the image."""
+    target is out of view); with `trail`, a 4th channel of the trail pixels (value 2, see
+    `common.trail`). Pixel (r, c) is at body-frame offset as in the image."""
     image = np.ascontiguousarray(image)
     n, width = image.shape[0], image.shape[1]
     target = np.ascontiguousarray(target, dtype=np.float64).reshape(n, 2)
-    out = np.empty((n, width, width, 3), dtype=np.float32)
+    out = np.empty((n, width, width, 4 if trail else 3), dtype=np.float32)
     _overlay_kernel(image, target, OVERLAY_RAY_HALF_WIDTH, float(disc_radius), out)
     return out

@@ -26,6 +26,7 @@ from common.metrics import serve_metrics
 from common.network import build_network, greedy_actions, load_numpy_state_dict
 from common.protocol import make_chunk
 from common.replay_client import ReplayClient, ReplayUnavailable
+from common.trail import network_uses_trail
 from common.weights import WeightsSubscriber
 from services.actor.exploration import curriculum_range, epsilon_greedy, ladder_epsilons
 from services.actor.nstep import NStepAccumulator
@@ -151,6 +152,7 @@ class Actor:
             distance_range=tuple(cfg.curriculum_start),
             detour_fraction=cfg.detour_fraction,
             sensor_width=config.env.sensor_width,
+            trail=network_uses_trail(config.learner.network),
         )
         self.epsilons = ladder_epsilons(
             cfg.epsilon, cfg.epsilon_alpha, cfg.ladder_size, cfg.num_envs, actor_id

@@ -80,6 +80,8 @@ def test_summary_holds_the_headline_numbers(drl_report: tuple[int, Path]):
     assert set(s["success_rate_training_maps"]) == {"TrainA", "TrainB"}
     assert not set(s["success_rate"]) & set(s["success_rate_training_maps"])
     assert set(s["success_by_trap_size"]) == {"u", "moon"}
+    assert set(s["success_beside_mdp"]) == {"Reentrant", "Moon"}
+    assert all({"policy", "mdp", "tasks"} <= set(v) for v in s["success_beside_mdp"].values())
     assert all(len(v) == 2 for v in s["success_by_trap_size"].values())
     assert set(s["T_ratio_drl_mdp"]) == set(s["L_s"]) and len(s["T_ratio_drl_mdp"]) == 2
     for name, ratios in s["T_ratio_drl_mdp"].items():

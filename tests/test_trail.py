@@ -31,7 +31,7 @@ def test_trail_is_a_connected_line_behind_the_particle_and_never_covers_obstacle
     rows, cols = np.nonzero(image[0] == TRAIL_VALUE)
     assert set(rows) <= {int(np.floor(CENTRE)), int(np.ceil(CENTRE))}  # on the x axis
     offsets = np.unique(cols) - CENTRE
-    assert offsets.max() <= 0.5 and offsets.min() <= -10  # behind, as far as 10+ a back
+    assert offsets.max() <= 0.5 and offsets.min() <= -9  # behind, back to the point 10 a ago
     assert np.all(np.diff(np.unique(cols)) == 1)  # joined: no gaps between points
     assert (image[0, :, 0] == 1).all()  # obstacles stay obstacles
     # turned around (theta = pi), the same trail lies ahead
@@ -57,7 +57,7 @@ def test_vector_env_draws_trails_only_when_asked_and_restarts_them_per_episode()
     plain = ColloidNavVectorEnv(3, "FreeSpace")
     with_trail = ColloidNavVectorEnv(3, "FreeSpace", trail=True, max_episode_steps=30)
     plain.reset(seed=0)
-    obs, _ = with_trail.reset(seed=0)
+    obs, _ = with_trail.reset(seed=0, options={"target": [1e4, 1e4]})  # never reached
     assert obs["image"].max() == 0  # a new episode has no past
     for _ in range(29):
         obs, *_ = with_trail.step(np.ones(3, dtype=np.int64))

@@ -27,7 +27,7 @@ from common.params import PRESETS, physics_preset
 from services.report.context import DEFAULT, QUICK, Context, Progress
 
 STEPS = ("trajectories", "displacements", "length_time", "msd", "representation", "rule_fit",
-         "success", "trap_size", "training")
+         "success", "trap_size", "mdp_ceiling", "training")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -76,6 +76,7 @@ def _steps(ctx: Context, run_dir: Path | None) -> dict[str, Callable[[], dict[st
     from services.report import (
         displacements,
         length_time,
+        mdp_ceiling,
         msd,
         representation,
         rule_fit,
@@ -94,6 +95,7 @@ def _steps(ctx: Context, run_dir: Path | None) -> dict[str, Callable[[], dict[st
         "rule_fit": lambda: rule_fit.build(ctx),
         "success": lambda: success.build(ctx),
         "trap_size": lambda: trap_size.build(ctx),
+        "mdp_ceiling": lambda: mdp_ceiling.build(ctx),
     }
     if run_dir is not None:
         steps["training"] = lambda: training.build(ctx, run_dir)

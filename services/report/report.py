@@ -41,6 +41,8 @@ def headline(sections: dict[str, Any]) -> dict[str, Any]:
         k: v["success_rate"] for k, v in success.items() if not v.get("seen_in_training")}
     out["success_rate_training_maps"] = {
         k: v["success_rate"] for k, v in success.items() if v.get("seen_in_training")}
+    ceiling = (sections.get("mdp_ceiling") or {}).get("maps", {})
+    out["success_beside_mdp"] = ceiling
     traps = (sections.get("trap_size") or {}).get("kinds", {})
     out["success_by_trap_size"] = {
         kind: {f"{lo:g}-{hi:g}": rate for lo, hi, rate in
@@ -114,6 +116,10 @@ def shortfalls(summary: dict[str, Any]) -> list[str]:
     for name, rate in summary["success_rate"].items():
         if rate < SUCCESS_LIMIT:
             out.append(f"Greedy success on {name} is {rate:.1%} (< {SUCCESS_LIMIT:.0%}).")
+    for name, v in summary.get("success_beside_mdp", {}).items():
+        if v["mdp"] - v["policy"] > 0.05:
+            out.append(f"On {v['tasks']} tasks of {name} the MDP (whole map known) arrives in "
+                       f"{v['mdp']:.0%} and the agent in {v['policy']:.0%}.")
     for name, mode in summary["far_mode_vmax_tau"].items():
         if mode is None:
             out.append(f"No far mode of the displacement at t = tau on {name}.")
@@ -267,6 +273,16 @@ def write_report(summary: dict[str, Any], out: Path) -> None:
                 rows.append([kind, f"{lo:g}-{hi:g}", _pct(cover), _pct(rate)])
         lines += _table(["trap", "size (a)", "cover", "success"], rows)
         _figure(lines, out, "fig_trap_size.png", "success against trap size")
+    mc = s.get("mdp_ceiling")
+    if mc and "skipped" not in mc:
+        lines += ["## Success beside the MDP on the same tasks", "",
+                  "A few targets per map, starts "
+                  f"{mc['distance_range'][0]:g}-{mc['distance_range'][1]:g} a away, cap "
+                  f"{mc['max_steps']} steps. The MDP plans on the whole known map; the agent "
+                  "sees 30 a around itself.", ""]
+        lines += _table(["map", "tasks", "agent", "MDP"],
+                        [[k, v["tasks"], _pct(v["policy"]), _pct(v["mdp"])]
+                         for k, v in mc["maps"].items()])
     tr = s.get("training")
     if tr and "skipped" not in tr:
         lines += ["## Training curve", "",

@@ -1,0 +1,64 @@
+"""Greedy success of the policy beside the MDP baseline's on the same tasks (a few targets
+on Reentrant and Moon, starts 20-40 a away, the success cap). The MDP knows the whole map,
+so its success is what ON/OFF control under this noise can reach at all: where it arrives
+and the agent does not, the shortfall is the agent's local view and learning, not physics."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from common.mapgen import get_map
+from common.mdp import MDPPolicy, solve_map
+from common.policies import run_episodes
+from services.report.context import Context, write_csv
+from services.report.success import DISTANCE
+
+MAPS = ("Reentrant", "Moon")
+TARGETS, STARTS = 4, 30
+QUICK_TARGETS, QUICK_STARTS, QUICK_CROP, QUICK_DISTANCE = 1, 4, 30, (5.0, 15.0)
+
+
+def build(ctx: Context) -> dict[str, Any]:
+    if ctx.skip_mdp:
+        return {"skipped": "--skip-mdp"}
+    s = ctx.sizes
+    n_targets, n_starts = (QUICK_TARGETS, QUICK_STARTS) if ctx.quick else (TARGETS, STARTS)
+    distance = QUICK_DISTANCE if ctx.quick else DISTANCE
+    out: dict[str, Any] = {"max_steps": s.success_max_steps, "distance_range": list(distance),
+                           "maps": {}}
+    rows = []
+    for name in MAPS:
+        m = get_map(name)
+        rng = ctx.rng(f"mdp_ceiling/{name}")
+        size = (QUICK_CROP, QUICK_CROP) if ctx.quick else None
+        bound = np.array(size if size else (m.width, m.height), dtype=float)
+        ok: dict[str, list[np.ndarray]] = {"policy": [], "mdp": []}
+        for k in range(n_targets):
+            cands = m.sample_free(rng, 4000, margin=1.5)
+            cands = cands[(cands < bound - 1.5).all(axis=1)]
+            target = cands[0]
+            d = np.hypot(*(cands[1:] - target).T)
+            starts = cands[1:][(d >= distance[0]) & (d <= distance[1])][:n_starts]
+            pose = np.column_stack([starts, rng.uniform(0, 2 * np.pi, len(starts))])
+            goals = np.repeat(target[None], len(starts), axis=0)
+            ctx.progress(f"mdp_ceiling: {name}: planning target {k + 1}/{n_targets}")
+            plan = solve_map(m, tuple(target), ctx.params, bins=s.mdp_bins, size=size,
+                             seed=ctx.seed + k, jump_samples=s.mdp_jump_samples,
+                             resim_samples=s.mdp_resim_samples)
+            for who, policy in (("policy", ctx.policy), ("mdp", MDPPolicy(plan))):
+                res = run_episodes(policy, m, pose, goals, ctx.params,
+                                   ctx.rng(f"mdp_ceiling/{name}/{k}/{who}"),
+                                   max_steps=s.success_max_steps)
+                ok[who].append(res["success"])
+                rows.append((name, k, float(target[0]), float(target[1]), who,
+                             float(res["success"].mean()), len(starts)))
+        out["maps"][name] = {who: float(np.concatenate(v).mean()) for who, v in ok.items()}
+        out["maps"][name]["tasks"] = int(sum(len(v) for v in ok["mdp"]))
+        ctx.progress(f"mdp_ceiling: {name}: {ctx.label} {out['maps'][name]['policy']:.1%}, "
+                     f"MDP {out['maps'][name]['mdp']:.1%}")
+    write_csv(ctx.path("mdp_ceiling.csv"),
+              ("map", "target_index", "target_x", "target_y", "who", "success_rate", "tasks"),
+              rows)
+    return out

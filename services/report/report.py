@@ -258,6 +258,7 @@ def write_report(summary: dict[str, Any], out: Path) -> None:
                           v["mean_path_length"]] for k, v in sc["maps"].items()])
         lines += ["The training maps are measured the same way: where they score no better "
                   "than the test maps, the shortfall is in learning, not in generalisation.", ""]
+        _figure(lines, out, "fig_success_failures.png", "failed runs")
     if "trap_size" in s:
         ts = s["trap_size"]
         lines += ["## Success against trap size", "",

@@ -8,12 +8,22 @@ import numpy as np
 
 from common.mapgen import get_map
 from common.policies import censored_mean_time, run_episodes
-from services.report.context import Context, finite_or_none, write_csv
+from services.report.context import (
+    Context,
+    draw_map,
+    finite_or_none,
+    new_figure,
+    save_figure,
+    write_csv,
+)
 
 MAPS = ("FreeSpace", "Rectangles", "Reentrant", "Moon", "LargeTest")
 TEST_MAPS = ("Rectangles", "Reentrant", "Moon", "LargeTest")
 SEEN_MAPS = ("TrainA", "TrainB")
 """Training maps, measured the same way: tells a generalisation gap from a learning one."""
+FAILURE_MAPS = ("Rectangles", "Reentrant", "Moon", "TrainA")
+"""Maps whose failed runs `fig_success_failures.png` draws (up to MAX_DRAWN each)."""
+MAX_DRAWN = 25
 DISTANCE = (20.0, 40.0)
 
 
@@ -21,13 +31,18 @@ def build(ctx: Context) -> dict[str, Any]:
     from common.envs import sample_tasks
 
     summary: dict[str, Any] = {}
+    failures: dict[str, Any] = {}
     cap = ctx.sizes.success_max_steps
     for name in MAPS + SEEN_MAPS:
         m = get_map(name)
         rng = ctx.rng(f"success/{name}")
         starts, goals = sample_tasks(m, ctx.sizes.success_episodes, rng, DISTANCE)
-        out = run_episodes(ctx.policy, m, starts, goals, ctx.params, rng, max_steps=cap)
+        out = run_episodes(ctx.policy, m, starts, goals, ctx.params, rng, max_steps=cap,
+                           record=name in FAILURE_MAPS)
         ok = out["success"]
+        if name in FAILURE_MAPS:
+            failed = np.flatnonzero(~ok)[:MAX_DRAWN]
+            failures[name] = (m, out["trajectories"][:, failed, :2], starts[failed], goals[failed])
         summary[name] = {
             "success_rate": float(np.mean(ok)), "episodes": int(ok.size),
             "mean_arrival_time_tau": finite_or_none(np.nanmean(out["arrival_time"]))
@@ -37,9 +52,34 @@ def build(ctx: Context) -> dict[str, Any]:
             "seen_in_training": name in SEEN_MAPS,
         }
         ctx.progress(f"success: {name}: {np.mean(ok):.1%} of {ok.size}")
+    _failure_figure(ctx, failures, summary)
     write_csv(ctx.path("success.csv"),
               ("map", "success_rate", "episodes", "mean_arrival_time_tau", "mean_path_length",
                "seen_in_training"),
               [(k, v["success_rate"], v["episodes"], v["mean_arrival_time_tau"],
                 v["mean_path_length"], v["seen_in_training"]) for k, v in summary.items()])
     return {"max_steps": cap, "distance_range": list(DISTANCE), "maps": summary}
+
+
+def _failure_figure(ctx: Context, failures: dict[str, Any], summary: dict[str, Any]) -> None:
+    """Where the failed runs went: each one's path over the whole cap, start dot, target star."""
+    import matplotlib.pyplot as plt
+
+    fig, axes = new_figure(1, len(failures), figsize=(4.2 * len(failures), 4.6))
+    for ax, (name, (m, xy, starts, goals)) in zip(np.atleast_1d(axes), failures.items(),
+                                                   strict=True):
+        draw_map(ax, m)
+        for i in range(xy.shape[1]):
+            colour = plt.cm.tab20(i % 20)
+            ax.plot(xy[:, i, 0], xy[:, i, 1], color=colour, lw=0.6)
+            ax.plot(*starts[i, :2], "o", color=colour, ms=3)
+            ax.plot(*goals[i], "*", color=colour, ms=9, mec="k", mew=0.4)
+        s = summary[name]
+        failed = round((1 - s["success_rate"]) * s["episodes"])
+        ax.set_title(f"{name}: {failed} of {s['episodes']} failed" +
+                     (f" ({xy.shape[1]} drawn)" if xy.shape[1] < failed else ""), fontsize=9)
+        ax.set_xlim(0, m.width)
+        ax.set_ylim(0, m.height)
+    fig.suptitle(f"failed runs ({ctx.label}): start o, target *, "
+                 f"the whole {ctx.sizes.success_max_steps}-step path")
+    save_figure(fig, ctx.path("fig_success_failures.png"))

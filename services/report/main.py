@@ -44,7 +44,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--quick", action="store_true",
                         help="tiny sizes (seconds): tests and smoke runs, not a report")
     parser.add_argument("--skip-mdp", action="store_true",
-                        help="no MDP baseline in Fig. 3 (saves its planning time)")
+                        help="no MDP baseline in Fig. 3 and no MDP beside the success rates "
+                        "(saves their planning time, 2-3 of the report's 5.5 minutes)")
     parser.add_argument("--only", default=None,
                         help=f"comma-separated steps to run, of: {', '.join(STEPS)}")
     parser.add_argument("--seed", type=int, default=0, help="evaluation seed (default 0)")

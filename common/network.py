@@ -50,9 +50,11 @@ class QNetwork(nn.Module):
         dueling: bool = False, trail: bool = False,
     ) -> None:
         super().__init__()
+        if trail and not target_overlay:
+            raise ValueError("trail pixels are read through the target overlay's channels")
         self.width = width
         self.target_overlay = target_overlay
-        self.trail = trail  # reads trail pixels (common.trail); needs target_overlay
+        self.trail = trail  # reads trail pixels (common.trail)
         if target_overlay:
             half = 0.5 * (width - 1)
             offsets = torch.arange(width, dtype=torch.float32) - half

@@ -94,8 +94,6 @@ class Trail:
                      np.ascontiguousarray(newest), np.uint8(TRAIL_VALUE))
 
 
-def network_uses_trail(net_or_name: object) -> bool:
-    """Whether a network (or its name) reads trail pixels."""
-    if isinstance(net_or_name, str):
-        return net_or_name.endswith("-trail")
-    return bool(getattr(net_or_name, "trail", False))
+def network_uses_trail(net: object) -> bool:
+    """Whether a network (anything with a `trail` flag; None: no network) reads trail pixels."""
+    return bool(getattr(net, "trail", False))

@@ -71,8 +71,8 @@ def test_vector_env_draws_trails_only_when_asked_and_restarts_them_per_episode()
 
 def test_trail_network_reads_a_fourth_channel_on_both_paths() -> None:
     net = build_network("fast-ray-trail")
-    assert network_uses_trail(net) and network_uses_trail("fast-ray-trail")
-    assert not network_uses_trail(build_network("fast-ray")) and not network_uses_trail("fast")
+    assert network_uses_trail(net)
+    assert not network_uses_trail(build_network("fast-ray")) and not network_uses_trail(None)
     rng = np.random.default_rng(1)
     image = torch.as_tensor(rng.integers(0, 3, (50, W, W)).astype(np.uint8))
     target = torch.as_tensor(rng.uniform(-W, W, (50, 2)), dtype=torch.float32)

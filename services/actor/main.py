@@ -143,6 +143,12 @@ class Actor:
         self.config = config
         self.actor_id = actor_id
         self.rng = np.random.default_rng(seed)
+        self.epsilons = ladder_epsilons(
+            cfg.epsilon, cfg.epsilon_alpha, cfg.ladder_size, cfg.num_envs, actor_id
+        )
+        self.arch = config.learner.network
+        torch.manual_seed(seed)
+        self.net = build_network(self.arch).eval()
         self.env = ColloidNavVectorEnv(
             cfg.num_envs,
             list(cfg.maps),
@@ -152,14 +158,8 @@ class Actor:
             distance_range=tuple(cfg.curriculum_start),
             detour_fraction=cfg.detour_fraction,
             sensor_width=config.env.sensor_width,
-            trail=network_uses_trail(config.learner.network),
+            trail=network_uses_trail(self.net),
         )
-        self.epsilons = ladder_epsilons(
-            cfg.epsilon, cfg.epsilon_alpha, cfg.ladder_size, cfg.num_envs, actor_id
-        )
-        self.arch = config.learner.network
-        torch.manual_seed(seed)
-        self.net = build_network(self.arch).eval()
         self.version = -1
         self.learner_updates = 0
         self.replay = ReplayClient(replay, timeout_s=10.0)

@@ -18,7 +18,6 @@ from services.report.context import (
 )
 
 MAPS = ("FreeSpace", "Rectangles", "Reentrant", "Moon", "LargeTest")
-TEST_MAPS = ("Rectangles", "Reentrant", "Moon", "LargeTest")
 SEEN_MAPS = ("TrainA", "TrainB")
 """Training maps, measured the same way: tells a generalisation gap from a learning one."""
 FAILURE_MAPS = ("Rectangles", "Reentrant", "Moon", "TrainA")
@@ -42,7 +41,8 @@ def build(ctx: Context) -> dict[str, Any]:
         ok = out["success"]
         if name in FAILURE_MAPS:
             failed = np.flatnonzero(~ok)[:MAX_DRAWN]
-            failures[name] = (m, out["trajectories"][:, failed, :2], starts[failed], goals[failed])
+            failures[name] = (m, out["trajectories"][:, failed, :2], starts[failed],
+                              goals[failed], int((~ok).sum()))
         summary[name] = {
             "success_rate": float(np.mean(ok)), "episodes": int(ok.size),
             "mean_arrival_time_tau": finite_or_none(np.nanmean(out["arrival_time"]))
@@ -66,17 +66,15 @@ def _failure_figure(ctx: Context, failures: dict[str, Any], summary: dict[str, A
     import matplotlib.pyplot as plt
 
     fig, axes = new_figure(1, len(failures), figsize=(4.2 * len(failures), 4.6))
-    for ax, (name, (m, xy, starts, goals)) in zip(np.atleast_1d(axes), failures.items(),
-                                                   strict=True):
+    for ax, (name, (m, xy, starts, goals, failed)) in zip(np.atleast_1d(axes),
+                                                           failures.items(), strict=True):
         draw_map(ax, m)
         for i in range(xy.shape[1]):
             colour = plt.cm.tab20(i % 20)
             ax.plot(xy[:, i, 0], xy[:, i, 1], color=colour, lw=0.6)
             ax.plot(*starts[i, :2], "o", color=colour, ms=3)
             ax.plot(*goals[i], "*", color=colour, ms=9, mec="k", mew=0.4)
-        s = summary[name]
-        failed = round((1 - s["success_rate"]) * s["episodes"])
-        ax.set_title(f"{name}: {failed} of {s['episodes']} failed" +
+        ax.set_title(f"{name}: {failed} of {summary[name]['episodes']} failed" +
                      (f" ({xy.shape[1]} drawn)" if xy.shape[1] < failed else ""), fontsize=9)
         ax.set_xlim(0, m.width)
         ax.set_ylim(0, m.height)

@@ -2,10 +2,12 @@
 
 A message is one msgpack map {"v": PROTOCOL_VERSION, "type": ..., ...}. Arrays travel as
 [dtype string, shape, raw bytes] and are checked against a fixed schema (dtype, shape, byte
-length, finiteness, value ranges) before anything uses them; binary images travel bit-packed
-(np.packbits, row-major over the W*W pixels). Nothing is ever unpickled: msgpack carries only
-plain data, and a frame that does not fit the schema raises `ProtocolError` with a short
-`reason` that servers count in their rejection metrics.
+length, finiteness, value ranges) before anything uses them; images travel bit-packed
+(np.packbits, row-major over the W*W pixels), one bit plane per bit of the pixel values: one
+plane for the binary obstacle images, two when pixels also carry trail marks (value 2).
+Nothing is ever unpickled: msgpack carries only plain data, and a frame that does not fit
+the schema raises `ProtocolError` with a short `reason` that servers count in their
+rejection metrics.
 """
 
 from __future__ import annotations
@@ -26,6 +28,8 @@ MAX_CHUNK_LEN = 8192
 """Most transitions in one insert message."""
 MAX_BATCH_SIZE = 8192
 """Most transitions in one sample request."""
+MAX_PLANES = 4
+"""Most bit planes of a packed image (pixel values below 2**MAX_PLANES)."""
 MAX_STATS_ITEMS = 256
 MAX_TENSORS = 1024
 
@@ -56,21 +60,39 @@ class ProtocolError(ValueError):
         """Request id of the rejected message when it had a valid one (to send an error)."""
 
 
-def packed_len(width: int) -> int:
-    """Bytes of one bit-packed W x W image."""
-    return (width * width + 7) // 8
+def packed_len(width: int, planes: int = 1) -> int:
+    """Bytes of one bit-packed W x W image of `planes` bit planes."""
+    return planes * ((width * width + 7) // 8)
 
 
-def pack_images(images: np.ndarray) -> np.ndarray:
-    """(n, W, W) 0/1 -> (n, ceil(W*W/8)) uint8."""
-    images = np.asarray(images)
-    return np.packbits(images.reshape(len(images), -1).astype(bool), axis=1)
+def pack_images(images: np.ndarray, planes: int = 1) -> np.ndarray:
+    """(n, W, W) of values below 2**planes -> (n, planes * ceil(W*W/8)) uint8, plane 0
+    (the lowest bit: obstacles) first. Raises ProtocolError for a value that does not fit:
+    squeezing a trail mark (2) into one plane would silently turn it into an obstacle."""
+    flat = np.asarray(images).reshape(len(images), -1)
+    if flat.dtype == bool:
+        flat = flat.view(np.uint8)
+    if flat.size and int(flat.max()) >> planes:
+        raise ProtocolError(
+            "bad_value", f"pixel value {int(flat.max())} does not fit {planes} bit plane(s)"
+        )
+    if planes == 1:
+        return np.packbits(flat, axis=1)
+    return np.concatenate([np.packbits((flat >> k) & 1, axis=1) for k in range(planes)], axis=1)
 
 
-def unpack_images(bits: np.ndarray, width: int) -> np.ndarray:
-    """(n, ceil(W*W/8)) uint8 -> (n, W, W) uint8 of 0/1."""
-    flat = np.unpackbits(bits, axis=1, count=width * width)
-    return flat.reshape(len(bits), width, width)
+def unpack_images(bits: np.ndarray, width: int, planes: int = 1) -> np.ndarray:
+    """(n, planes * ceil(W*W/8)) uint8 -> (n, W, W) uint8, the inverse of `pack_images`."""
+    per = packed_len(width)
+    out = np.unpackbits(bits[:, :per], axis=1, count=width * width)
+    for k in range(1, planes):
+        out |= np.unpackbits(bits[:, k * per : (k + 1) * per], axis=1, count=width * width) << k
+    return out.reshape(len(bits), width, width)
+
+
+def _check_planes(planes: Any) -> None:
+    if type(planes) is not int or not 1 <= planes <= MAX_PLANES:
+        raise ProtocolError("bad_value", f"image planes must be an int in 1..{MAX_PLANES}")
 
 
 # ---------------------------------------------------------------- arrays on the wire
@@ -147,16 +169,16 @@ CHUNK_FIELDS: dict[str, tuple[str, tuple]] = {
 _FLOAT_FIELDS = ("pose", "next_pose", "target", "reward")
 
 
-def _field_shape(name: str, n: int, width: int) -> tuple[int, ...]:
+def _field_shape(name: str, n: int, width: int, planes: int) -> tuple[int, ...]:
     trail = CHUNK_FIELDS[name][1]
-    return (n, *(packed_len(width) if d == "bits" else d for d in trail))
+    return (n, *(packed_len(width, planes) if d == "bits" else d for d in trail))
 
 
 @dataclass(eq=False)
 class TransitionChunk:
     """n transitions as one array per field; construction validates every array.
 
-    `image` and `next_image` hold the bit-packed images (n, ceil(W*W/8)); use
+    `image` and `next_image` hold the bit-packed images (n, planes * ceil(W*W/8)); use
     `make_chunk` to build a chunk from (n, W, W) images and loosely typed arrays.
     `terminated` means the target was reached (no bootstrap); `truncated` means the time
     limit ended the episode (bootstrap). With `n_steps > 1` the reward is the discounted
@@ -180,6 +202,7 @@ class TransitionChunk:
     n_steps: np.ndarray
     width: int = SENSOR_WIDTH
     radius: float = PROXY_RADIUS
+    planes: int = 1
 
     def __post_init__(self) -> None:
         validate_chunk(self)
@@ -189,10 +212,10 @@ class TransitionChunk:
         return len(self.id)
 
     def images(self) -> np.ndarray:
-        return unpack_images(self.image, self.width)
+        return unpack_images(self.image, self.width, self.planes)
 
     def next_images(self) -> np.ndarray:
-        return unpack_images(self.next_image, self.width)
+        return unpack_images(self.next_image, self.width, self.planes)
 
     def arrays(self) -> dict[str, np.ndarray]:
         return {name: getattr(self, name) for name in CHUNK_FIELDS}
@@ -208,6 +231,7 @@ def validate_chunk(chunk: TransitionChunk, width: int | None = None) -> None:
         raise ProtocolError("non_finite", "radius is not a finite float")
     if chunk.radius <= 0:
         raise ProtocolError("bad_value", "radius must be positive")
+    _check_planes(chunk.planes)
     n = len(chunk.id) if isinstance(chunk.id, np.ndarray) else -1
     if not 1 <= n <= MAX_CHUNK_LEN:
         raise ProtocolError("bad_shape", f"chunk length {n} not in [1, {MAX_CHUNK_LEN}]")
@@ -216,7 +240,7 @@ def validate_chunk(chunk: TransitionChunk, width: int | None = None) -> None:
         if not isinstance(a, np.ndarray) or a.dtype.str != dtype:
             got = getattr(a, "dtype", type(a))
             raise ProtocolError("bad_dtype", f"{name}: {got} is not {dtype}")
-        if a.shape != _field_shape(name, n, chunk.width):
+        if a.shape != _field_shape(name, n, chunk.width, chunk.planes):
             raise ProtocolError("bad_shape", f"{name}: shape {a.shape}")
     for name in _FLOAT_FIELDS:
         if not np.isfinite(getattr(chunk, name)).all():
@@ -249,8 +273,10 @@ def make_chunk(
     n_steps: int | np.ndarray = 1,
     width: int = SENSOR_WIDTH,
     radius: float | None = None,
+    planes: int = 1,
 ) -> TransitionChunk:
-    """Build a chunk from (n, W, W) images and arrays of any numeric dtype (scalars broadcast)."""
+    """Build a chunk from (n, W, W) images and arrays of any numeric dtype (scalars broadcast);
+    `planes` bit planes per pixel (2 for images carrying trail marks)."""
     ids = np.asarray(ids, dtype="<u8").reshape(-1)
     n = len(ids)
 
@@ -269,8 +295,8 @@ def make_chunk(
         episode_id=col(episode_id, "<u8"),
         step=col(step, "<u4"),
         weights_version=col(weights_version, "<i8"),
-        image=pack_images(image),
-        next_image=pack_images(next_image),
+        image=pack_images(image, planes),
+        next_image=pack_images(next_image, planes),
         pose=np.ascontiguousarray(pose, dtype="<f8"),
         next_pose=np.ascontiguousarray(next_pose, dtype="<f8"),
         target=np.ascontiguousarray(target, dtype="<f8"),
@@ -281,6 +307,7 @@ def make_chunk(
         n_steps=col(n_steps, "|u1"),
         width=int(width),
         radius=float(PROXY_RADIUS if radius is None else radius),
+        planes=planes,
     )
 
 
@@ -288,6 +315,7 @@ def _chunk_to_wire(chunk: TransitionChunk) -> dict:
     return {
         "width": chunk.width,
         "radius": chunk.radius,
+        "planes": chunk.planes,
         "n": chunk.n,
         "fields": {name: encode_array(a) for name, a in chunk.arrays().items()},
     }
@@ -301,6 +329,8 @@ def _chunk_from_wire(obj: Any, width: int | None) -> TransitionChunk:
         raise ProtocolError("bad_schema", "chunk needs int width, int n and fields")
     if type(radius) is not float:
         raise ProtocolError("bad_schema", "chunk radius is not a float")
+    planes = obj.get("planes", 1)  # absent: a sender from before trail images
+    _check_planes(planes)
     if width is not None and w != width:
         raise ProtocolError("bad_value", f"sensor width {w} != {width}")
     if not 1 <= w <= 1024:
@@ -310,10 +340,10 @@ def _chunk_from_wire(obj: Any, width: int | None) -> TransitionChunk:
     if set(fields) != set(CHUNK_FIELDS):
         raise ProtocolError("bad_schema", "chunk fields differ from the schema")
     arrays = {
-        name: _decode_array(fields[name], name, dtype, _field_shape(name, n, w))
+        name: _decode_array(fields[name], name, dtype, _field_shape(name, n, w, planes))
         for name, (dtype, _) in CHUNK_FIELDS.items()
     }
-    return TransitionChunk(**arrays, width=w, radius=radius)
+    return TransitionChunk(**arrays, width=w, radius=radius, planes=planes)
 
 
 # ---------------------------------------------------------------- sampled batches
@@ -324,7 +354,7 @@ class SampleBatch:
     """B transitions for the learner; targets are body-frame (forward, left) offsets."""
 
     ids: np.ndarray  # uint64 (B,)
-    image: np.ndarray  # uint8 (B, W, W) 0/1
+    image: np.ndarray  # uint8 (B, W, W): 0/1, and 2 for trail marks
     target: np.ndarray  # float32 (B, 2)
     action: np.ndarray  # int64 (B,)
     reward: np.ndarray  # float32 (B,)
@@ -367,19 +397,21 @@ def _batch_from_wire(obj: Any) -> SampleBatch:
         raise ProtocolError("bad_schema", "batch needs int width, int n and fields")
     if not 1 <= w <= 1024 or not 0 <= n <= MAX_BATCH_SIZE:
         raise ProtocolError("bad_value", "batch width or size out of range")
+    planes = obj.get("planes", 1)
+    _check_planes(planes)
     if set(fields) != set(BATCH_FIELDS):
         raise ProtocolError("bad_schema", "batch fields differ from the schema")
     a = {}
     for name, (dtype, trail) in BATCH_FIELDS.items():
-        shape = (n, *(packed_len(w) if d == "bits" else d for d in trail))
+        shape = (n, *(packed_len(w, planes) if d == "bits" else d for d in trail))
         a[name] = _decode_array(fields[name], name, dtype, shape)
     return SampleBatch(
         ids=a["ids"],
-        image=unpack_images(a["image"], w),
+        image=unpack_images(a["image"], w, planes),
         target=a["target"],
         action=a["action"].astype(np.int64),
         reward=a["reward"],
-        next_image=unpack_images(a["next_image"], w),
+        next_image=unpack_images(a["next_image"], w, planes),
         next_target=a["next_target"],
         terminated=a["terminated"].astype(np.float32),
         n_steps=a["n_steps"].astype(np.int64),
@@ -543,16 +575,20 @@ def encode_ack(rid: int, n: int, size: int, instance: int = 0) -> bytes:
 
 
 def encode_batch(
-    rid: int, width: int, arrays: dict[str, np.ndarray], instance: int = 0
+    rid: int, width: int, arrays: dict[str, np.ndarray], instance: int = 0, planes: int = 1
 ) -> bytes:
-    """`arrays` follow BATCH_FIELDS (images already bit-packed, as the server stores them)."""
+    """`arrays` follow BATCH_FIELDS (images already bit-packed in `planes` bit planes, as the
+    server stores them)."""
     n = len(arrays["ids"])
     fields = {
         name: encode_array(np.asarray(arrays[name], dtype=d))
         for name, (d, _) in BATCH_FIELDS.items()
     }
     return _pack(
-        "batch", rid=rid, batch={"width": width, "n": n, "fields": fields}, instance=instance
+        "batch",
+        rid=rid,
+        batch={"width": width, "planes": planes, "n": n, "fields": fields},
+        instance=instance,
     )
 
 

@@ -4,7 +4,8 @@ The paper's agent sees 30 a x 30 a and remembers nothing, so at the mouth of a p
 than half its view it cannot tell the pocket is closed and may cycle in and out. With a trail
 (the `fast-ray-trail` network), free pixels the particle passed through in the last
 TRAIL_STEPS control steps carry TRAIL_VALUE instead of 0: the image stays one uint8 array,
-so replay, wire and HER relabelling are unchanged (the trail does not depend on the goal).
+packed in two bit planes on the wire and in replay (`image_planes`), and HER relabelling is
+unchanged (the trail does not depend on the goal).
 """
 
 from __future__ import annotations
@@ -23,6 +24,11 @@ MAX_SEGMENT = 10.0
 """Longer steps between remembered points (a jump across a periodic edge) are not drawn."""
 TRAIL_VALUE = 2
 """Pixel value of a trail pixel (obstacles are 1, free space 0)."""
+
+
+def image_planes(trail: bool) -> int:
+    """Bit planes a packed image needs on the wire and in replay: 2 with trail marks."""
+    return 2 if trail else 1
 
 
 @njit(cache=True)

@@ -124,3 +124,20 @@ def test_rejected_request_keeps_its_rid_for_an_error_reply(chunk):
     with pytest.raises(p.ProtocolError) as err:
         p.decode_message(frame)
     assert err.value.rid == 7
+
+
+def test_trail_marks_travel_in_a_second_bit_plane_and_never_become_obstacles():
+    trail = synthetic_chunk(np.random.default_rng(2), 40, planes=2)
+    images = trail.images()
+    assert set(np.unique(images)) == {0, 1, 2}
+    assert trail.image.shape == (40, p.packed_len(30, 2)) == (40, 2 * p.packed_len(30))
+    msg = p.decode_message(p.encode_insert(3, trail), width=30)
+    assert msg.chunk.planes == 2
+    np.testing.assert_array_equal(msg.chunk.images(), images)
+    # one plane cannot hold a trail mark: refused, not silently turned into an obstacle
+    with pytest.raises(p.ProtocolError) as err:
+        p.pack_images(images, planes=1)
+    assert err.value.reason == "bad_value"
+    with pytest.raises(p.ProtocolError) as err:
+        p.decode_message(msgpack.packb(wire(trail, chunk={**wire(trail)["chunk"], "planes": 9})))
+    assert err.value.reason == "bad_value"

@@ -5,9 +5,10 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from common.protocol import make_chunk
+from common.protocol import make_chunk, unpack_images
 from common.reward import compute_reward
 from common.sensing import body_frame_target
+from services.replay.bench import synthetic_chunk
 from services.replay.buffer import PRIORITY_EPS, ReplayBuffer, SamplingConfig
 from services.replay.id_index import IdIndex
 from services.replay.rate_limiter import SampleToInsertRatio
@@ -222,6 +223,21 @@ def test_snapshot_round_trip_restores_order_priorities_and_counters(tmp_path):
     oldest = sorted(buffer.data["id"].tolist())[:10]
     assert not set(oldest) & set(restored.data["id"].tolist())
     assert restored.sample(200)["relabelled"].any()
+
+
+def test_a_trail_buffer_keeps_two_image_planes_through_a_snapshot(tmp_path):
+    buffer, limiter = ReplayBuffer(50), SampleToInsertRatio(2.0, 10, 50.0)
+    chunk = synthetic_chunk(np.random.default_rng(3), 40, planes=2)
+    buffer.insert(chunk)
+    assert buffer.planes == 2 and not buffer.adopt_planes(1)
+    with pytest.raises(ValueError, match="image planes"):
+        buffer.insert(synthetic_chunk(np.random.default_rng(4), 5))
+    save_snapshot(tmp_path, buffer, limiter)
+    restored = ReplayBuffer(50)
+    assert load_snapshot(tmp_path, restored, SampleToInsertRatio(2.0, 10, 50.0)) == 40
+    assert restored.planes == 2
+    stored = unpack_images(restored.data["image"][:40], 30, 2)  # arrival order
+    np.testing.assert_array_equal(stored, chunk.images())
 
 
 @settings(max_examples=60, deadline=None)

@@ -81,3 +81,52 @@ def test_trail_network_reads_a_fourth_channel_on_both_paths() -> None:
     assert torch.equal(drawn[:, 0], (image == 1).float())
     assert torch.equal(drawn[:, 3], (image == 2).float())
     assert torch.equal(drawn, net._overlay_torch(image, target))
+
+
+def test_an_actor_with_a_trail_network_delivers_trail_marks_to_the_learner() -> None:
+    """The whole path actor -> wire -> replay -> batch keeps trail pixels as trail pixels
+    (one bit plane used to turn them into obstacles on the way)."""
+    from prometheus_client import CollectorRegistry
+
+    from common.config import load_config
+    from common.replay_client import ReplayClient
+    from services.actor.main import Actor, ActorMetrics
+    from services.replay.bench import start_server
+
+    proc, endpoint, _ = start_server(
+        [
+            "--n-step",
+            "1",
+            "--her-k",
+            "0",
+            "--min-size",
+            "1",
+            "--samples-per-insert",
+            "0",
+            "--capacity",
+            "5000",
+        ]
+    )
+    try:
+        config = load_config(sets=["learner.network=fast-ray-trail", "actor.num_envs=4"])
+        actor = Actor(
+            config=config,
+            actor_id=0,
+            replay=endpoint,
+            learner="tcp://127.0.0.1:9",
+            metrics=ActorMetrics(0, CollectorRegistry()),
+            seed=0,
+        )
+        for _ in range(20):
+            actor.step()
+        actor.send(actor.buffer.take())
+        actor.replay.flush()
+        with ReplayClient(endpoint, timeout_s=10) as client:
+            assert client.info()["planes"] == 2
+            batch = client.sample(64)
+        assert (batch.image == TRAIL_VALUE).any() and (batch.next_image == TRAIL_VALUE).any()
+        actor.replay.close()
+        actor.weights.close()
+    finally:
+        proc.terminate()
+        proc.wait(10)

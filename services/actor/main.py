@@ -26,7 +26,7 @@ from common.metrics import serve_metrics
 from common.network import build_network, greedy_actions, load_numpy_state_dict
 from common.protocol import make_chunk
 from common.replay_client import ReplayClient, ReplayUnavailable
-from common.trail import network_uses_trail
+from common.trail import image_planes, network_uses_trail
 from common.weights import WeightsSubscriber
 from services.actor.exploration import curriculum_range, epsilon_greedy, ladder_epsilons
 from services.actor.nstep import NStepAccumulator
@@ -160,6 +160,7 @@ class Actor:
             sensor_width=config.env.sensor_width,
             trail=network_uses_trail(self.net),
         )
+        self.image_planes = image_planes(self.env.trail is not None)
         self.version = -1
         self.learner_updates = 0
         self.replay = ReplayClient(replay, timeout_s=10.0)
@@ -251,6 +252,7 @@ class Actor:
             actor_id=self.actor_id,
             weights_version=self.version,
             width=self.config.env.sensor_width,
+            planes=self.image_planes,
             **arrays,
         )
         t0 = time.monotonic()

@@ -27,17 +27,25 @@ BATCH = 256
 PARTICLES = 32  # a chunk holds CHUNK / PARTICLES steps of this many concurrent episodes
 
 
-def synthetic_chunk(rng: np.random.Generator, n: int, width: int = SENSOR_WIDTH) -> TransitionChunk:
-    """Random but well-formed transitions of PARTICLES interleaved episodes."""
+def synthetic_chunk(
+    rng: np.random.Generator, n: int, width: int = SENSOR_WIDTH, planes: int = 1
+) -> TransitionChunk:
+    """Random but well-formed transitions of PARTICLES interleaved episodes; with planes=2
+    the images also carry trail marks (value 2)."""
     pose = np.c_[rng.uniform(0, 70, (n, 2)), rng.uniform(-np.pi, np.pi, n)]
+
+    def images() -> np.ndarray:
+        u = rng.random((n, width, width))
+        return (u < 0.2).astype(np.uint8) + 2 * ((u > 0.9) & (planes > 1))
+
     return make_chunk(
         ids=np.arange(n),
         actor_id=0,
         episode_id=np.arange(n) % PARTICLES,
         step=np.arange(n) // PARTICLES,
         weights_version=-1,
-        image=rng.random((n, width, width)) < 0.2,
-        next_image=rng.random((n, width, width)) < 0.2,
+        image=images(),
+        next_image=images(),
         pose=pose,
         next_pose=pose + rng.normal(0, 0.5, (n, 3)),
         target=rng.uniform(0, 70, (n, 2)),
@@ -46,6 +54,7 @@ def synthetic_chunk(rng: np.random.Generator, n: int, width: int = SENSOR_WIDTH)
         terminated=np.zeros(n, bool),
         truncated=np.zeros(n, bool),
         width=width,
+        planes=planes,
     )
 
 

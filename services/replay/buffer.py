@@ -60,11 +60,12 @@ class ReplayBuffer:
         self.width = width
         self.sampling = sampling or SamplingConfig()
         self.rng = np.random.default_rng(seed)
-        bits = packed_len(width)
+        self.planes = 1
         self.data: dict[str, np.ndarray] = {}
+        self._allocate_images()
         for name, (dtype, trail) in CHUNK_FIELDS.items():
-            shape = (capacity, *(bits if d == "bits" else d for d in trail))
-            self.data[name] = np.zeros(shape, dtype=dtype)
+            if "bits" not in trail:
+                self.data[name] = np.zeros((capacity, *trail), dtype=dtype)
         self.data["radius"] = np.zeros(capacity, dtype=np.float32)
         self.tree = SumTree(capacity)
         self.episodes = EpisodeIndex(capacity)
@@ -73,6 +74,22 @@ class ReplayBuffer:
         self.size = 0
         self.next_slot = 0
         self.inserted = 0  # transitions ever inserted
+
+    def _allocate_images(self) -> None:
+        bits = packed_len(self.width, self.planes)
+        for name in ("image", "next_image"):
+            self.data[name] = np.zeros((self.capacity, bits), dtype=CHUNK_FIELDS[name][0])
+
+    def adopt_planes(self, planes: int) -> bool:
+        """Store images of `planes` bit planes from now on; only possible before the first
+        insert (the actors' network decides, and it does not change during a run)."""
+        if planes == self.planes:
+            return True
+        if self.inserted:
+            return False
+        self.planes = planes
+        self._allocate_images()
+        return True
 
     @property
     def nbytes(self) -> int:
@@ -83,6 +100,8 @@ class ReplayBuffer:
     # ------------------------------------------------------------ insert and evict
 
     def insert(self, chunk: TransitionChunk) -> None:
+        if not self.adopt_planes(chunk.planes):
+            raise ValueError(f"chunk has {chunk.planes} image planes, the buffer {self.planes}")
         arrays = chunk.arrays()
         n = chunk.n
         if n > self.capacity:  # only the newest fit
@@ -264,7 +283,7 @@ class ReplayBuffer:
         order = self._arrival_order()
         state = {name: a[order] for name, a in self.data.items()}
         state["priority"] = self.tree.get(order)
-        state["meta"] = np.array([self.inserted, self.width], dtype=np.int64)
+        state["meta"] = np.array([self.inserted, self.width, self.planes], dtype=np.int64)
         state["max_priority"] = np.array([self.max_priority])
         return state
 

@@ -175,7 +175,16 @@ class ReplayServer:
         now = time.monotonic()
         if isinstance(msg, p.InsertRequest):
             self._actors[identity] = now
-            if self._pending_bytes + len(frame) > self.config.max_pending_bytes:
+            planes = msg.chunk.planes
+            if planes != self.buffer.planes and (
+                self._pending_inserts or not self.buffer.adopt_planes(planes)
+            ):
+                error = p.ProtocolError(
+                    "bad_value", f"{planes} image planes; this buffer stores {self.buffer.planes}"
+                )
+                error.rid = msg.rid
+                self._reject(identity, error)
+            elif self._pending_bytes + len(frame) > self.config.max_pending_bytes:
                 error = p.ProtocolError("queue_full", "too many held-back inserts")
                 error.rid = msg.rid
                 self._reject(identity, error)
@@ -235,7 +244,9 @@ class ReplayServer:
         t0 = time.perf_counter()
         batch = self.buffer.sample(req.batch_size)
         self.limiter.sampled(req.batch_size)
-        self._send(identity, p.encode_batch(req.rid, self.buffer.width, batch, self.instance))
+        self._send(identity, p.encode_batch(
+            req.rid, self.buffer.width, batch, self.instance, self.buffer.planes
+        ))
         self.metrics.sample_latency.observe(time.perf_counter() - t0)
         self.metrics.samples.inc(req.batch_size)
         self.metrics.relabelled.inc(int(batch["relabelled"].sum()))
@@ -299,6 +310,7 @@ class ReplayServer:
             "size": b.size,
             "capacity": b.capacity,
             "width": b.width,
+            "planes": b.planes,
             "inserted": b.inserted,
             "limiter_inserts": lim.inserts,
             "limiter_samples": lim.samples,

@@ -43,6 +43,9 @@ def load_snapshot(directory: Path, buffer: ReplayBuffer, limiter: SampleToInsert
     width = int(state["meta"][1])
     if width != buffer.width:
         raise ValueError(f"snapshot has sensor width {width}, server {buffer.width}")
+    planes = int(state["meta"][2]) if len(state["meta"]) > 2 else 1  # older snapshots: 1
+    if not buffer.adopt_planes(planes):
+        raise ValueError(f"snapshot has {planes} image planes, server {buffer.planes}")
     buffer.restore(state)
     limiter.inserts, limiter.samples = (int(v) for v in state["limiter"])
     return buffer.size

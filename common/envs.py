@@ -18,12 +18,12 @@ from gymnasium.vector.utils import batch_space
 
 from common.mapgen import get_map
 from common.maps import ObstacleMap, load_map
+from common.memory import Memory
 from common.params import PROXY_RADIUS, SENSOR_WIDTH, PhysicsParams, physics_preset
 from common.physics import advance_actions
 from common.reward import compute_reward, reached
 from common.sensing import body_frame_target, render_images
 from common.shortest_path import shortest_path_length
-from common.trail import Trail
 
 __all__ = ["ColloidNavEnv", "ColloidNavVectorEnv", "compute_reward", "sample_tasks"]
 
@@ -269,6 +269,7 @@ class ColloidNavVectorEnv(VectorEnv):
         sensor_width: int = SENSOR_WIDTH,
         channel_first: bool = False,
         trail: bool = False,
+        obstacle_memory: bool = False,
     ) -> None:
         if obstacle_map is not None:  # the keyword gymnasium.make_vec passes from the registry
             maps = obstacle_map
@@ -298,8 +299,11 @@ class ColloidNavVectorEnv(VectorEnv):
         self.episode_ids = np.zeros(n, dtype=np.int64)
         self._episodes_started = 0
         self._rng = np.random.default_rng()
-        # trail pixels in the images, for networks that read them (common.trail)
-        self.trail = Trail(n) if trail else None
+        # trail / remembered-obstacle pixels, for networks that read them (common.memory)
+        self.memory = (
+            Memory(n, trail=trail, obstacles=obstacle_memory)
+            if trail or obstacle_memory else None
+        )
 
     def _new_episodes(self, idx: np.ndarray, options: dict[str, Any] | None = None) -> None:
         options = options or {}
@@ -319,8 +323,8 @@ class ColloidNavVectorEnv(VectorEnv):
         if "target" in options:
             self.goal[idx] = np.broadcast_to(np.asarray(options["target"], float), (idx.size, 2))
         self.steps[idx] = 0
-        if self.trail is not None:
-            self.trail.reset(idx)
+        if self.memory is not None:
+            self.memory.reset(idx)
         self.episode_ids[idx] = self._episodes_started + np.arange(idx.size)
         self._episodes_started += idx.size
 
@@ -333,8 +337,8 @@ class ColloidNavVectorEnv(VectorEnv):
         for m in np.unique(map_index):
             sel = np.flatnonzero(map_index == m)
             image[sel] = render_images(self.maps[m], pose[sel, 0], pose[sel, 1], pose[sel, 2], w)
-        if self.trail is not None:
-            self.trail.draw(image, pose, idx)
+        if self.memory is not None:
+            self.memory.draw(image, pose, idx)
         target = body_frame_target(
             pose[:, 0], pose[:, 1], pose[:, 2], goal[:, 0], goal[:, 1], PROXY_RADIUS
         )
@@ -368,8 +372,8 @@ class ColloidNavVectorEnv(VectorEnv):
         self.pose = np.stack([x, y, theta], axis=1)
         self.steps += 1
         position = self.pose[:, :2].copy()
-        if self.trail is not None:
-            self.trail.record(position)
+        if self.memory is not None:
+            self.memory.record(position)
         terminated = reached(position, self.goal)
         truncated = ~terminated & (self.steps >= self.max_episode_steps)
         done = terminated | truncated

@@ -30,6 +30,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from common.memory import MEMORY_SCALE
 from common.params import SENSOR_WIDTH, TARGET_RADIUS
 from common.sensing import OVERLAY_RAY_HALF_WIDTH, overlay_target
 
@@ -47,14 +48,15 @@ class QNetwork(nn.Module):
     def __init__(
         self, *, image_net: nn.Module, image_features: int, target_features: int, hidden: int,
         width: int, bf16: bool, channels_last: bool, target_overlay: bool = False,
-        dueling: bool = False, trail: bool = False,
+        dueling: bool = False, trail: bool = False, obstacle_memory: bool = False,
     ) -> None:
         super().__init__()
-        if trail and not target_overlay:
-            raise ValueError("trail pixels are read through the target overlay's channels")
+        if (trail or obstacle_memory) and not target_overlay:
+            raise ValueError("memory pixels are read through the target overlay's channels")
         self.width = width
         self.target_overlay = target_overlay
         self.trail = trail  # reads trail pixels (common.trail)
+        self.obstacle_memory = obstacle_memory  # reads remembered obstacles (common.memory)
         if target_overlay:
             half = 0.5 * (width - 1)
             offsets = torch.arange(width, dtype=torch.float32) - half
@@ -108,7 +110,7 @@ class QNetwork(nn.Module):
         relative to the obstacles."""
         if image_BWW.device.type == "cpu":
             drawn = overlay_target(image_BWW.numpy(), target_B2.detach().numpy(), TARGET_RADIUS,
-                                   self.trail)
+                                   self.trail, MEMORY_SCALE if self.obstacle_memory else 0)
             return torch.from_numpy(drawn).permute(0, 3, 1, 2)  # channels_last strides
         return self._overlay_torch(image_BWW, target_B2)
 
@@ -119,10 +121,15 @@ class QNetwork(nn.Module):
         along = ((pf * tf + pl * tl) / (tf * tf + tl * tl).clamp_min(1e-6)).clamp(0.0, 1.0)
         ray = (pf - along * tf) ** 2 + (pl - along * tl) ** 2 <= OVERLAY_RAY_HALF_WIDTH**2
         disc = (pf - tf) ** 2 + (pl - tl) ** 2 <= TARGET_RADIUS**2
-        channels = [ray, disc] + ([image_BWW.reshape(len(ray), -1) == 2] if self.trail else [])
-        drawn = torch.stack(channels, dim=1).float().view(-1, len(channels), self.width,
-                                                           self.width)
-        return torch.cat([(image_BWW == 1).unsqueeze(1).float(), drawn], dim=1)
+        pixels = image_BWW.reshape(len(ray), -1).to(torch.uint8)
+        channels = [pixels & 1 > 0, ray, disc] + ([pixels & 2 > 0] if self.trail else [])
+        if self.obstacle_memory:
+            s = MEMORY_SCALE
+            along = ((pf * tf + pl * tl) * s / (tf * tf + tl * tl).clamp_min(1e-6)).clamp(0, 1)
+            far2 = (pf * s - along * tf) ** 2 + (pl * s - along * tl) ** 2
+            channels += [pixels & 4 > 0, far2 <= (s * OVERLAY_RAY_HALF_WIDTH) ** 2]
+        return torch.stack(channels, dim=1).float().view(-1, len(channels), self.width,
+                                                         self.width)
 
 
 def _conv_out(size: int, kernel: int, stride: int, padding: int) -> int:
@@ -157,6 +164,7 @@ def fast_network(
     hidden: int = 128,
     dueling: bool = False,
     trail: bool = False,
+    obstacle_memory: bool = False,
 ) -> QNetwork:
     """Non-overlapping strided convolutions 30 -> 10 -> 5 pixels, ~110k parameters, bf16.
 
@@ -172,16 +180,44 @@ def fast_network(
     cost little over one and compose 6x6-pixel features. `colloidnav bench learner`
     measures paper against this net.
     """
-    layers: list[nn.Module] = []
-    size, channels = width, (4 if trail else 3) if target_overlay else 1
-    for out_channels, kernel in zip(channels_out, (3, 2), strict=True):
-        layers += [nn.Conv2d(channels, out_channels, kernel, stride=kernel), nn.ReLU()]
-        size, channels = _conv_out(size, kernel, kernel, 0), out_channels
+
+    def convolutions(channels: int) -> tuple[nn.Module, int]:
+        layers: list[nn.Module] = []
+        size = width
+        for out_channels, kernel in zip(channels_out, (3, 2), strict=True):
+            layers += [nn.Conv2d(channels, out_channels, kernel, stride=kernel), nn.ReLU()]
+            size, channels = _conv_out(size, kernel, kernel, 0), out_channels
+        return nn.Sequential(*layers), channels * size * size
+
+    view_channels = 3 + int(trail) if target_overlay else 1
+    image_net, features = convolutions(view_channels)
+    if obstacle_memory:  # its pixels are twice the size: convolutions of their own
+        memory_net, memory_features = convolutions(2)
+        image_net, features = _TwoScales(image_net, memory_net, view_channels), (
+            features + memory_features
+        )
     return QNetwork(
-        image_net=nn.Sequential(*layers), image_features=channels * size * size,
+        image_net=image_net, image_features=features,
         target_features=32, hidden=hidden, width=width, bf16=True, channels_last=True,
         target_overlay=target_overlay, dueling=dueling, trail=trail,
+        obstacle_memory=obstacle_memory,
     )
+
+
+class _TwoScales(nn.Module):
+    """The view's channels and the memory's (the last ones) through separate convolutions."""
+
+    def __init__(self, view: nn.Module, memory: nn.Module, view_channels: int) -> None:
+        super().__init__()
+        self.view, self.memory, self.view_channels = view, memory, view_channels
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        k, layout = self.view_channels, torch.channels_last
+        # channel slices of a channels_last tensor are strided: copied, convolutions are ~2x faster
+        view, memory = x[:, :k].contiguous(memory_format=layout), x[:, k:].contiguous(
+            memory_format=layout
+        )
+        return torch.cat([self.view(view).flatten(1), self.memory(memory).flatten(1)], 1)
 
 
 def fast_ray_network(width: int = SENSOR_WIDTH) -> QNetwork:
@@ -204,10 +240,16 @@ def fast_ray_trail_network(width: int = SENSOR_WIDTH) -> QNetwork:
     return fast_network(width, target_overlay=True, trail=True)
 
 
+def fast_ray_memory_network(width: int = SENSOR_WIDTH) -> QNetwork:
+    """`fast-ray` that also reads the obstacles it remembers over twice its view, at half
+    resolution, through convolutions of their own (see common.memory)."""
+    return fast_network(width, target_overlay=True, obstacle_memory=True)
+
+
 NETWORKS: dict[str, Callable[[], QNetwork]] = {
     "paper": paper_network, "fast": fast_network, "fast-ray": fast_ray_network,
     "fast-ray-wide": fast_ray_wide_network, "fast-ray-dueling": fast_ray_dueling_network,
-    "fast-ray-trail": fast_ray_trail_network,
+    "fast-ray-trail": fast_ray_trail_network, "fast-ray-memory": fast_ray_memory_network,
 }
 DEFAULT_NETWORK = "fast-ray"
 

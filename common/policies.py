@@ -13,11 +13,11 @@ from typing import Any, Protocol
 
 import numpy as np
 
+from common.memory import Memory, memory_for
 from common.params import SENSOR_WIDTH, PhysicsParams
 from common.physics import GridMap, advance_actions
 from common.reward import reached
 from common.sensing import body_frame_target
-from common.trail import Trail, network_uses_trail
 
 
 class Policy(Protocol):
@@ -126,24 +126,24 @@ register_policy("mdp", _mdp_policy)
 
 def observe(
     policy: Policy, obstacle_map: GridMap, pose: np.ndarray, goal: np.ndarray,
-    trail: Trail | None = None, idx: np.ndarray | None = None,
+    memory: Memory | None = None, idx: np.ndarray | None = None,
 ) -> dict[str, np.ndarray]:
     """The observation dict of the Policy protocol; renders images only if the policy needs,
-    with the trail of particles `idx` drawn in when one is given."""
+    with the memories of particles `idx` drawn in when given (common.memory)."""
     x, y, theta = pose[:, 0], pose[:, 1], pose[:, 2]
     obs = {"target": body_frame_target(x, y, theta, goal[:, 0], goal[:, 1])}
     if policy.needs_image:
         from common.sensing import render_images
 
         obs["image"] = render_images(obstacle_map, x, y, theta, SENSOR_WIDTH)
-        if trail is not None:
-            trail.draw(obs["image"], pose, idx)
+        if memory is not None:
+            memory.draw(obs["image"], pose, idx)
     return obs
 
 
-def trail_for(policy: Policy, n: int) -> Trail | None:
-    """A fresh trail memory for n particles if the policy reads one, else None."""
-    return Trail(n) if network_uses_trail(getattr(policy, "net", None)) else None
+def memory_of(policy: Policy, n: int) -> Memory | None:
+    """Fresh memories for n particles if the policy's network reads any, else None."""
+    return memory_for(getattr(policy, "net", None), n)
 
 
 def run_episodes(
@@ -175,7 +175,7 @@ def run_episodes(
         trajectories = np.empty((max_steps + 1, n, 3))
         trajectories[0] = pose
         actions_log = np.full((max_steps, n), -1, dtype=np.int8)
-    trail = trail_for(policy, n)
+    memory = memory_of(policy, n)
     for t in range(max_steps):
         active = np.flatnonzero(~done)
         if active.size == 0:
@@ -183,15 +183,15 @@ def run_episodes(
                 trajectories[t + 1 :] = pose
             break
         sub_pose, sub_goal = pose[active], goals[active]
-        obs = observe(policy, obstacle_map, sub_pose, sub_goal, trail, active)
+        obs = observe(policy, obstacle_map, sub_pose, sub_goal, memory, active)
         actions = np.asarray(policy(obs, sub_pose, sub_goal))
         # copies: a one-particle column is a "contiguous" view numpy would not copy
         x, y, theta = (sub_pose[:, i].copy() for i in range(3))
         advance_actions(x, y, theta, actions, obstacle_map, params, rng)
         path_length[active] += np.hypot(x - sub_pose[:, 0], y - sub_pose[:, 1])
         pose[active] = np.stack([x, y, theta], axis=1)
-        if trail is not None:
-            trail.record(pose[active, :2], active)
+        if memory is not None:
+            memory.record(pose[active, :2], active)
         steps[active] += 1
         done[active] = reached(pose[active, :2], sub_goal)
         if record:

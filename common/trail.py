@@ -4,8 +4,8 @@ The paper's agent sees 30 a x 30 a and remembers nothing, so at the mouth of a p
 than half its view it cannot tell the pocket is closed and may cycle in and out. With a trail
 (the `fast-ray-trail` network), free pixels the particle passed through in the last
 TRAIL_STEPS control steps carry TRAIL_VALUE instead of 0: the image stays one uint8 array,
-packed in two bit planes on the wire and in replay (`image_planes`), and HER relabelling is
-unchanged (the trail does not depend on the goal).
+packed in two bit planes on the wire and in replay, and HER relabelling is unchanged (the
+trail does not depend on the goal). `common.memory` bundles it with the obstacle memory.
 """
 
 from __future__ import annotations
@@ -26,10 +26,6 @@ TRAIL_VALUE = 2
 """Pixel value of a trail pixel (obstacles are 1, free space 0)."""
 
 
-def image_planes(trail: bool) -> int:
-    """Bit planes a packed image needs on the wire and in replay: 2 with trail marks."""
-    return 2 if trail else 1
-
 
 @njit(cache=True)
 def _mark(image, p, fx, fy, x, y, c, s, half, value):
@@ -37,8 +33,8 @@ def _mark(image, p, fx, fy, x, y, c, s, half, value):
     col = math.floor(dx * c + dy * s + half + 0.5)
     row = math.floor(-dx * s + dy * c + half + 0.5)
     width = image.shape[1]
-    if 0 <= row < width and 0 <= col < width and image[p, row, col] == 0:
-        image[p, row, col] = value
+    if 0 <= row < width and 0 <= col < width and image[p, row, col] & 1 == 0:
+        image[p, row, col] |= value  # keeps other memory bits (common.memory)
 
 
 @njit(cache=True)
@@ -99,7 +95,3 @@ class Trail:
                      np.ascontiguousarray(pose[:, 2]), np.ascontiguousarray(points),
                      np.ascontiguousarray(newest), np.uint8(TRAIL_VALUE))
 
-
-def network_uses_trail(net: object) -> bool:
-    """Whether a network (anything with a `trail` flag; None: no network) reads trail pixels."""
-    return bool(getattr(net, "trail", False))

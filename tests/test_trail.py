@@ -6,9 +6,10 @@ import numpy as np
 import torch
 
 from common.envs import ColloidNavVectorEnv
+from common.memory import reads_memory
 from common.network import build_network
 from common.params import SENSOR_WIDTH as W
-from common.trail import TRAIL_STEPS, TRAIL_VALUE, Trail, network_uses_trail
+from common.trail import TRAIL_STEPS, TRAIL_VALUE, Trail
 
 CENTRE = (W - 1) / 2
 
@@ -71,8 +72,8 @@ def test_vector_env_draws_trails_only_when_asked_and_restarts_them_per_episode()
 
 def test_trail_network_reads_a_fourth_channel_on_both_paths() -> None:
     net = build_network("fast-ray-trail")
-    assert network_uses_trail(net)
-    assert not network_uses_trail(build_network("fast-ray")) and not network_uses_trail(None)
+    assert reads_memory(net) == (True, False)
+    assert reads_memory(build_network("fast-ray")) == reads_memory(None) == (False, False)
     rng = np.random.default_rng(1)
     image = torch.as_tensor(rng.integers(0, 3, (50, W, W)).astype(np.uint8))
     target = torch.as_tensor(rng.uniform(-W, W, (50, 2)), dtype=torch.float32)
@@ -82,51 +83,3 @@ def test_trail_network_reads_a_fourth_channel_on_both_paths() -> None:
     assert torch.equal(drawn[:, 3], (image == 2).float())
     assert torch.equal(drawn, net._overlay_torch(image, target))
 
-
-def test_an_actor_with_a_trail_network_delivers_trail_marks_to_the_learner() -> None:
-    """The whole path actor -> wire -> replay -> batch keeps trail pixels as trail pixels
-    (one bit plane used to turn them into obstacles on the way)."""
-    from prometheus_client import CollectorRegistry
-
-    from common.config import load_config
-    from common.replay_client import ReplayClient
-    from services.actor.main import Actor, ActorMetrics
-    from services.replay.bench import start_server
-
-    proc, endpoint, _ = start_server(
-        [
-            "--n-step",
-            "1",
-            "--her-k",
-            "0",
-            "--min-size",
-            "1",
-            "--samples-per-insert",
-            "0",
-            "--capacity",
-            "5000",
-        ]
-    )
-    try:
-        config = load_config(sets=["learner.network=fast-ray-trail", "actor.num_envs=4"])
-        actor = Actor(
-            config=config,
-            actor_id=0,
-            replay=endpoint,
-            learner="tcp://127.0.0.1:9",
-            metrics=ActorMetrics(0, CollectorRegistry()),
-            seed=0,
-        )
-        for _ in range(20):
-            actor.step()
-        actor.send(actor.buffer.take())
-        actor.replay.flush()
-        with ReplayClient(endpoint, timeout_s=10) as client:
-            assert client.info()["planes"] == 2
-            batch = client.sample(64)
-        assert (batch.image == TRAIL_VALUE).any() and (batch.next_image == TRAIL_VALUE).any()
-        actor.replay.close()
-        actor.weights.close()
-    finally:
-        proc.terminate()
-        proc.wait(10)

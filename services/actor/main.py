@@ -22,11 +22,11 @@ from prometheus_client import CollectorRegistry, Counter, Gauge
 from common.cliutil import apply_env_defaults
 from common.config import Config, add_config_arguments, load_config
 from common.envs import ColloidNavVectorEnv
+from common.memory import reads_memory
 from common.metrics import serve_metrics
 from common.network import build_network, greedy_actions, load_numpy_state_dict
 from common.protocol import make_chunk
 from common.replay_client import ReplayClient, ReplayUnavailable
-from common.trail import image_planes, network_uses_trail
 from common.weights import WeightsSubscriber
 from services.actor.exploration import curriculum_range, epsilon_greedy, ladder_epsilons
 from services.actor.nstep import NStepAccumulator
@@ -158,9 +158,10 @@ class Actor:
             distance_range=tuple(cfg.curriculum_start),
             detour_fraction=cfg.detour_fraction,
             sensor_width=config.env.sensor_width,
-            trail=network_uses_trail(self.net),
+            trail=reads_memory(self.net)[0],
+            obstacle_memory=reads_memory(self.net)[1],
         )
-        self.image_planes = image_planes(self.env.trail is not None)
+        self.image_planes = 1 if self.env.memory is None else self.env.memory.planes
         self.version = -1
         self.learner_updates = 0
         self.replay = ReplayClient(replay, timeout_s=10.0)

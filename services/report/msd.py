@@ -10,7 +10,7 @@ import numpy as np
 from common.mapgen import get_map
 from common.params import PhysicsParams
 from common.physics import advance_actions
-from common.policies import Policy, observe, trail_for
+from common.policies import Policy, memory_of, observe
 from services.report.context import (
     Context,
     finite_or_none,
@@ -40,15 +40,15 @@ def directed_runs(policy: Policy, obstacle_map: Any, n: int, steps: int, params:
     out = np.empty((steps + 1, n, 2))
     out[0] = xy
     report = max(1, steps // 10)
-    trail = trail_for(policy, n)
+    memory = memory_of(policy, n)
     for t in range(steps):
         pose = np.column_stack([x, y, theta])
         goal = pose[:, :2] + FAR * DIRECTION
-        actions = np.asarray(policy(observe(policy, obstacle_map, pose, goal, trail), pose, goal))
+        actions = np.asarray(policy(observe(policy, obstacle_map, pose, goal, memory), pose, goal))
         advance_actions(x, y, theta, actions, obstacle_map, params, rng)
         out[t + 1, :, 0], out[t + 1, :, 1] = x, y
-        if trail is not None:
-            trail.record(out[t + 1])
+        if memory is not None:
+            memory.record(out[t + 1])
         if progress is not None and (t + 1) % report == 0:
             progress(f"fig4: {getattr(obstacle_map, 'name', '')}: step {t + 1}/{steps}")
     return out

@@ -31,12 +31,13 @@ RECENTRE = 48.0
 
 
 @njit(cache=True)
-def _paint_kernel(image, x, y, theta, canvas, origin):
-    """Obstacle pixels (bit 0) of each image into its particle's canvas."""
+def _paint_kernel(image, x, y, theta, canvas, origin, rows):
+    """Obstacle pixels (bit 0) of image p into the canvas of particle rows[p]."""
     n, width = image.shape[0], image.shape[1]
     side = canvas.shape[1]
     half = 0.5 * (width - 1)
     for p in range(n):
+        q = rows[p]
         c, s = math.cos(theta[p]), math.sin(theta[p])
         for r in range(width):
             left = r - half
@@ -44,32 +45,35 @@ def _paint_kernel(image, x, y, theta, canvas, origin):
                 if image[p, r, k] & 1 == 0:
                     continue
                 forward = k - half
-                i = math.floor(x[p] + forward * c - left * s - origin[p, 0])
-                j = math.floor(y[p] + forward * s + left * c - origin[p, 1])
+                i = math.floor(x[p] + forward * c - left * s - origin[q, 0])
+                j = math.floor(y[p] + forward * s + left * c - origin[q, 1])
                 if 0 <= i < side and 0 <= j < side:
-                    canvas[p, j, i] = True
+                    canvas[q, j, i] = True
 
 
 @njit(cache=True)
-def _draw_kernel(image, x, y, theta, canvas, origin, scale, value):
-    """Each image pixel, read at `scale` a per pixel, gets `value` if any canvas cell of its
-    scale x scale block is a remembered obstacle."""
+def _draw_kernel(image, x, y, theta, canvas, origin, rows, scale, value):
+    """Each pixel of image p, read at `scale` a per pixel, gets `value` if any cell of its
+    scale x scale block in the canvas of particle rows[p] is a remembered obstacle."""
     n, width = image.shape[0], image.shape[1]
     side = canvas.shape[1]
     half = 0.5 * (width - 1)
     for p in range(n):
+        q = rows[p]
         c, s = math.cos(theta[p]), math.sin(theta[p])
         for r in range(width):
             for k in range(width):
+                # the block's centre, then its cells' centres around it
+                fx = x[p] - origin[q, 0] + scale * ((k - half) * c - (r - half) * s)
+                fy = y[p] - origin[q, 1] + scale * ((k - half) * s + (r - half) * c)
                 hit = False
                 for a in range(scale):
+                    da = a + 0.5 - 0.5 * scale
                     for b in range(scale):
-                        # sub-samples at the centres of the block's 1 a cells
-                        forward = scale * (k - half) + a + 0.5 - 0.5 * scale
-                        left = scale * (r - half) + b + 0.5 - 0.5 * scale
-                        i = math.floor(x[p] + forward * c - left * s - origin[p, 0])
-                        j = math.floor(y[p] + forward * s + left * c - origin[p, 1])
-                        if 0 <= i < side and 0 <= j < side and canvas[p, j, i]:
+                        db = b + 0.5 - 0.5 * scale
+                        i = math.floor(fx + da * c - db * s)
+                        j = math.floor(fy + da * s + db * c)
+                        if 0 <= i < side and 0 <= j < side and canvas[q, j, i]:
                             hit = True
                 if hit:
                     image[p, r, k] |= value
@@ -115,11 +119,11 @@ class ObstacleMemory:
         rows = np.arange(len(self.canvas)) if idx is None else np.asarray(idx)
         pose = np.asarray(pose, dtype=np.float64)
         self._recentre(pose[:, :2], rows)
-        canvas, origin = self.canvas[rows], np.ascontiguousarray(self.origin[rows])
         x, y, theta = (np.ascontiguousarray(pose[:, k]) for k in range(3))
-        _paint_kernel(image, x, y, theta, canvas, origin)
-        self.canvas[rows] = canvas
-        _draw_kernel(image, x, y, theta, canvas, origin, MEMORY_SCALE, np.uint8(MEMORY_VALUE))
+        rows = rows.astype(np.int64)
+        _paint_kernel(image, x, y, theta, self.canvas, self.origin, rows)
+        _draw_kernel(image, x, y, theta, self.canvas, self.origin, rows, MEMORY_SCALE,
+                     np.uint8(MEMORY_VALUE))
 
 
 class Memory:

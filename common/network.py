@@ -189,13 +189,11 @@ def fast_network(
             size, channels = _conv_out(size, kernel, kernel, 0), out_channels
         return nn.Sequential(*layers), channels * size * size
 
-    view_channels = 3 + int(trail) if target_overlay else 1
-    image_net, features = convolutions(view_channels)
-    if obstacle_memory:  # its pixels are twice the size: convolutions of their own
-        memory_net, memory_features = convolutions(2)
-        image_net, features = _TwoScales(image_net, memory_net, view_channels), (
-            features + memory_features
-        )
+    # The memory's two channels join the same stack although their pixels are twice the
+    # size: the fully connected head sees every position anyway, and separate convolutions
+    # for them measured 51 updates/s against 82 (fast-ray: 92).
+    channels = 3 + int(trail) + 2 * int(obstacle_memory) if target_overlay else 1
+    image_net, features = convolutions(channels)
     return QNetwork(
         image_net=image_net, image_features=features,
         target_features=32, hidden=hidden, width=width, bf16=True, channels_last=True,
@@ -203,21 +201,6 @@ def fast_network(
         obstacle_memory=obstacle_memory,
     )
 
-
-class _TwoScales(nn.Module):
-    """The view's channels and the memory's (the last ones) through separate convolutions."""
-
-    def __init__(self, view: nn.Module, memory: nn.Module, view_channels: int) -> None:
-        super().__init__()
-        self.view, self.memory, self.view_channels = view, memory, view_channels
-
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
-        k, layout = self.view_channels, torch.channels_last
-        # channel slices of a channels_last tensor are strided: copied, convolutions are ~2x faster
-        view, memory = x[:, :k].contiguous(memory_format=layout), x[:, k:].contiguous(
-            memory_format=layout
-        )
-        return torch.cat([self.view(view).flatten(1), self.memory(memory).flatten(1)], 1)
 
 
 def fast_ray_network(width: int = SENSOR_WIDTH) -> QNetwork:
@@ -242,7 +225,7 @@ def fast_ray_trail_network(width: int = SENSOR_WIDTH) -> QNetwork:
 
 def fast_ray_memory_network(width: int = SENSOR_WIDTH) -> QNetwork:
     """`fast-ray` that also reads the obstacles it remembers over twice its view, at half
-    resolution, through convolutions of their own (see common.memory)."""
+    resolution (two more channels; see common.memory)."""
     return fast_network(width, target_overlay=True, obstacle_memory=True)
 
 

@@ -202,7 +202,6 @@ def fast_network(
     )
 
 
-
 def fast_ray_network(width: int = SENSOR_WIDTH) -> QNetwork:
     """`fast` with the target drawn into the image as two extra channels (see `_overlay`)."""
     return fast_network(width, target_overlay=True)

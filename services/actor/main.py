@@ -149,6 +149,7 @@ class Actor:
         self.arch = config.learner.network
         torch.manual_seed(seed)
         self.net = build_network(self.arch).eval()
+        trail, obstacle_memory = reads_memory(self.net)
         self.env = ColloidNavVectorEnv(
             cfg.num_envs,
             list(cfg.maps),
@@ -158,8 +159,8 @@ class Actor:
             distance_range=tuple(cfg.curriculum_start),
             detour_fraction=cfg.detour_fraction,
             sensor_width=config.env.sensor_width,
-            trail=reads_memory(self.net)[0],
-            obstacle_memory=reads_memory(self.net)[1],
+            trail=trail,
+            obstacle_memory=obstacle_memory,
         )
         self.image_planes = 1 if self.env.memory is None else self.env.memory.planes
         self.version = -1

@@ -14,8 +14,7 @@ from scipy.sparse.csgraph import dijkstra
 
 from common.mapgen import get_map
 from common.maps import ObstacleMap
-from common.params import SENSOR_WIDTH
-from common.sensing import body_frame_target
+from common.policies import memory_of, observe
 from services.report.context import Context, draw_map, finite_or_none, new_figure, save_figure
 
 BATCH = 4096
@@ -38,9 +37,8 @@ def _last_linear(net: torch.nn.Module) -> torch.nn.Linear:
 
 def features_and_values(policy: Any, obstacle_map: Any, pose: np.ndarray, goal: np.ndarray,
                         hidden: bool = True) -> tuple[np.ndarray | None, np.ndarray]:
-    """Last hidden layer (the input of the final Linear, N x H) and V = max Q (N,)."""
-    from common.sensing import render_images
-
+    """Last hidden layer (the input of the final Linear, N x H) and V = max Q (N,). Each state
+    is seen as if just arrived: a network with memories remembers only the present view."""
     captured: list[np.ndarray] = []
 
     def hook(_module: Any, inputs: tuple[torch.Tensor, ...]) -> None:
@@ -51,8 +49,7 @@ def features_and_values(policy: Any, obstacle_map: Any, pose: np.ndarray, goal: 
     try:
         for i in range(0, len(pose), BATCH):
             p, g = pose[i : i + BATCH], goal[i : i + BATCH]
-            obs = {"image": render_images(obstacle_map, p[:, 0], p[:, 1], p[:, 2], SENSOR_WIDTH),
-                   "target": body_frame_target(p[:, 0], p[:, 1], p[:, 2], g[:, 0], g[:, 1])}
+            obs = observe(policy, obstacle_map, p, g, memory_of(policy, len(p)))
             values.append(policy.q(obs).max(axis=1))
     finally:
         if handle is not None:

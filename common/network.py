@@ -191,7 +191,7 @@ def fast_network(
 
     # The memory's two channels join the same stack although their pixels are twice the
     # size: the fully connected head sees every position anyway, and separate convolutions
-    # for them measured 51 updates/s against 82 (fast-ray: 92).
+    # for them measured 51 updates/s against 82 (fast-ray: 92; a training run sharing the CPU).
     channels = 3 + int(trail) + 2 * int(obstacle_memory) if target_overlay else 1
     image_net, features = convolutions(channels)
     return QNetwork(

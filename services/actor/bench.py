@@ -28,8 +28,14 @@ def measure(actor: Actor, seconds: float) -> float:
     return (actor.steps - start_steps) * actor.env.num_envs / (time.perf_counter() - t0)
 
 
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--network", default=None, metavar="NET",
+                        help="the actor's network (default: the config's learner.network)")
+
+
 def run(args: argparse.Namespace) -> int:
     torch.set_num_threads(1)
+    network = getattr(args, "network", None)
     address = f"tcp://127.0.0.1:{free_port()}"
     server = subprocess.Popen(
         [sys.executable, "-m", "services.cli", "replay", "--bind", address,
@@ -39,7 +45,10 @@ def run(args: argparse.Namespace) -> int:
     results = {}
     try:
         for num_envs in (32, 128):
-            config = load_config(sets=[f"actor.num_envs={num_envs}"])
+            sets = [f"actor.num_envs={num_envs}"]
+            if network:
+                sets.append(f"learner.network={network}")
+            config = load_config(sets=sets)
             actor = Actor(config=config, actor_id=0, replay=address,
                           learner="tcp://127.0.0.1:1", metrics=ActorMetrics(0, CollectorRegistry()),
                           seed=0)

@@ -12,13 +12,14 @@ import argparse
 import functools
 import itertools
 import json
+import sys
 import time
 from collections.abc import Callable
 
 import numpy as np
 import torch
 
-from common.network import DEFAULT_NETWORK, greedy_actions
+from common.network import DEFAULT_NETWORK, NETWORKS, greedy_actions
 from common.params import SENSOR_WIDTH
 from services.learner.dqn import DoubleDQN, DQNConfig
 
@@ -127,11 +128,27 @@ def measure_all(variants: tuple[str, ...], seconds: float, rounds: int = 3) -> d
     return nets
 
 
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--also", default="", metavar="NET[,NET...]",
+        help="more networks to measure beside paper, paper_bf16, fast and the default "
+        f"(e.g. fast-ray-trail,fast-ray-memory; any of {', '.join(sorted(NETWORKS))})",
+    )
+
+
 def run(args: argparse.Namespace) -> int:
     torch.set_num_threads(1)
     seconds = float(getattr(args, "seconds", 5.0))
+    also = tuple(n for n in str(getattr(args, "also", "")).split(",") if n)
+    unknown = [n for n in also if n not in NETWORKS]
+    if unknown:
+        print(f"unknown network(s) {', '.join(unknown)}; choose from {', '.join(NETWORKS)}",
+              file=sys.stderr)
+        return 2
     # the default network, and plain `fast` beside it (what the target overlay costs)
-    nets = measure_all(("paper", "paper_bf16", *dict.fromkeys(("fast", DEFAULT_NETWORK))), seconds)
+    nets = measure_all(
+        ("paper", "paper_bf16", *dict.fromkeys(("fast", DEFAULT_NETWORK, *also))), seconds
+    )
     for variant, figures in nets.items():
         print(
             f"{variant:11s} {figures['parameters']:>7,.0f} params  "

@@ -48,12 +48,13 @@ def resolve_physics(physics: PhysicsParams | str) -> PhysicsParams:
     return physics_preset(physics) if isinstance(physics, str) else physics
 
 
-def observation_space(sensor_width: int, channel_first: bool) -> spaces.Dict:
+def observation_space(sensor_width: int, channel_first: bool, planes: int = 1) -> spaces.Dict:
+    """Images of `planes` bit planes: 0/1 obstacles, plus memory bits (common.memory)."""
     shape = (1, sensor_width, sensor_width) if channel_first else (sensor_width, sensor_width)
     lim = float(sensor_width)
     return spaces.Dict(
         {
-            "image": spaces.Box(0, 1, shape=shape, dtype=np.uint8),
+            "image": spaces.Box(0, 2**planes - 1, shape=shape, dtype=np.uint8),
             "target": spaces.Box(-lim, lim, shape=(2,), dtype=np.float32),
         }
     )
@@ -287,7 +288,9 @@ class ColloidNavVectorEnv(VectorEnv):
         self.detour_fraction = float(detour_fraction)
         self.sensor_width = int(sensor_width)
         self.channel_first = channel_first
-        self.single_observation_space = observation_space(self.sensor_width, channel_first)
+        planes = 3 if obstacle_memory else 2 if trail else 1  # as Memory.planes
+        self.single_observation_space = observation_space(self.sensor_width, channel_first,
+                                                          planes)
         self.single_action_space = spaces.Discrete(2)
         self.observation_space = batch_space(self.single_observation_space, self.num_envs)
         self.action_space = batch_space(self.single_action_space, self.num_envs)

@@ -72,7 +72,9 @@ def pack_images(images: np.ndarray, planes: int = 1) -> np.ndarray:
     flat = np.asarray(images).reshape(len(images), -1)
     if flat.dtype == bool:
         flat = flat.view(np.uint8)
-    if flat.size and int(flat.max()) >> planes:
+    if flat.dtype.kind not in "iu":
+        raise ProtocolError("bad_dtype", f"images must be integers or bools, not {flat.dtype}")
+    if flat.size and (int(flat.max()) >> planes or int(flat.min()) < 0):
         raise ProtocolError(
             "bad_value", f"pixel value {int(flat.max())} does not fit {planes} bit plane(s)"
         )

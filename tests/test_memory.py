@@ -100,6 +100,7 @@ def test_the_env_and_policies_get_memories_from_the_network() -> None:
         seen_memory |= bool((image & MEMORY_VALUE).any())
         seen_trail |= bool((image & TRAIL_VALUE).any())
     assert seen_memory and seen_trail
+    assert env.single_observation_space["image"].contains(image[0])  # values up to 7
 
 
 def test_memory_network_reads_two_more_channels_on_both_paths() -> None:

@@ -187,9 +187,16 @@ class Actor:
         if weights is None:
             return
         if weights.arch != self.arch:
+            net = build_network(weights.arch).eval()
+            if reads_memory(net) != reads_memory(self.net):
+                # the env draws this actor's memories and replay stores their bit planes
+                raise RuntimeError(
+                    f"learner switched network to {weights.arch}, which reads other memories "
+                    f"than {self.arch}; start the actors with --set learner.network="
+                    f"{weights.arch}"
+                )
             log.info("learner switched network to %s", weights.arch)
-            self.arch = weights.arch
-            self.net = build_network(self.arch).eval()
+            self.arch, self.net = weights.arch, net
         load_numpy_state_dict(self.net, weights.tensors)
         self.net.eval()
         self.version = weights.version

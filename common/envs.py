@@ -18,7 +18,7 @@ from gymnasium.vector.utils import batch_space
 
 from common.mapgen import get_map
 from common.maps import ObstacleMap, load_map
-from common.memory import Memory
+from common.memory import Memory, image_planes
 from common.params import PROXY_RADIUS, SENSOR_WIDTH, PhysicsParams, physics_preset
 from common.physics import advance_actions
 from common.reward import compute_reward, reached
@@ -288,9 +288,9 @@ class ColloidNavVectorEnv(VectorEnv):
         self.detour_fraction = float(detour_fraction)
         self.sensor_width = int(sensor_width)
         self.channel_first = channel_first
-        planes = 3 if obstacle_memory else 2 if trail else 1  # as Memory.planes
+        self.image_planes = image_planes(trail, obstacle_memory)  # of the images it returns
         self.single_observation_space = observation_space(self.sensor_width, channel_first,
-                                                          planes)
+                                                          self.image_planes)
         self.single_action_space = spaces.Discrete(2)
         self.observation_space = batch_space(self.single_observation_space, self.num_envs)
         self.action_space = batch_space(self.single_action_space, self.num_envs)

@@ -126,6 +126,12 @@ class ObstacleMemory:
                      np.uint8(MEMORY_VALUE))
 
 
+def image_planes(trail: bool, obstacles: bool) -> int:
+    """Bit planes an image needs on the wire and in replay: obstacles are bit 0, the trail
+    bit 1, the obstacle memory bit 2."""
+    return 3 if obstacles else 2 if trail else 1
+
+
 class Memory:
     """The memories one network reads, for n particles: reset, recorded and drawn together."""
 
@@ -135,8 +141,7 @@ class Memory:
 
     @property
     def planes(self) -> int:
-        """Bit planes an image with these memories needs (obstacles 1, trail 2, memory 4)."""
-        return 3 if self.obstacles is not None else 2 if self.trail is not None else 1
+        return image_planes(self.trail is not None, self.obstacles is not None)
 
     def reset(self, idx: np.ndarray | None = None) -> None:
         for part in (self.trail, self.obstacles):

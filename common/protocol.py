@@ -4,7 +4,8 @@ A message is one msgpack map {"v": PROTOCOL_VERSION, "type": ..., ...}. Arrays t
 [dtype string, shape, raw bytes] and are checked against a fixed schema (dtype, shape, byte
 length, finiteness, value ranges) before anything uses them; images travel bit-packed
 (np.packbits, row-major over the W*W pixels), one bit plane per bit of the pixel values: one
-plane for the binary obstacle images, two when pixels also carry trail marks (value 2).
+plane for the binary obstacle images, more when pixels also carry memories (trail marks 2,
+remembered obstacles 4; see `common.memory.image_planes`).
 Nothing is ever unpickled: msgpack carries only plain data, and a frame that does not fit
 the schema raises `ProtocolError` with a short `reason` that servers count in their
 rejection metrics.
@@ -278,7 +279,7 @@ def make_chunk(
     planes: int = 1,
 ) -> TransitionChunk:
     """Build a chunk from (n, W, W) images and arrays of any numeric dtype (scalars broadcast);
-    `planes` bit planes per pixel (2 for images carrying trail marks)."""
+    `planes` bit planes per pixel (`common.memory.image_planes`)."""
     ids = np.asarray(ids, dtype="<u8").reshape(-1)
     n = len(ids)
 
@@ -356,7 +357,7 @@ class SampleBatch:
     """B transitions for the learner; targets are body-frame (forward, left) offsets."""
 
     ids: np.ndarray  # uint64 (B,)
-    image: np.ndarray  # uint8 (B, W, W): 0/1, and 2 for trail marks
+    image: np.ndarray  # uint8 (B, W, W): bit 0 obstacles, bits 1-2 memories (common.memory)
     target: np.ndarray  # float32 (B, 2)
     action: np.ndarray  # int64 (B,)
     reward: np.ndarray  # float32 (B,)

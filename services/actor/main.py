@@ -162,7 +162,6 @@ class Actor:
             trail=trail,
             obstacle_memory=obstacle_memory,
         )
-        self.image_planes = 1 if self.env.memory is None else self.env.memory.planes
         self.version = -1
         self.learner_updates = 0
         self.replay = ReplayClient(replay, timeout_s=10.0)
@@ -261,7 +260,7 @@ class Actor:
             actor_id=self.actor_id,
             weights_version=self.version,
             width=self.config.env.sensor_width,
-            planes=self.image_planes,
+            planes=self.env.image_planes,
             **arrays,
         )
         t0 = time.monotonic()

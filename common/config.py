@@ -59,6 +59,12 @@ class ReplayConfig:
     n_step: int = opt(
         3, "n-step returns built at sample time, for own and relabelled goals (1 = the paper)"
     )
+    shaping: float = opt(
+        0.0,
+        "weight k of the shaping potential k exp(-d / shaping_scale), d the goal distance "
+        "(geodesic on the actors' maps); 0 = the paper's sparse reward",
+    )
+    shaping_scale: float = opt(25.0, "length scale of the shaping potential (a)")
     min_size: int = opt(2_000, "transitions stored before any sample is served")
     samples_per_insert: float = opt(4.0, "target ratio of sampled to inserted transitions")
     error_buffer: float = opt(200_000.0, "tolerance of the ratio, in transitions")

@@ -168,8 +168,12 @@ CHUNK_FIELDS: dict[str, tuple[str, tuple]] = {
     "terminated": ("|b1", ()),
     "truncated": ("|b1", ()),
     "n_steps": ("|u1", ()),
+    "goal_distance": ("<f4", ()),
+    "next_goal_distance": ("<f4", ()),
 }
 _FLOAT_FIELDS = ("pose", "next_pose", "target", "reward")
+OPTIONAL_FIELDS = ("goal_distance", "next_goal_distance")
+"""May be absent on the wire (senders from before reward shaping): they then read NaN."""
 
 
 def _field_shape(name: str, n: int, width: int, planes: int) -> tuple[int, ...]:
@@ -185,7 +189,8 @@ class TransitionChunk:
     `make_chunk` to build a chunk from (n, W, W) images and loosely typed arrays.
     `terminated` means the target was reached (no bootstrap); `truncated` means the time
     limit ended the episode (bootstrap). With `n_steps > 1` the reward is the discounted
-    n-step sum and next_* is s_{t+n}.
+    n-step sum and next_* is s_{t+n}. `goal_distance` / `next_goal_distance` are the
+    geodesic distances of pose / next_pose to the target (NaN: unknown), for reward shaping.
     """
 
     id: np.ndarray
@@ -203,6 +208,8 @@ class TransitionChunk:
     terminated: np.ndarray
     truncated: np.ndarray
     n_steps: np.ndarray
+    goal_distance: np.ndarray
+    next_goal_distance: np.ndarray
     width: int = SENSOR_WIDTH
     radius: float = PROXY_RADIUS
     planes: int = 1
@@ -255,6 +262,10 @@ def validate_chunk(chunk: TransitionChunk, width: int | None = None) -> None:
     for name in ("terminated", "truncated"):
         if getattr(chunk, name).view(np.uint8).max() > 1:
             raise ProtocolError("bad_value", f"{name} is not a 0/1 bool")
+    for name in OPTIONAL_FIELDS:  # geodesic distances: NaN (unknown) or finite and >= 0
+        a = getattr(chunk, name)
+        if not (np.isnan(a) | (np.isfinite(a) & (a >= 0))).all():
+            raise ProtocolError("bad_value", f"{name} must be NaN or a finite distance >= 0")
 
 
 def make_chunk(
@@ -274,6 +285,8 @@ def make_chunk(
     terminated: np.ndarray,
     truncated: np.ndarray,
     n_steps: int | np.ndarray = 1,
+    goal_distance: float | np.ndarray = np.nan,
+    next_goal_distance: float | np.ndarray = np.nan,
     width: int = SENSOR_WIDTH,
     radius: float | None = None,
     planes: int = 1,
@@ -308,6 +321,8 @@ def make_chunk(
         terminated=col(terminated, "|b1"),
         truncated=col(truncated, "|b1"),
         n_steps=col(n_steps, "|u1"),
+        goal_distance=col(goal_distance, "<f4"),
+        next_goal_distance=col(next_goal_distance, "<f4"),
         width=int(width),
         radius=float(PROXY_RADIUS if radius is None else radius),
         planes=planes,
@@ -340,10 +355,12 @@ def _chunk_from_wire(obj: Any, width: int | None) -> TransitionChunk:
         raise ProtocolError("bad_value", "width out of range")
     if not 1 <= n <= MAX_CHUNK_LEN:
         raise ProtocolError("bad_shape", f"chunk length {n} not in [1, {MAX_CHUNK_LEN}]")
-    if set(fields) != set(CHUNK_FIELDS):
+    if not set(CHUNK_FIELDS) - set(OPTIONAL_FIELDS) <= set(fields) <= set(CHUNK_FIELDS):
         raise ProtocolError("bad_schema", "chunk fields differ from the schema")
     arrays = {
         name: _decode_array(fields[name], name, dtype, _field_shape(name, n, w, planes))
+        if name in fields
+        else np.full(n, np.nan, dtype=dtype)
         for name, (dtype, _) in CHUNK_FIELDS.items()
     }
     return TransitionChunk(**arrays, width=w, radius=radius, planes=planes)

@@ -14,6 +14,8 @@ def step(t, reward=0.0, terminated=False, truncated=False):
         "terminated": np.array([terminated]),
         "truncated": np.array([truncated]),
         "n_steps": np.array([1], dtype=np.uint8),
+        "goal_distance": np.array([100.0 - t], dtype=np.float32),
+        "next_goal_distance": np.array([99.0 - t], dtype=np.float32),
     }
 
 
@@ -23,6 +25,8 @@ def test_full_windows_span_n_steps_and_discount_rewards():
     out = acc.add(step(2, reward=1.0))
     assert out["image"][0] == 0 and out["next_image"][0] == 3 and out["n_steps"][0] == 3
     assert out["reward"][0] == 0.25  # gamma^2 * r_2
+    # the shaping distances span the window too: from s_0 to s_3
+    assert out["goal_distance"][0] == 100.0 and out["next_goal_distance"][0] == 97.0
 
 
 def test_episode_end_flushes_shorter_windows_to_the_final_state():

@@ -123,8 +123,8 @@ def mutate(body, rng):
         a = np.frombuffer(fields[f][2], dtype=fields[f][0]).copy()
         a.reshape(-1)[rng.integers(a.size)] = pick(rng, [np.nan, np.inf, -np.inf])
         fields[f][2] = a.tobytes()
-    elif kind == 4:
-        del fields[name]
+    elif kind == 4:  # a required field (the goal distances may be absent)
+        del fields[pick(rng, sorted(set(fields) - set(p.OPTIONAL_FIELDS)))]
     elif kind == 5:
         fields["extra"] = fields[name]
     elif kind == 6:

@@ -22,6 +22,7 @@ from prometheus_client import CollectorRegistry, Counter, Gauge
 from common.cliutil import apply_env_defaults
 from common.config import Config, add_config_arguments, load_config
 from common.envs import ColloidNavVectorEnv
+from common.geodesic import EpisodeDistances
 from common.memory import reads_memory
 from common.metrics import serve_metrics
 from common.network import build_network, greedy_actions, load_numpy_state_dict
@@ -119,7 +120,8 @@ class ChunkBuffer:
     """Collects per-step arrays of all particles until a chunk is full."""
 
     FIELDS = ("episode_id", "step", "image", "next_image", "pose", "next_pose", "target",
-              "action", "reward", "terminated", "truncated", "n_steps")
+              "action", "reward", "terminated", "truncated", "n_steps", "goal_distance",
+              "next_goal_distance")
 
     def __init__(self) -> None:
         self.parts: dict[str, list[np.ndarray]] = {k: [] for k in self.FIELDS}
@@ -179,7 +181,20 @@ class Actor:
         self.metrics_address = ""
         self._last_heartbeat = 0.0
         self.obs, _ = self.env.reset(seed=seed)
+        # Geodesic goal distances only when the replay shapes rewards with them (they cost
+        # a Dijkstra per episode); NaN otherwise.
+        self.distances = (
+            EpisodeDistances(self.env.maps, cfg.num_envs) if config.replay.shaping > 0 else None
+        )
+        self.goal_distance = self._fresh_distances()
         metrics.epsilon.set(float(self.epsilons.mean()))
+
+    def _fresh_distances(self) -> np.ndarray:
+        env = self.env
+        if self.distances is None:
+            return np.full(env.num_envs, np.nan, dtype=np.float32)
+        self.distances.refresh(env.episode_ids, env.map_index, env.goal)
+        return self.distances.distances(env.map_index, env.pose[:, :2])
 
     def poll_weights(self) -> None:
         weights = self.weights.poll()
@@ -226,6 +241,13 @@ class Actor:
                     env.maps[m].name, int(sel.sum()), int((terminated & sel).sum())
                 )
         next_pose = np.concatenate([info["position"], info["orientation"][:, None]], axis=1)
+        goal_distance = self.goal_distance
+        next_goal_distance = goal_distance
+        if self.distances is not None:  # the fields are still those of the ended episodes
+            next_goal_distance = self.distances.distances(map_index, info["position"])
+            self.goal_distance = next_goal_distance
+            if done.any():
+                self.goal_distance = np.where(done, self._fresh_distances(), next_goal_distance)
         transitions = dict(
             episode_id=(self.incarnation << 32) | episode_id.astype(np.uint64),
             step=step_index,
@@ -239,6 +261,8 @@ class Actor:
             terminated=terminated,
             truncated=truncated,
             n_steps=np.ones(env.num_envs, dtype=np.uint8),
+            goal_distance=goal_distance,
+            next_goal_distance=next_goal_distance,
         )
         if self.nstep is not None:
             transitions = self.nstep.add(transitions)

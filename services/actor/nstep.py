@@ -12,7 +12,7 @@ from collections import deque
 
 import numpy as np
 
-NEXT_FIELDS = ("next_image", "next_pose", "terminated", "truncated")
+NEXT_FIELDS = ("next_image", "next_pose", "terminated", "truncated", "next_goal_distance")
 
 
 class NStepAccumulator:

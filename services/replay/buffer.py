@@ -33,12 +33,21 @@ class SamplingConfig:
     each sample ends up with (its own or a relabelled one)."""
     gamma: float = 0.99
     """Discount of the n-step returns (the learner's gamma)."""
+    shaping: float = 0.0
+    """Weight k of the shaping potential Phi = k exp(-d / shaping_scale), d the distance to
+    the goal (geodesic where the actor sent it, else Euclidean); 0 = the paper's reward."""
+    shaping_scale: float = 25.0
+    """Length scale of the potential, in a."""
 
     def __post_init__(self) -> None:
         if not 1 <= self.n_step <= 255:  # n_steps travels as uint8
             raise ValueError(f"n_step must be in 1..255, not {self.n_step}")
         if not 0.0 < self.gamma <= 1.0:
             raise ValueError(f"gamma must be in (0, 1], not {self.gamma}")
+        if not 0.0 <= self.shaping <= 1.0:
+            raise ValueError(f"shaping must be in [0, 1], not {self.shaping}")
+        if not self.shaping_scale > 0.0:
+            raise ValueError(f"shaping_scale must be positive, not {self.shaping_scale}")
 
 
 class ReplayBuffer:
@@ -194,6 +203,10 @@ class ReplayBuffer:
             reward[extended] = np.where(
                 terminated[extended], self.sampling.gamma ** (n_steps[extended] - 1.0), 0.0
             )
+        if self.sampling.shaping > 0:
+            reward = reward + self._shaping(
+                slots, last, goal, relabelled, terminated, n_steps, pose, next_pose
+            )
         # s and s' in one call: the proxy projection of the goal seen from both poses.
         both = np.concatenate([pose, next_pose])
         goals = np.concatenate([goal, goal])
@@ -215,6 +228,36 @@ class ReplayBuffer:
             "weights_version": d["weights_version"][slots],
             "goal": goal,
         }
+
+    def _shaping(
+        self,
+        slots: np.ndarray,
+        last: np.ndarray,
+        goal: np.ndarray,
+        relabelled: np.ndarray,
+        terminated: np.ndarray,
+        n_steps: np.ndarray,
+        pose: np.ndarray,
+        next_pose: np.ndarray,
+    ) -> np.ndarray:
+        """Potential-based shaping gamma^n Phi(s') - Phi(s), Phi = 0 once the goal is reached
+        (Ng, Harada & Russell 1999: the optimal policy is unchanged, the signal is dense).
+
+        The actor's geodesic distances hold for its own goal only; relabelled goals, and
+        transitions without one, use the straight-line distance.
+        """
+        d = self.data
+        cfg = self.sampling
+
+        def distance(stored: np.ndarray, xy: np.ndarray) -> np.ndarray:
+            euclid = np.hypot(*(xy[:, :2] - goal).T)
+            return np.where(relabelled | np.isnan(stored), euclid, stored)
+
+        d0 = distance(d["goal_distance"][slots], pose)
+        d1 = distance(d["next_goal_distance"][last], next_pose)
+        phi0 = cfg.shaping * np.exp(-d0 / cfg.shaping_scale)
+        phi1 = np.where(terminated, 0.0, cfg.shaping * np.exp(-d1 / cfg.shaping_scale))
+        return (cfg.gamma ** n_steps.astype(np.float64) * phi1 - phi0).astype(np.float32)
 
     def _extend(
         self, slots: np.ndarray, goal: np.ndarray, terminated: np.ndarray
@@ -293,7 +336,8 @@ class ReplayBuffer:
         rows = slice(len(state["id"]) - n, None)
         slots = np.arange(n)
         for name, a in self.data.items():
-            a[slots] = state[name][rows]
+            # fields newer than the snapshot (goal distances) read as unknown
+            a[slots] = state[name][rows] if name in state else np.nan
         self.tree.set(slots, state["priority"][rows])
         self.ids.rebuild(self.data["id"][:n], slots)
         self.episodes = EpisodeIndex(self.capacity)

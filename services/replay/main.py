@@ -40,6 +40,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="n-step returns built at sample time, HER-compatible (1 = one-step)",
     )
     a("--gamma", type=float, default=None, help="discount of the n-step returns")
+    a(
+        "--shaping", type=float, default=None,
+        help="weight k of the potential k exp(-d / scale) on the goal distance d; 0 = off",
+    )
+    a("--shaping-scale", type=float, default=None, help="length scale of the potential (a)")
     a("--min-size", type=int, default=None, help="transitions stored before sampling starts")
     a(
         "--samples-per-insert",
@@ -78,6 +83,8 @@ def resolve_from_config(args: argparse.Namespace) -> None:
         "her_k": r.her_k,
         "n_step": r.n_step,
         "gamma": config.learner.gamma,
+        "shaping": r.shaping,
+        "shaping_scale": r.shaping_scale,
         "min_size": r.min_size,
         "samples_per_insert": r.samples_per_insert,
         "error_buffer": r.error_buffer,
@@ -103,6 +110,8 @@ def run(args: argparse.Namespace) -> int:
             her_k=args.her_k,
             n_step=args.n_step,
             gamma=args.gamma,
+            shaping=args.shaping,
+            shaping_scale=args.shaping_scale,
         ),
         min_size_to_sample=args.min_size,
         samples_per_insert=args.samples_per_insert,

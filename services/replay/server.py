@@ -324,6 +324,7 @@ class ReplayServer:
             "beta": b.sampling.beta,
             "her_k": b.sampling.her_k,
             "n_step": b.sampling.n_step,
+            "shaping": b.sampling.shaping,
             "snapshot_inserted": self.last_snapshot_inserted,
             "protocol_version": p.PROTOCOL_VERSION,
             "actors": self._heard_from("actor"),

@@ -1,0 +1,132 @@
+"""Geodesic distance to a goal over a map's free cells, for reward shaping in training.
+
+A grid graph over the free cells, with 16 neighbours (the 8 king moves and the 8 knight
+moves; a move may not cut an obstacle cell's corner), runs up to about 5% longer than the
+exact shortest path (`common.shortest_path`), plus up to a cell near the goal, which is
+measured from its cell's centre. One Dijkstra from the goal's cell gives the distance field of a
+whole episode; positions read it by bilinear interpolation between cell centres, so the
+distance changes smoothly as a particle moves.
+
+The agent never sees these distances: only the replay server uses them, to shape rewards
+with a potential (`services.replay.buffer`), which leaves the optimal policy unchanged.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.sparse import csr_matrix
+from scipy.sparse.csgraph import dijkstra
+
+from common.maps import ObstacleMap
+
+# (drow, dcol) moves, each with the cells it passes beside (both must be free).
+_MOVES: tuple[tuple[int, int, tuple[tuple[int, int], ...]], ...] = (
+    (0, 1, ()),
+    (1, 0, ()),
+    (1, 1, ((0, 1), (1, 0))),
+    (1, -1, ((0, -1), (1, 0))),
+    (1, 2, ((0, 1), (1, 1))),
+    (2, 1, ((1, 0), (1, 1))),
+    (1, -2, ((0, -1), (1, -1))),
+    (2, -1, ((1, 0), (1, -1))),
+)
+
+
+def _free_shifted(free: np.ndarray, dr: int, dc: int) -> np.ndarray:
+    """free[r + dr, c + dc] for every (r, c), False off the map."""
+    out = np.zeros_like(free)
+    rows, cols = free.shape
+    r0, r1 = max(0, -dr), min(rows, rows - dr)
+    c0, c1 = max(0, -dc), min(cols, cols - dc)
+    if r0 < r1 and c0 < c1:
+        out[r0:r1, c0:c1] = free[r0 + dr : r1 + dr, c0 + dc : c1 + dc]
+    return out
+
+
+def grid_graph(free: np.ndarray, cell: float = 1.0) -> csr_matrix:
+    """Symmetric sparse graph over cells (row-major index), edges between free cells."""
+    rows, cols = free.shape
+    index = np.arange(rows * cols).reshape(rows, cols)
+    src, dst, weight = [], [], []
+    for dr, dc, beside in _MOVES:
+        ok = free & _free_shifted(free, dr, dc)
+        for br, bc in beside:
+            ok &= _free_shifted(free, br, bc)
+        r, c = np.nonzero(ok)
+        src.append(index[r, c])
+        dst.append(index[r + dr, c + dc])
+        weight.append(np.full(len(r), cell * np.hypot(dr, dc)))
+    s, d, w = np.concatenate(src), np.concatenate(dst), np.concatenate(weight)
+    n = rows * cols
+    return csr_matrix((np.concatenate([w, w]), (np.concatenate([s, d]), np.concatenate([d, s]))),
+                      shape=(n, n))
+
+
+class GoalDistance:
+    """Distance fields to goals on one bounded map; `None` fields mean "use Euclidean"."""
+
+    def __init__(self, obstacle_map: ObstacleMap) -> None:
+        self.map = obstacle_map
+        # Free space and periodic maps: the straight line is the answer (or close enough).
+        self.euclidean = obstacle_map.unbounded or obstacle_map.periodic
+        if not self.euclidean:
+            self.graph = grid_graph(~obstacle_map.grid, obstacle_map.cell)
+
+    def field(self, goal_xy: np.ndarray) -> np.ndarray | None:
+        """(rows, cols) distances from each cell centre to the goal's cell (inf if cut off)."""
+        if self.euclidean:
+            return None
+        row, col, inside = self.map.cell_index(np.asarray(goal_xy, dtype=np.float64))
+        if not inside or self.map.grid[row, col]:
+            return None
+        d = dijkstra(self.graph, directed=False, indices=int(row) * self.map.cols + int(col))
+        return d.reshape(self.map.rows, self.map.cols)
+
+
+
+class EpisodeDistances:
+    """Per-particle distance fields of a vector env, refreshed when an episode changes."""
+
+    def __init__(self, maps: list[ObstacleMap], num_envs: int) -> None:
+        self.solvers = [GoalDistance(m) for m in maps]
+        bounded = [m for m in maps if not (m.unbounded or m.periodic)]
+        rows = max((m.rows for m in bounded), default=1)
+        cols = max((m.cols for m in bounded), default=1)
+        # One padded stack, so that lookups are vectorised; inf = obstacle or off the map.
+        self.fields = np.full((num_envs, rows, cols), np.inf, dtype=np.float32)
+        self.known = np.zeros(num_envs, dtype=bool)  # False: Euclidean
+        self.cell = np.array([m.cell for m in maps])
+        self.episode = np.full(num_envs, -1, dtype=np.int64)
+
+    def refresh(self, episode_ids: np.ndarray, map_index: np.ndarray, goals: np.ndarray) -> None:
+        for i in np.flatnonzero(episode_ids.astype(np.int64) != self.episode):
+            field = self.solvers[map_index[i]].field(goals[i])
+            self.known[i] = field is not None
+            if field is not None:
+                self.fields[i] = np.inf
+                self.fields[i, : field.shape[0], : field.shape[1]] = field
+            self.episode[i] = episode_ids[i]
+
+    def distances(self, map_index: np.ndarray, xy: np.ndarray) -> np.ndarray:
+        """float32 (n,): each particle's distance to its goal, bilinear between the finite
+        cell centres around it; NaN where unknown (the replay then uses Euclidean)."""
+        n, rows, cols = self.fields.shape
+        cell = self.cell[map_index]
+        u, v = xy[:, 0] / cell - 0.5, xy[:, 1] / cell - 0.5
+        c0, r0 = np.floor(u).astype(np.int64), np.floor(v).astype(np.int64)
+        fu, fv = u - c0, v - r0
+        total = np.zeros(n)
+        weight_sum = np.zeros(n)
+        particles = np.arange(n)
+        for dr, dc, w in ((0, 0, (1 - fu) * (1 - fv)), (0, 1, fu * (1 - fv)),
+                          (1, 0, (1 - fu) * fv), (1, 1, fu * fv)):
+            r, c = r0 + dr, c0 + dc
+            inside = (r >= 0) & (r < rows) & (c >= 0) & (c < cols)
+            d = self.fields[particles, np.clip(r, 0, rows - 1), np.clip(c, 0, cols - 1)]
+            ok = inside & np.isfinite(d)
+            total += np.where(ok, w * np.where(ok, d, 0.0), 0.0)
+            weight_sum += np.where(ok, w, 0.0)
+        out = np.full(n, np.nan)
+        good = self.known & (weight_sum > 1e-6)
+        out[good] = total[good] / weight_sum[good]
+        return out.astype(np.float32)

@@ -1,0 +1,158 @@
+"""Reward shaping: geodesic goal distances from the actor, the potential in the replay."""
+
+import msgpack
+import numpy as np
+import pytest
+
+from common import protocol as p
+from common.geodesic import EpisodeDistances, GoalDistance
+from common.maps import ObstacleMap
+from common.shortest_path import shortest_path_length
+from services.replay.buffer import ReplayBuffer, SamplingConfig
+
+
+def walled_map() -> ObstacleMap:
+    """60 x 40 a with a wall at x = 30 from y = 0 to 30: the way round is over its top."""
+    grid = np.zeros((40, 60), dtype=bool)
+    grid[0:30, 29:31] = True
+    return ObstacleMap(grid, name="walled")
+
+
+def test_geodesic_distance_goes_round_the_wall_like_the_exact_shortest_path():
+    m = walled_map()
+    solver = GoalDistance(m)
+    goal = np.array([45.3, 10.6])
+    field = solver.field(goal)
+    distances = EpisodeDistances([m], 1)
+    for start in ([15.2, 10.4], [10.7, 35.5], [40.1, 20.9], [25.5, 2.5]):
+        distances.refresh(np.array([7]), np.array([0]), goal[None])
+        got = distances.distances(np.array([0]), np.array([start]))[0]
+        exact = shortest_path_length(m, np.array(start), goal)
+        assert got == pytest.approx(exact, rel=0.06, abs=1.0)
+    # behind the wall the straight line is far shorter than any real way
+    assert field[10, 15] > 1.5 * np.hypot(45 - 15, 0)
+
+
+def test_free_space_and_new_episodes():
+    free = ObstacleMap.free_space()
+    m = walled_map()
+    distances = EpisodeDistances([free, m], 2)
+    goals = np.array([[45.0, 10.0], [45.0, 10.0]])
+    distances.refresh(np.array([1, 2]), np.array([0, 1]), goals)
+    d = distances.distances(np.array([0, 1]), np.array([[15.0, 10.0], [15.0, 10.0]]))
+    assert np.isnan(d[0])  # free space: the replay takes the straight line
+    assert d[1] > 50
+    # particle 1 starts a new episode with a goal on its own side of the wall
+    distances.refresh(np.array([1, 3]), np.array([0, 1]), np.array([[0, 0], [15.0, 20.0]]))
+    d = distances.distances(np.array([0, 1]), np.array([[15.0, 10.0], [15.0, 10.0]]))
+    assert d[1] == pytest.approx(10.0, abs=1.0)  # within a cell
+
+
+def chunk(pose, next_pose, target, goal_distance, next_goal_distance, terminated=False):
+    n = len(pose)
+    return p.make_chunk(
+        ids=np.arange(n),
+        actor_id=1,
+        episode_id=np.arange(n),  # one-step episodes: no n-step extension, no relabelling
+        step=0,
+        weights_version=0,
+        image=np.zeros((n, 30, 30), bool),
+        next_image=np.zeros((n, 30, 30), bool),
+        pose=pose,
+        next_pose=next_pose,
+        target=target,
+        action=1,
+        reward=np.asarray(terminated, float),
+        terminated=terminated,
+        truncated=False,
+        goal_distance=goal_distance,
+        next_goal_distance=next_goal_distance,
+    )
+
+
+def test_replay_adds_the_potential_difference_with_geodesic_or_straight_distances():
+    k, scale, gamma = 0.8, 25.0, 0.9
+    sampling = SamplingConfig(
+        prioritized=False, her_k=0, n_step=1, gamma=gamma, shaping=k, shaping_scale=scale
+    )
+    buffer = ReplayBuffer(10, sampling=sampling, seed=0)
+    pose = np.array([[10.0, 0, 0], [10.0, 0, 0], [10.0, 0, 0]])
+    next_pose = np.array([[12.0, 0, 0], [12.0, 0, 0], [49.0, 0, 0]])
+    target = np.tile([50.0, 0.0], (3, 1))
+    buffer.insert(chunk(pose, next_pose, target, [70.0, np.nan, 70.0], [66.0, np.nan, 1.0],
+                        terminated=[False, False, True]))
+    batch = buffer.sample(60)
+    phi = lambda d: k * np.exp(-d / scale)  # noqa: E731
+    expected = {
+        0: gamma * phi(66.0) - phi(70.0),  # the actor's geodesic distances
+        1: gamma * phi(38.0) - phi(40.0),  # none sent: straight line to the target
+        2: 1.0 - phi(70.0),  # arrival: the potential of the goal is 0
+    }
+    for i, reward in zip(batch["ids"], batch["reward"], strict=True):
+        assert reward == pytest.approx(expected[int(i)], rel=1e-5)
+    assert expected[0] > 0  # getting closer along the way round pays now
+
+
+def test_shaping_off_leaves_the_paper_reward():
+    buffer = ReplayBuffer(10, sampling=SamplingConfig(prioritized=False, her_k=0), seed=0)
+    pose = np.array([[10.0, 0, 0]])
+    buffer.insert(chunk(pose, pose + np.array([2.0, 0, 0]), np.array([[50.0, 0]]), 70.0, 66.0))
+    assert (buffer.sample(8)["reward"] == 0).all()
+
+
+def test_goal_distances_may_be_absent_on_the_wire_but_not_negative():
+    c = chunk(np.zeros((2, 3)), np.ones((2, 3)), np.ones((2, 2)), 5.0, 4.0)
+    body = msgpack.unpackb(p.encode_insert(1, c))
+    for name in p.OPTIONAL_FIELDS:
+        del body["chunk"]["fields"][name]
+    old = p.decode_message(msgpack.packb(body), width=30).chunk
+    assert np.isnan(old.goal_distance).all() and np.isnan(old.next_goal_distance).all()
+    with pytest.raises(p.ProtocolError) as err:
+        chunk(np.zeros((2, 3)), np.ones((2, 3)), np.ones((2, 2)), -1.0, 4.0)
+    assert err.value.reason == "bad_value"
+
+
+@pytest.mark.parametrize("shaping", [0.0, 0.8])
+def test_an_actor_sends_geodesic_distances_only_when_the_replay_shapes(shaping):
+    from prometheus_client import CollectorRegistry
+
+    from common.config import load_config
+    from services.actor.main import Actor, ActorMetrics
+
+    config = load_config(
+        sets=[f"replay.shaping={shaping}", "actor.num_envs=4", 'actor.maps=["TrainA"]',
+              "actor.map_weights=[1.0]"]
+    )
+    actor = Actor(config=config, actor_id=0, replay="tcp://127.0.0.1:9",
+                  learner="tcp://127.0.0.1:9", metrics=ActorMetrics(0, CollectorRegistry()),
+                  seed=0)
+    try:
+        for _ in range(40):
+            actor.step()
+        t = actor.buffer.take()
+    finally:
+        actor.replay.close()
+        actor.weights.close()
+    if shaping == 0:
+        assert np.isnan(t["goal_distance"]).all() and np.isnan(t["next_goal_distance"]).all()
+        return
+    straight = np.hypot(*(t["pose"][:, :2] - t["target"]).T)
+    assert np.isfinite(t["goal_distance"]).all()
+    assert (t["goal_distance"] >= straight - 1.0).all()  # never shorter than the line
+    # s' of one step is s of the next, within an episode
+    for particle in range(4):
+        rows = np.arange(particle, len(t["action"]), 4)
+        same = t["episode_id"][rows[1:]] == t["episode_id"][rows[:-1]]
+        np.testing.assert_array_equal(
+            t["next_goal_distance"][rows[:-1]][same], t["goal_distance"][rows[1:]][same]
+        )
+
+
+def test_a_buffer_restored_from_a_snapshot_without_distances_reads_them_as_unknown():
+    buffer = ReplayBuffer(10, sampling=SamplingConfig(prioritized=False, her_k=0), seed=0)
+    pose = np.array([[10.0, 0, 0]])
+    buffer.insert(chunk(pose, pose + np.array([2.0, 0, 0]), np.array([[50.0, 0]]), 70.0, 66.0))
+    state = {k: v for k, v in buffer.state().items() if k not in p.OPTIONAL_FIELDS}
+    restored = ReplayBuffer(10, sampling=SamplingConfig(prioritized=False, her_k=0), seed=0)
+    restored.restore(state)
+    assert restored.size == 1 and np.isnan(restored.data["goal_distance"][0])

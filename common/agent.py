@@ -16,6 +16,7 @@ import numpy as np
 import torch
 
 from common.network import build_network, greedy_actions, load_numpy_state_dict, q_values
+from common.params import SENSOR_WIDTH
 
 _CKPT = re.compile(r"^ckpt-(\d+)\.pt$")
 
@@ -31,13 +32,18 @@ class QNetworkPolicy:
         self.version = version
 
     @classmethod
-    def untrained(cls, arch: str, seed: int = 0) -> QNetworkPolicy:
+    def untrained(cls, arch: str, seed: int = 0, width: int = SENSOR_WIDTH) -> QNetworkPolicy:
         torch.manual_seed(seed)
-        return cls(build_network(arch), arch)
+        return cls(build_network(arch, width), arch)
+
+    @property
+    def sensor_width(self) -> int:
+        """Width W of the images its network reads."""
+        return int(self.net.width)
 
     def load_weights(self, version: int, arch: str, tensors: dict[str, np.ndarray]) -> None:
         if arch != self.arch:
-            self.net, self.arch = build_network(arch), arch
+            self.net, self.arch = build_network(arch, self.sensor_width), arch
         load_numpy_state_dict(self.net, tensors)
         self.net.eval()
         self.version = version
@@ -77,7 +83,7 @@ def load_policy(path: str | Path) -> QNetworkPolicy:
     payload = load_checkpoint_payload(path)
     learner = payload["learner"]
     arch = learner["config"]["network"]
-    net = build_network(arch)
+    net = build_network(arch, int(learner["config"].get("sensor_width", SENSOR_WIDTH)))
     net.load_state_dict(learner.get("acting", learner["online"]))  # what actors act on
     version = int(payload.get("counters", {}).get("weights_version", learner.get("updates", -1)))
     return QNetworkPolicy(net, arch, version)

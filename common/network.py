@@ -228,7 +228,7 @@ def fast_ray_memory_network(width: int = SENSOR_WIDTH) -> QNetwork:
     return fast_network(width, target_overlay=True, obstacle_memory=True)
 
 
-NETWORKS: dict[str, Callable[[], QNetwork]] = {
+NETWORKS: dict[str, Callable[[int], QNetwork]] = {
     "paper": paper_network, "fast": fast_network, "fast-ray": fast_ray_network,
     "fast-ray-wide": fast_ray_wide_network, "fast-ray-dueling": fast_ray_dueling_network,
     "fast-ray-trail": fast_ray_trail_network, "fast-ray-memory": fast_ray_memory_network,
@@ -236,11 +236,16 @@ NETWORKS: dict[str, Callable[[], QNetwork]] = {
 DEFAULT_NETWORK = "fast-ray"
 
 
-def build_network(name: str = DEFAULT_NETWORK) -> QNetwork:
+def build_network(name: str = DEFAULT_NETWORK, width: int = SENSOR_WIDTH) -> QNetwork:
+    """Network `name` for images of `width` x `width` pixels (env.sensor_width)."""
     try:
-        return NETWORKS[name]()
+        builder = NETWORKS[name]
     except KeyError:
         raise ValueError(f"unknown network {name!r}; choose one of {sorted(NETWORKS)}") from None
+    if width < 6 or (name != "paper" and width % 6 != 0):
+        raise ValueError(f"network {name!r} needs a sensor width that is a multiple of 6 "
+                         f"(its strides 3 then 2), not {width}")
+    return builder(width)
 
 
 # --- acting -----------------------------------------------------------------------------

@@ -135,7 +135,8 @@ def observe(
     if policy.needs_image:
         from common.sensing import render_images
 
-        obs["image"] = render_images(obstacle_map, x, y, theta, SENSOR_WIDTH)
+        width = getattr(policy, "sensor_width", SENSOR_WIDTH)
+        obs["image"] = render_images(obstacle_map, x, y, theta, width)
         if memory is not None:
             memory.draw(obs["image"], pose, idx)
     return obs

@@ -384,3 +384,31 @@ def test_learner_killed_before_any_checkpoint_continues_its_weight_versions(tmp_
         assert restarted.dqn.updates == 0 and restarted.weights_version == 110
     finally:
         restarted.close()
+
+
+def test_a_wider_view_is_learned_saved_and_rendered_at_its_width(tmp_path) -> None:
+    """env.sensor_width = 60: the learner's network, its checkpoint and the policy loaded
+    from it (which renders its own 60 x 60 images) all agree."""
+    from common.maps import ObstacleMap
+    from common.policies import observe
+
+    learner = DoubleDQN(config=DQNConfig(network="fast-ray", sensor_width=60, seed=1))
+    rng = np.random.default_rng(0)
+    batch = {
+        "image": (rng.random((8, 60, 60)) < 0.2).astype(np.uint8),
+        "target": rng.uniform(-30, 30, (8, 2)).astype(np.float32),
+        "action": rng.integers(0, 2, 8), "reward": np.zeros(8, np.float32),
+        "next_image": (rng.random((8, 60, 60)) < 0.2).astype(np.uint8),
+        "next_target": rng.uniform(-30, 30, (8, 2)).astype(np.float32),
+        "terminated": np.zeros(8, np.float32), "n_steps": np.ones(8, np.int64),
+    }
+    assert np.isfinite(learner.update(batch)["loss"])
+    policy = load_policy(save_checkpoint(tmp_path, learner=learner, counters={}, config={}))
+    assert policy.sensor_width == 60
+    grid = np.zeros((100, 100), dtype=bool)
+    grid[50, 70:80] = True  # 25 a ahead: outside a 30 a view, inside a 60 a one
+    obs = observe(policy, ObstacleMap(grid), np.array([[50.5, 50.5, 0.0]]), np.array([[90.0, 50]]))
+    assert obs["image"].shape == (1, 60, 60) and obs["image"].any()
+    assert policy(obs).shape == (1,)
+    with pytest.raises(ValueError, match="multiple of 6"):
+        DoubleDQN(config=DQNConfig(network="fast-ray", sensor_width=31))

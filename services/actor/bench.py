@@ -31,6 +31,9 @@ def measure(actor: Actor, seconds: float) -> float:
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--network", default=None, metavar="NET",
                         help="the actor's network (default: the config's learner.network)")
+    parser.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
+                        help="config override for the actor (repeatable), e.g. --set "
+                             "replay.shaping=0.8 to time the geodesic goal distances")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -45,7 +48,7 @@ def run(args: argparse.Namespace) -> int:
     results = {}
     try:
         for num_envs in (32, 128):
-            sets = [f"actor.num_envs={num_envs}"]
+            sets = [*getattr(args, "set", []), f"actor.num_envs={num_envs}"]
             if network:
                 sets.append(f"learner.network={network}")
             config = load_config(sets=sets)

@@ -150,7 +150,7 @@ class Actor:
         )
         self.arch = config.learner.network
         torch.manual_seed(seed)
-        self.net = build_network(self.arch).eval()
+        self.net = build_network(self.arch, config.env.sensor_width).eval()
         trail, obstacle_memory = reads_memory(self.net)
         self.env = ColloidNavVectorEnv(
             cfg.num_envs,
@@ -201,7 +201,7 @@ class Actor:
         if weights is None:
             return
         if weights.arch != self.arch:
-            net = build_network(weights.arch).eval()
+            net = build_network(weights.arch, self.config.env.sensor_width).eval()
             if reads_memory(net) != reads_memory(self.net):
                 # the env draws this actor's memories and replay stores their bit planes
                 raise RuntimeError(

@@ -142,7 +142,7 @@ def run_service(args: argparse.Namespace, config: Config) -> int:
     out_path.parent.mkdir(parents=True, exist_ok=True)
     run_start = float(os.environ.get("COLLOIDNAV_RUN_START", time.time()))
     subscriber = WeightsSubscriber(args.learner)
-    policy = QNetworkPolicy.untrained(config.learner.network)
+    policy = QNetworkPolicy.untrained(config.learner.network, width=config.env.sensor_width)
     stop = False
 
     def request_stop(signum: int, _frame: object) -> None:

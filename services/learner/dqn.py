@@ -26,6 +26,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from common.network import DEFAULT_NETWORK, NETWORKS, build_network, evaluating
+from common.params import SENSOR_WIDTH
 
 BATCH_FIELDS = (
     "image", "target", "action", "reward", "next_image", "next_target", "terminated",
@@ -37,6 +38,8 @@ BATCH_FIELDS = (
 class DQNConfig:
     network: str = DEFAULT_NETWORK
     """Q-network architecture, a key of `common.network.NETWORKS`."""
+    sensor_width: int = SENSOR_WIDTH
+    """Image width W the network reads (env.sensor_width)."""
     learning_rate: float = 2.5e-4
     """Adam step size (the paper's code: 2.5e-4)."""
     gamma: float = 0.99
@@ -119,7 +122,7 @@ class DoubleDQN:
         self.device = resolve_device(config.device)
         with torch.random.fork_rng(devices=[]):  # seed the init without touching global RNG
             torch.manual_seed(config.seed)
-            self.online = build_network(config.network)
+            self.online = build_network(config.network, config.sensor_width)
         if config.bf16 is not None:
             self.online.bf16 = config.bf16
         self.online.to(self.device).train()

@@ -25,6 +25,7 @@ from common.cliutil import apply_env_defaults
 from common.config import Config, LearnerConfig, add_config_arguments, load_config
 from common.metrics import serve_metrics
 from common.network import state_dict_to_numpy
+from common.params import SENSOR_WIDTH
 from common.replay_client import PrefetchingSampler, ReplayClient, ReplayError, ReplayUnavailable
 from common.weights import WeightsPublisher
 from services.learner.checkpoint import (
@@ -56,9 +57,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     apply_env_defaults(parser)
 
 
-def dqn_config(cfg: LearnerConfig, device: str | None = None) -> DQNConfig:
+def dqn_config(
+    cfg: LearnerConfig, device: str | None = None, sensor_width: int = SENSOR_WIDTH
+) -> DQNConfig:
     return DQNConfig(
         network=cfg.network,
+        sensor_width=sensor_width,
         learning_rate=cfg.lr,
         gamma=cfg.gamma,
         loss=cfg.loss,
@@ -111,7 +115,7 @@ class Learner:
         self.replay_address = replay
         self.metrics = metrics
         self.checkpoint_dir = checkpoint_dir
-        self.dqn = DoubleDQN(config=dqn_config(config.learner, device))
+        self.dqn = DoubleDQN(config=dqn_config(config.learner, device, config.env.sensor_width))
         self.weights_version = 0
         self.env_steps = 0  # transitions the replay server had received, at the last check
         self._env_steps_at = 0.0

@@ -65,6 +65,11 @@ class ReplayConfig:
         "(geodesic on the actors' maps); 0 = the paper's sparse reward",
     )
     shaping_scale: float = opt(25.0, "length scale of the shaping potential (a)")
+    shaping_geodesic: bool = opt(
+        True,
+        "actors send geodesic goal distances for shaping (they read replay.* too); false: "
+        "the straight line for every goal, one potential, so the optimal policy is unchanged",
+    )
     min_size: int = opt(2_000, "transitions stored before any sample is served")
     samples_per_insert: float = opt(4.0, "target ratio of sampled to inserted transitions")
     error_buffer: float = opt(200_000.0, "tolerance of the ratio, in transitions")

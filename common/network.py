@@ -225,6 +225,10 @@ def fast_ray_trail_network(width: int = SENSOR_WIDTH) -> QNetwork:
 def fast_ray_memory_network(width: int = SENSOR_WIDTH) -> QNetwork:
     """`fast-ray` that also reads the obstacles it remembers over twice its view, at half
     resolution (two more channels; see common.memory)."""
+    if width > SENSOR_WIDTH:  # the memory's canvas (common.memory.CANVAS) fits the 30 a view
+        raise ValueError(
+            f"fast-ray-memory supports sensor widths up to {SENSOR_WIDTH}, not {width}"
+        )
     return fast_network(width, target_overlay=True, obstacle_memory=True)
 
 

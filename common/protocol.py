@@ -173,7 +173,8 @@ CHUNK_FIELDS: dict[str, tuple[str, tuple]] = {
 }
 _FLOAT_FIELDS = ("pose", "next_pose", "target", "reward")
 OPTIONAL_FIELDS = ("goal_distance", "next_goal_distance")
-"""May be absent on the wire (senders from before reward shaping): they then read NaN."""
+"""May be absent on the wire (senders from before reward shaping): they then read NaN. A
+replay server from before them refuses chunks that carry them: upgrade the replay first."""
 
 
 def _field_shape(name: str, n: int, width: int, planes: int) -> tuple[int, ...]:

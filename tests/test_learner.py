@@ -403,8 +403,11 @@ def test_a_wider_view_is_learned_saved_and_rendered_at_its_width(tmp_path) -> No
         "terminated": np.zeros(8, np.float32), "n_steps": np.ones(8, np.int64),
     }
     assert np.isfinite(learner.update(batch)["loss"])
-    policy = load_policy(save_checkpoint(tmp_path, learner=learner, counters={}, config={}))
+    path = save_checkpoint(tmp_path, learner=learner, counters={}, config={})
+    policy = load_policy(path)
     assert policy.sensor_width == 60
+    with pytest.raises(ValueError, match="60 x 60"):  # resuming with another view
+        load_checkpoint(path, learner=DoubleDQN(config=DQNConfig(network="fast-ray")))
     grid = np.zeros((100, 100), dtype=bool)
     grid[50, 70:80] = True  # 25 a ahead: outside a 30 a view, inside a 60 a one
     obs = observe(policy, ObstacleMap(grid), np.array([[50.5, 50.5, 0.0]]), np.array([[90.0, 50]]))

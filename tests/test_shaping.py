@@ -112,16 +112,19 @@ def test_goal_distances_may_be_absent_on_the_wire_but_not_negative():
     assert err.value.reason == "bad_value"
 
 
-@pytest.mark.parametrize("shaping", [0.0, 0.8])
-def test_an_actor_sends_geodesic_distances_only_when_the_replay_shapes(shaping):
+@pytest.mark.parametrize(("shaping", "n_step"), [(0.0, 1), (0.8, 1), (0.8, 3)])
+def test_an_actor_sends_geodesic_distances_only_when_the_replay_shapes(shaping, n_step):
+    """Short episodes (7 steps), so that resets fall inside the run: every row's distances
+    are those of its own pose, next pose and target, across episode ends."""
     from prometheus_client import CollectorRegistry
 
     from common.config import load_config
+    from common.envs import resolve_map
     from services.actor.main import Actor, ActorMetrics
 
     config = load_config(
         sets=[f"replay.shaping={shaping}", "actor.num_envs=4", 'actor.maps=["TrainA"]',
-              "actor.map_weights=[1.0]"]
+              "actor.map_weights=[1.0]", "env.max_episode_steps=7", f"actor.n_step={n_step}"]
     )
     actor = Actor(config=config, actor_id=0, replay="tcp://127.0.0.1:9",
                   learner="tcp://127.0.0.1:9", metrics=ActorMetrics(0, CollectorRegistry()),
@@ -136,16 +139,61 @@ def test_an_actor_sends_geodesic_distances_only_when_the_replay_shapes(shaping):
     if shaping == 0:
         assert np.isnan(t["goal_distance"]).all() and np.isnan(t["next_goal_distance"]).all()
         return
-    straight = np.hypot(*(t["pose"][:, :2] - t["target"]).T)
-    assert np.isfinite(t["goal_distance"]).all()
-    assert (t["goal_distance"] >= straight - 1.0).all()  # never shorter than the line
-    # s' of one step is s of the next, within an episode
-    for particle in range(4):
-        rows = np.arange(particle, len(t["action"]), 4)
-        same = t["episode_id"][rows[1:]] == t["episode_id"][rows[:-1]]
-        np.testing.assert_array_equal(
-            t["next_goal_distance"][rows[:-1]][same], t["goal_distance"][rows[1:]][same]
-        )
+    assert (t["terminated"] | t["truncated"]).sum() >= 16  # resets happened
+    fresh = EpisodeDistances([resolve_map("TrainA")], 1)
+    for i in range(len(t["action"])):
+        fresh.refresh(np.array([i]), np.array([0]), t["target"][i : i + 1])
+        here, there = (fresh.distances(np.array([0]), t[k][i : i + 1, :2])[0]
+                       for k in ("pose", "next_pose"))
+        assert t["goal_distance"][i] == pytest.approx(here, abs=1e-4)
+        assert t["next_goal_distance"][i] == pytest.approx(there, abs=1e-4)
+        assert here >= np.hypot(*(t["pose"][i, :2] - t["target"][i])) - 1.0
+
+
+def test_sample_time_n_step_and_hindsight_shape_with_the_right_states_and_goals():
+    """n-step samples take Phi of their last next state; relabelled goals the straight line."""
+    k, scale, gamma = 0.8, 25.0, 0.9
+    sampling = SamplingConfig(
+        prioritized=False, her_k=1.0, n_step=3, gamma=gamma, shaping=k, shaping_scale=scale
+    )
+    buffer = ReplayBuffer(50, sampling=sampling, seed=1)
+    n = 6  # one episode walking along x towards a far target; geodesic = 2 x straight
+    pose = np.c_[np.arange(n) * 1.5, np.zeros(n), np.zeros(n)]
+    target = np.tile([100.0, 0.0], (n, 1))
+    straight = 100.0 - pose[:, 0]
+    buffer.insert(p.make_chunk(
+        ids=np.arange(n), actor_id=1, episode_id=9, step=np.arange(n), weights_version=0,
+        image=np.zeros((n, 30, 30), bool), next_image=np.zeros((n, 30, 30), bool),
+        pose=pose, next_pose=pose + np.array([1.5, 0, 0]), target=target, action=1, reward=0.0,
+        terminated=False, truncated=False,
+        goal_distance=2 * straight, next_goal_distance=2 * (straight - 1.5),
+    ))
+    phi = lambda d: k * np.exp(-d / scale)  # noqa: E731
+    batch = buffer.sample(400)
+    seen = set()
+    for i, reward, relabelled, goal, steps, term in zip(
+        batch["ids"], batch["reward"], batch["relabelled"], batch["goal"], batch["n_steps"],
+        batch["terminated"], strict=True,
+    ):
+        i, steps = int(i), int(steps)
+        last = i + steps - 1
+        if relabelled:
+            d0 = np.hypot(*(pose[i, :2] - goal))
+            d1 = np.hypot(*(pose[last, :2] + [1.5, 0] - goal))
+            expected = gamma ** (steps - 1) if term else gamma**steps * phi(d1)
+            expected += -phi(d0)
+        else:
+            assert not term
+            expected = gamma**steps * phi(2 * (straight[last] - 1.5)) - phi(2 * straight[i])
+        assert reward == pytest.approx(expected, rel=1e-4, abs=1e-6)
+        seen.add((bool(relabelled), steps))
+    assert {(False, 3), (True, 1)} <= seen
+
+
+def test_infinite_distances_are_refused():
+    with pytest.raises(p.ProtocolError) as err:
+        chunk(np.zeros((2, 3)), np.ones((2, 3)), np.ones((2, 2)), np.inf, 4.0)
+    assert err.value.reason == "bad_value"
 
 
 def test_a_buffer_restored_from_a_snapshot_without_distances_reads_them_as_unknown():
@@ -156,3 +204,12 @@ def test_a_buffer_restored_from_a_snapshot_without_distances_reads_them_as_unkno
     restored = ReplayBuffer(10, sampling=SamplingConfig(prioritized=False, her_k=0), seed=0)
     restored.restore(state)
     assert restored.size == 1 and np.isnan(restored.data["goal_distance"][0])
+
+
+def test_a_snapshot_without_a_required_field_is_refused():
+    buffer = ReplayBuffer(10, sampling=SamplingConfig(prioritized=False, her_k=0), seed=0)
+    pose = np.array([[10.0, 0, 0]])
+    buffer.insert(chunk(pose, pose + np.array([2.0, 0, 0]), np.array([[50.0, 0]]), 70.0, 66.0))
+    state = {k: v for k, v in buffer.state().items() if k != "terminated"}
+    with pytest.raises(ValueError, match="terminated"):
+        ReplayBuffer(10, seed=0).restore(state)

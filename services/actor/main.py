@@ -182,10 +182,9 @@ class Actor:
         self._last_heartbeat = 0.0
         self.obs, _ = self.env.reset(seed=seed)
         # Geodesic goal distances only when the replay shapes rewards with them (they cost
-        # a Dijkstra per episode); NaN otherwise.
-        self.distances = (
-            EpisodeDistances(self.env.maps, cfg.num_envs) if config.replay.shaping > 0 else None
-        )
+        # a Dijkstra per episode); NaN otherwise, which the replay reads as the straight line.
+        geodesic = config.replay.shaping > 0 and config.replay.shaping_geodesic
+        self.distances = EpisodeDistances(self.env.maps, cfg.num_envs) if geodesic else None
         self.goal_distance = self._fresh_distances()
         metrics.epsilon.set(float(self.epsilons.mean()))
 

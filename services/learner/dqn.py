@@ -219,6 +219,12 @@ class DoubleDQN:
                 f"checkpoint holds network {state['config']['network']!r}, "
                 f"this learner builds {self.config.network!r}"
             )
+        width = int(state["config"].get("sensor_width", SENSOR_WIDTH))
+        if width != self.config.sensor_width:
+            raise ValueError(
+                f"checkpoint's network reads {width} x {width} images, "
+                f"this learner's {self.config.sensor_width} (env.sensor_width)"
+            )
         self.online.load_state_dict(state["online"])
         self.target.load_state_dict(state["target"])
         if self.acting is not self.online:

@@ -7,7 +7,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from common.params import SENSOR_WIDTH
-from common.protocol import CHUNK_FIELDS, TransitionChunk, packed_len
+from common.protocol import CHUNK_FIELDS, OPTIONAL_FIELDS, TransitionChunk, packed_len
 from common.reward import reached
 from common.sensing import body_frame_target
 from services.replay.hindsight import EpisodeIndex
@@ -241,10 +241,14 @@ class ReplayBuffer:
         next_pose: np.ndarray,
     ) -> np.ndarray:
         """Potential-based shaping gamma^n Phi(s') - Phi(s), Phi = 0 once the goal is reached
-        (Ng, Harada & Russell 1999: the optimal policy is unchanged, the signal is dense).
+        (Ng, Harada & Russell 1999: with one potential the optimal policy is unchanged and the
+        signal is denser).
 
         The actor's geodesic distances hold for its own goal only; relabelled goals, and
-        transitions without one, use the straight-line distance.
+        transitions without one, use the straight-line distance. With geodesic distances the
+        learner thus sees two potentials for similar observations (own and relabelled
+        goals), so the guarantee is only approximate; the straight line everywhere
+        (actors with replay.shaping_geodesic = false) keeps it.
         """
         d = self.data
         cfg = self.sampling
@@ -335,6 +339,9 @@ class ReplayBuffer:
         n = min(len(state["id"]), self.capacity)
         rows = slice(len(state["id"]) - n, None)
         slots = np.arange(n)
+        missing = set(self.data) - set(state) - set(OPTIONAL_FIELDS)
+        if missing:
+            raise ValueError(f"snapshot lacks fields {sorted(missing)}")
         for name, a in self.data.items():
             # fields newer than the snapshot (goal distances) read as unknown
             a[slots] = state[name][rows] if name in state else np.nan

@@ -42,7 +42,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     a("--gamma", type=float, default=None, help="discount of the n-step returns")
     a(
         "--shaping", type=float, default=None,
-        help="weight k of the potential k exp(-d / scale) on the goal distance d; 0 = off",
+        help="weight k of the potential k exp(-d / scale) on the goal distance d; 0 = off. "
+        "Geodesic d needs actors with replay.shaping > 0 in their config; else the straight line",
     )
     a("--shaping-scale", type=float, default=None, help="length scale of the potential (a)")
     a("--min-size", type=int, default=None, help="transitions stored before sampling starts")

@@ -11,6 +11,7 @@ import numpy as np
 
 from common.mapgen import get_map
 from common.mdp import MDPPolicy, solve_map
+from common.params import SENSOR_WIDTH
 from common.policies import run_episodes
 from services.report.context import Context, write_csv
 from services.report.success import DISTANCE
@@ -27,7 +28,8 @@ def build(ctx: Context) -> dict[str, Any]:
     n_targets, n_starts = (QUICK_TARGETS, QUICK_STARTS) if ctx.quick else (TARGETS, STARTS)
     distance = QUICK_DISTANCE if ctx.quick else DISTANCE
     out: dict[str, Any] = {"max_steps": s.success_max_steps, "distance_range": list(distance),
-                           "maps": {}}
+                           "maps": {},
+                           "view_width": getattr(ctx.policy, "sensor_width", SENSOR_WIDTH)}
     rows = []
     for name in MAPS:
         m = get_map(name)

@@ -280,7 +280,7 @@ def write_report(summary: dict[str, Any], out: Path) -> None:
                   "A few targets per map, starts "
                   f"{mc['distance_range'][0]:g}-{mc['distance_range'][1]:g} a away, cap "
                   f"{mc['max_steps']} steps. The MDP plans on the whole known map; the agent "
-                  "sees 30 a around itself.", ""]
+                  f"sees {mc.get('view_width', 30):g} a around itself.", ""]
         lines += _table(["map", "tasks", "agent", "MDP"],
                         [[k, v["tasks"], _pct(v["policy"]), _pct(v["mdp"])]
                          for k, v in mc["maps"].items()])

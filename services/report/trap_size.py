@@ -1,9 +1,10 @@
 """Greedy success against the size of the traps: maps of one trap family (U-shaped
 rectangles, moons) at a few sizes, tasks at 20-40 a as in `success`.
 
-The agent sees 30 a x 30 a around itself and remembers nothing. Standing at the mouth of a
-pocket deeper than half the view (15 a), it cannot see that the pocket is closed, so a
-memoryless policy can cycle in and out; this step measures how much that costs."""
+The agent sees W x W a around itself (W = 30 by default) and remembers nothing. Standing at
+the mouth of a pocket deeper than half the view (15 a by default), it cannot see that the
+pocket is closed, so a memoryless policy can cycle in and out; this step measures how much
+that costs."""
 
 from __future__ import annotations
 
@@ -28,7 +29,8 @@ def build(ctx: Context) -> dict[str, Any]:
     bins = QUICK_BINS if ctx.quick else BINS
     cap = ctx.sizes.success_max_steps
     out: dict[str, Any] = {"max_steps": cap, "distance_range": list(DISTANCE),
-                           "view_half_width": SENSOR_WIDTH / 2, "kinds": {}}
+                           "view_half_width": getattr(ctx.policy, "sensor_width", SENSOR_WIDTH) / 2,
+                           "kinds": {}}
     rows = []
     for kind in KINDS:
         entry: dict[str, Any] = {"size_lo": [], "size_hi": [], "success": [], "cover": []}
@@ -56,7 +58,8 @@ def _figure(ctx: Context, out: dict[str, Any]) -> None:
         mid = [(a + b) / 2 for a, b in zip(e["size_lo"], e["size_hi"], strict=True)]
         ax.plot(mid, [100 * v for v in e["success"]], "o-", label=label)
     ax.axhline(95, color="0.5", ls="--", lw=1, label="95% bar")
-    ax.axvline(out["view_half_width"], color="0.3", ls=":", lw=1, label="half the view (15 a)")
+    half = out["view_half_width"]
+    ax.axvline(half, color="0.3", ls=":", lw=1, label=f"half the view ({half:g} a)")
     ax.set_xlabel("trap size (a)")
     ax.set_ylabel(f"greedy success (%), {ctx.label}")
     ax.set_title("success against trap size (tasks 20-40 a)")

@@ -63,8 +63,10 @@ def wait_for(predicate, timeout: float, what: str) -> None:
 
 def test_training_learns_free_space_navigation(tmp_path):
     run_dir = tmp_path / "run"
-    proc = start_training(run_dir, duration=110)
-    out, _ = proc.communicate(timeout=240)
+    # 180 s: about 25 s of start-up, then 4,000-5,000 updates on the shared 2 cores; at
+    # 110 s (about 2,300 updates) a CI run once stopped at 50% while still climbing.
+    proc = start_training(run_dir, duration=180)
+    out, _ = proc.communicate(timeout=320)
     assert proc.returncode == 0, out
     summary = json.loads((run_dir / "summary.json").read_text())
     assert summary["updates"] > 1000 and summary["env_steps"] > 20_000

@@ -8,7 +8,7 @@ whole episode; positions read it by bilinear interpolation between cell centres,
 distance changes smoothly as a particle moves.
 
 The agent never sees these distances: only the replay server uses them, to shape rewards
-with a potential (`services.replay.buffer`), which leaves the optimal policy unchanged.
+with a potential (`services.replay.buffer`, which also says where that is exact).
 """
 
 from __future__ import annotations
@@ -83,13 +83,12 @@ class GoalDistance:
         return d.reshape(self.map.rows, self.map.cols)
 
 
-
 class EpisodeDistances:
     """Per-particle distance fields of a vector env, refreshed when an episode changes."""
 
     def __init__(self, maps: list[ObstacleMap], num_envs: int) -> None:
         self.solvers = [GoalDistance(m) for m in maps]
-        bounded = [m for m in maps if not (m.unbounded or m.periodic)]
+        bounded = [s.map for s in self.solvers if not s.euclidean]
         rows = max((m.rows for m in bounded), default=1)
         cols = max((m.cols for m in bounded), default=1)
         # One padded stack, so that lookups are vectorised; inf = obstacle or off the map.
@@ -124,8 +123,8 @@ class EpisodeDistances:
             inside = (r >= 0) & (r < rows) & (c >= 0) & (c < cols)
             d = self.fields[particles, np.clip(r, 0, rows - 1), np.clip(c, 0, cols - 1)]
             ok = inside & np.isfinite(d)
-            total += np.where(ok, w * np.where(ok, d, 0.0), 0.0)
-            weight_sum += np.where(ok, w, 0.0)
+            total += w * np.where(ok, d, 0.0)
+            weight_sum += w * ok
         out = np.full(n, np.nan)
         good = self.known & (weight_sum > 1e-6)
         out[good] = total[good] / weight_sum[good]

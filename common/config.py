@@ -98,6 +98,11 @@ class LearnerConfig:
     device: str = opt("cpu", "'cpu' or 'cuda'")
     bf16: bool = opt(True, "bf16 autocast on CPU (AMX/AVX-512)")
     seed: int = opt(0, "seed of network initialisation")
+    advantage_alpha: float = opt(
+        0.0,
+        "advantage learning: the TD target less alpha x (max_b Q(s, b) - Q(s, a)), which "
+        "widens the action gap; 0 = Double DQN (the paper)",
+    )
 
 
 @dataclass

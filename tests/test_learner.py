@@ -88,6 +88,20 @@ def test_double_dqn_target_online_picks_target_evaluates() -> None:
     assert out["mean_q"] == pytest.approx(q_taken.mean(), rel=1e-5)
 
 
+def test_advantage_learning_lowers_only_the_non_greedy_actions_targets() -> None:
+    learner = fp32_learner(gamma=0.9, advantage_alpha=0.5)
+    set_constant_q(learner.online, 0.0, 1.0)
+    set_constant_q(learner.target, 5.0, 2.0)  # at s: max 5 (OFF), gap of ON = 3
+    batch = make_batch(16)
+    out = learner.update(batch)
+
+    bootstrap = 0.9**batch.n_steps * (1.0 - batch.terminated) * 2.0
+    gap = np.where(batch.action == 1, 3.0, 0.0)  # OFF is greedy under the target: no gap
+    td_target = batch.reward + bootstrap - 0.5 * gap
+    q_taken = batch.action.astype(np.float64)
+    np.testing.assert_allclose(out["td_errors"], np.abs(q_taken - td_target), rtol=1e-5)
+
+
 def test_terminal_transitions_do_not_bootstrap_but_truncated_ones_do() -> None:
     learner = fp32_learner()
     set_constant_q(learner.online, 0.0, 0.0)
@@ -265,6 +279,8 @@ def test_bad_config_values_are_rejected() -> None:
         DQNConfig(loss="l1")
     with pytest.raises(ValueError):
         DQNConfig(tau=0.0)
+    with pytest.raises(ValueError):
+        DQNConfig(advantage_alpha=1.0)
     with pytest.raises(TypeError):
         DoubleDQN(DQNConfig())  # keyword-only
 

@@ -4,6 +4,11 @@
     y       = r + gamma^n * (1 - terminated) * Q_target(s', a*)  (target net evaluates)
     loss    = mean_i  w_i * l(Q_online(s_i, a_i) - y_i)        (l = squared error or Huber)
 
+With `advantage_alpha` > 0 the target is advantage learning's (Bellemare et al. 2016,
+"Increasing the action gap"): y - alpha * (max_b Q_target(s, b) - Q_target(s, a)). The greedy
+action keeps its value and the others sink, which widens the gap between ON and OFF; a
+control step is a tenth of tau, so that gap is about one step's discount, 1% of Q.
+
 `n` is the number of environment steps the transition spans (n-step returns; the replay
 server sums the n rewards), `w` the importance weights of prioritised replay (1 for uniform).
 Truncation is not termination: a truncated transition still bootstraps.
@@ -63,6 +68,8 @@ class DQNConfig:
     """'cpu', 'cuda', 'cuda:N' or 'auto' (CUDA when available)."""
     seed: int = 0
     """Seeds the network initialisation (nothing else in an update is random)."""
+    advantage_alpha: float = 0.0
+    """Advantage learning's alpha in [0, 1): 0 is Double DQN itself (the paper)."""
 
     def __post_init__(self) -> None:
         if self.network not in NETWORKS:
@@ -75,6 +82,8 @@ class DQNConfig:
                 raise ValueError(f"{name} must be in (0, 1], not {value}")
         if self.target_update_interval < 1:
             raise ValueError("target_update_interval must be >= 1")
+        if not 0.0 <= self.advantage_alpha < 1.0:
+            raise ValueError(f"advantage_alpha must be in [0, 1), not {self.advantage_alpha}")
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
@@ -153,10 +162,19 @@ class DoubleDQN:
         # TD target: the online net picks the next action, the target net evaluates it.
         with torch.no_grad(), evaluating(self.online):
             next_actions_B = self.online(next_image_BWW, next_target_B2).argmax(dim=1)
-            next_q_BA = self.target(next_image_BWW, next_target_B2)
+            if cfg.advantage_alpha > 0.0:  # one target pass over s' and s together
+                both_BA = self.target(
+                    torch.cat([next_image_BWW, image_BWW]), torch.cat([next_target_B2, target_B2])
+                )
+                next_q_BA, q_now_BA = both_BA.chunk(2)
+            else:
+                next_q_BA = self.target(next_image_BWW, next_target_B2)
             next_q_B = next_q_BA.gather(1, next_actions_B[:, None]).squeeze(1)
             discount_B = cfg.gamma**n_steps_B * (1.0 - terminated_B)
             td_target_B = reward_B + discount_B * next_q_B
+            if cfg.advantage_alpha > 0.0:
+                gap_B = q_now_BA.max(dim=1).values - q_now_BA.gather(1, actions_B[:, None])[:, 0]
+                td_target_B = td_target_B - cfg.advantage_alpha * gap_B
 
         q_BA = self.online(image_BWW, target_B2)
         q_B = q_BA.gather(1, actions_B[:, None]).squeeze(1)

@@ -73,6 +73,7 @@ def dqn_config(
         bf16=cfg.bf16,
         device=device or cfg.device,
         seed=cfg.seed,
+        advantage_alpha=cfg.advantage_alpha,
     )
 
 

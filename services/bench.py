@@ -18,6 +18,7 @@ BENCHES = {
     "actor": "services.actor.bench",
     "training": "services.bench_training",
     "scaling": "services.bench_scaling",
+    "imitation": "services.bench_imitation",
 }
 
 

@@ -28,7 +28,8 @@ register("evaluate", "services.report.main",
          "regenerate the paper's figures and report from a run or checkpoint")
 register("config", "services.config_cmd", "print the config as commented TOML (defaults)")
 register("prometheus-config", "services.prometheus_config", "print a Prometheus scrape config")
-register("bench", "services.bench", "benchmarks that print figures: sim, replay, learner, actor")
+register("bench", "services.bench",
+         "benchmarks that print figures: sim, replay, learner, actor, training, scaling, imitation")
 
 
 def build_parser() -> argparse.ArgumentParser:

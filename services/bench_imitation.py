@@ -256,7 +256,8 @@ def run(args: argparse.Namespace) -> int:
           f"{result['mdp_success_planned_targets']:.1%}"
           + (f", DQN {result['dqn_success_planned_targets']:.1%}" if args.checkpoint else ""))
     print(f"  greedy success, {s.eval_tasks} tasks at 20-40 a per map:")
-    print("    " + "policy".ljust(10) + "".join(n[:11].rjust(12) for n in eval_names))
+    labels = [Path(n).stem[:11] for n in eval_names]  # a map file: its name, not its path
+    print("    " + "policy".ljust(10) + "".join(label.rjust(12) for label in labels))
     for who, res in rows.items():
         print("    " + who.ljust(10) + "".join(f"{100 * res[n]:11.1f}%" for n in eval_names))
     print(f"  network: {out / 'checkpoints'} (colloidnav evaluate --checkpoint reads it)")

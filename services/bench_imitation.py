@@ -14,6 +14,9 @@ further with the same network and observation, the shortfall is in the Q-learnin
 what a memoryless policy with this view can do. It is a diagnostic, not a training mode:
 the agent the project trains still learns by DQN alone. The trained network is written as
 a checkpoint that `colloidnav evaluate --checkpoint` reads.
+
+Costs: about 10 s per planned target on an 80 x 80 a map, and the labelled states stay in
+memory (about 1 GB per million, 0.8 million with the defaults).
 """
 
 from __future__ import annotations
@@ -105,6 +108,9 @@ def plan_targets(maps: list[ObstacleMap], s: Settings, params: PhysicsParams,
     rng = np.random.default_rng(s.seed)
     plans = []
     for m in maps:
+        if m.unbounded or m.periodic:
+            raise ValueError(f"{m.name}: the imitation plans on bounded maps only (the MDP "
+                             "needs the map's edges); free space needs no teacher")
         for k in range(s.targets):
             target = m.sample_free(rng, 1, margin=1.5)[0]
             t0 = time.perf_counter()

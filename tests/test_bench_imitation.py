@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 import torch
 
 from common.agent import load_policy
@@ -42,3 +43,8 @@ def test_dagger_collects_more_each_round_and_learns_the_experts_choices(tmp_path
            "target": rng.uniform(-20, 20, (16, 2)).astype(np.float32)}
     np.testing.assert_array_equal(loaded(obs), policy(obs))
     assert loaded.version == 300
+
+
+def test_free_space_is_refused_with_a_reason() -> None:
+    with pytest.raises(ValueError, match="bounded maps only"):
+        imitate([ObstacleMap.free_space()], TINY, progress=lambda _: None)

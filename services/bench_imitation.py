@@ -5,9 +5,10 @@ DAgger (Ross, Gordon & Bagnell 2011) with the MDP as the expert. On known traini
 MDP is solved for a few targets; the agent's network (the default `fast-ray`, 30 a view, no
 memory) is trained by cross-entropy to choose the MDP's action from the image and the body-
 frame target alone. Round 0 follows the expert; each later round follows the network
-(mixed with the expert, weight 0.5^round) and the expert labels the states it visits. Then
-the network acts greedily like a trained agent: on fresh starts for the same targets, and
-on the held-out test maps with the evaluation's tasks, beside an optional DQN checkpoint.
+(mixed with the expert, weight 0.5^round); every round takes 10% random actions, and the
+expert labels every state visited. Then the network acts greedily like a trained agent: on
+fresh starts for the same targets, and on the held-out test maps with the evaluation's
+tasks, beside an optional DQN checkpoint.
 
 This separates the two explanations of a held-out success near 80%: if imitation gets much
 further with the same network and observation, the shortfall is in the Q-learning, not in
@@ -37,6 +38,7 @@ from common.envs import sample_tasks
 from common.mapgen import get_map
 from common.maps import ObstacleMap
 from common.mdp import MDPPolicy, MDPResult, solve_map
+from common.memory import reads_memory
 from common.network import build_network
 from common.params import PhysicsParams
 from common.policies import Policy, run_episodes
@@ -156,10 +158,14 @@ def imitate(maps: list[ObstacleMap], s: Settings, params: PhysicsParams | None =
             progress=print) -> tuple[QNetworkPolicy, dict[str, Any], list]:
     """DAgger on `maps`; returns the network's policy, per-round results and the plans."""
     params = params or PhysicsParams()
+    if s.rounds < 1:
+        raise ValueError(f"rounds must be >= 1, not {s.rounds}")
     torch.manual_seed(s.seed)
     rng = np.random.default_rng(s.seed + 1)
     plans = plan_targets(maps, s, params, progress)
     net = build_network(s.network)
+    if any(reads_memory(net)):  # the recorder draws no memory into the images it keeps
+        raise ValueError(f"{s.network} reads a memory; imitation supports memoryless nets")
     policy = QNetworkPolicy(net, s.network)
     opt = torch.optim.Adam(net.parameters(), lr=s.lr)
     parts: dict[str, list[np.ndarray]] = {"image": [], "target": [], "label": []}
@@ -176,6 +182,7 @@ def imitate(maps: list[ObstacleMap], s: Settings, params: PhysicsParams | None =
             parts["target"] += rec.targets
             parts["label"] += rec.labels
         data = {k: np.concatenate(v) for k, v in parts.items()}
+        parts = {k: [v] for k, v in data.items()}  # one copy of the states, not two
         loss = _train(net, opt, data, s, rng)
         j = rng.choice(len(data["label"]), min(5000, len(data["label"])), replace=False)
         agree = float((policy({"image": data["image"][j], "target": data["target"][j]})

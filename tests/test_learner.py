@@ -102,6 +102,27 @@ def test_advantage_learning_lowers_only_the_non_greedy_actions_targets() -> None
     np.testing.assert_allclose(out["td_errors"], np.abs(q_taken - td_target), rtol=1e-5)
 
 
+def test_advantage_learning_takes_the_gap_at_s_and_bootstraps_from_s_prime() -> None:
+    """Networks that tell observations apart: swapping s and s' would change the target."""
+    learner = fp32_learner("fast", gamma=0.9, advantage_alpha=0.7, seed=3)
+    batch = make_batch(32, seed=4)
+    q_next_online = q_values(learner.online, batch.next_image, batch.next_target)
+    q_next = q_values(learner.target, batch.next_image, batch.next_target)
+    q_now = q_values(learner.target, batch.image, batch.target)
+    with torch.no_grad():  # the online net's Q(s, a) as update() computes it (train mode)
+        q_online = learner.online.train()(torch.from_numpy(batch.image),
+                                          torch.from_numpy(batch.target)).numpy()
+    rows = np.arange(32)
+    bootstrap = q_next[rows, q_next_online.argmax(1)]
+    gap = q_now.max(1) - q_now[rows, batch.action]
+    assert gap.max() > 0  # some taken actions are not greedy under the target net
+    td_target = (batch.reward + 0.9**batch.n_steps * (1 - batch.terminated) * bootstrap
+                 - 0.7 * gap)
+    out = learner.update(batch)
+    np.testing.assert_allclose(out["td_errors"], np.abs(q_online[rows, batch.action] - td_target),
+                               rtol=1e-4, atol=1e-6)
+
+
 def test_terminal_transitions_do_not_bootstrap_but_truncated_ones_do() -> None:
     learner = fp32_learner()
     set_constant_q(learner.online, 0.0, 0.0)

@@ -34,6 +34,7 @@ import torch
 import torch.nn.functional as F
 
 from common.agent import QNetworkPolicy, load_policy
+from common.config import EnvConfig, EvaluatorConfig
 from common.envs import sample_tasks
 from common.mapgen import get_map
 from common.maps import ObstacleMap
@@ -45,7 +46,7 @@ from common.policies import Policy, run_episodes
 
 LOGIT_SCALE = 10.0
 """Q-outputs x this are the action logits: the head starts at the scale of Q (about 1)."""
-DISTANCE = (20.0, 40.0)
+DISTANCE = tuple(EvaluatorConfig().distance_range)
 """Start-target distances (a), those of the evaluation."""
 
 
@@ -62,7 +63,7 @@ class Settings:
     collect_steps: int = 300
     eval_starts: int = 15
     eval_tasks: int = 300
-    max_steps: int = 500
+    max_steps: int = EnvConfig().max_episode_steps
     mdp_bins: int = 16
     mdp_jump_samples: int = 4000
     mdp_resim_samples: int = 64
@@ -268,7 +269,7 @@ def run(args: argparse.Namespace) -> int:
           f"{result['rounds'][-1]['success_planned_targets']:.1%}, MDP "
           f"{result['mdp_success_planned_targets']:.1%}"
           + (f", DQN {result['dqn_success_planned_targets']:.1%}" if args.checkpoint else ""))
-    print(f"  greedy success, {s.eval_tasks} tasks at 20-40 a per map:")
+    print(f"  greedy success, {s.eval_tasks} tasks at {DISTANCE[0]:g}-{DISTANCE[1]:g} a per map:")
     labels = [Path(n).stem[:11] for n in eval_names]  # a map file: its name, not its path
     print("    " + "policy".ljust(10) + "".join(label.rjust(12) for label in labels))
     for who, res in rows.items():

@@ -79,7 +79,8 @@ class ReplayConfig:
 @dataclass
 class LearnerConfig:
     network: str = opt(
-        "fast-ray", "Q-network: 'fast-ray' (CPU-optimised, target drawn in), 'fast' or 'paper'"
+        "fast-ray", "Q-network: 'fast-ray' (CPU-optimised, target drawn in), 'fast', 'paper', "
+        "or a variant of fast-ray (common.network.NETWORKS)"
     )
     batch_size: int = opt(128, "transitions per update")
     lr: float = opt(1e-4, "Adam learning rate (the authors' code: 2.5e-4)")
@@ -192,6 +193,10 @@ def load_config(path: str | Path | None = None, sets: list[str] | None = None) -
     env_sets = [s for s in os.environ.get("COLLOIDNAV_SET", "").split(";") if s.strip()]
     apply(config, parse_assignments(env_sets))
     apply(config, parse_assignments(sets or []))
+    if config.learner.network == "fast-ray-hl" and config.replay.shaping:
+        # shaped returns leave [0, 1], the support of that network's value histograms
+        raise ConfigError("learner.network=fast-ray-hl learns values in [0, 1]; it cannot "
+                          "be combined with replay.shaping (shaped returns go below 0)")
     return config
 
 

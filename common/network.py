@@ -15,6 +15,8 @@ Networks:
   image (the straight segment towards it and its disc), so that "the way to the target is
   blocked by this wall" is a local image feature rather than something the MLP head must
   compose from two separate branches. Same observation, a different input encoding.
+- `fast-ray-hl`: `fast-ray` with a histogram over values per action (learned by
+  classification, HL-Gauss); `forward` still returns Q, the histograms' means.
 
 Acting always runs in eval mode under `torch.inference_mode` (`q_values`, `greedy_actions`):
 BatchNorm uses its running statistics and never updates them while acting.
@@ -37,6 +39,11 @@ from common.sensing import OVERLAY_RAY_HALF_WIDTH, overlay_target
 N_ACTIONS = 2
 """Q(OFF), Q(ON): action 0 switches propulsion off, 1 on."""
 
+VALUE_BINS = 101
+VALUE_RANGE = (-0.05, 1.05)
+"""Support of the value histograms of `fast-ray-hl`: the sparse reward (1 on arrival, no
+step cost) keeps every Q in [0, 1]; the margins keep targets at the ends inside the bins."""
+
 
 class QNetwork(nn.Module):
     """Shared input handling: image branch, target branch, concatenation, MLP head.
@@ -49,6 +56,7 @@ class QNetwork(nn.Module):
         self, *, image_net: nn.Module, image_features: int, target_features: int, hidden: int,
         width: int, bf16: bool, channels_last: bool, target_overlay: bool = False,
         dueling: bool = False, trail: bool = False, obstacle_memory: bool = False,
+        value_bins: int = 0,
     ) -> None:
         super().__init__()
         if (trail or obstacle_memory) and not target_overlay:
@@ -70,11 +78,19 @@ class QNetwork(nn.Module):
         self.image_net = image_net
         self.target_net = nn.Sequential(nn.Linear(2, target_features), nn.ReLU())
         self.dueling = dueling
+        if value_bins and dueling:
+            raise ValueError("a value histogram and a dueling head do not combine")
+        self.value_bins = value_bins
+        if value_bins:
+            # not parameters: the bin centres, kept out of state dicts like the pixel grid
+            self.register_buffer("_support", torch.linspace(*VALUE_RANGE, value_bins),
+                                 persistent=False)
         # dueling: one extra output, the state value V; Q = V + A - mean(A)
+        outputs = N_ACTIONS * value_bins if value_bins else N_ACTIONS + int(dueling)
         self.head = nn.Sequential(
             nn.Linear(image_features + target_features, hidden),
             nn.ReLU(),
-            nn.Linear(hidden, N_ACTIONS + int(dueling)),
+            nn.Linear(hidden, outputs),
         )
         for module in self.modules():
             if isinstance(module, nn.Conv2d | nn.Linear):
@@ -85,6 +101,26 @@ class QNetwork(nn.Module):
 
     def forward(self, image: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
         """image (B, W, W) uint8 or float, target (B, 2) float -> q_BA float32 (B, 2)."""
+        out = self._head_output(image, target)
+        if self.value_bins:
+            return self.expected_q(out)
+        if self.dueling:
+            value_B1, adv_BA = out[:, :1], out[:, 1:]
+            return value_B1 + adv_BA - adv_BA.mean(dim=1, keepdim=True)
+        return out
+
+    def value_logits(self, image: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+        """(B, 2, K) float32 logits of each action's value histogram (`value_bins` = K)."""
+        if not self.value_bins:
+            raise ValueError("this network regresses Q; it has no value histogram")
+        return self._head_output(image, target)
+
+    def expected_q(self, logits_BAK: torch.Tensor) -> torch.Tensor:
+        """Q = the mean of each action's histogram over the bin centres: (B, 2)."""
+        return (logits_BAK.softmax(dim=-1) * self._support).sum(dim=-1)
+
+    def _head_output(self, image: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+        """The head's raw float32 output: (B, 2) Q, (B, 3) V and A, or (B, 2, K) logits."""
         if self.target_overlay:
             image_B1WW = self._overlay(image, target.float())
         else:
@@ -97,11 +133,8 @@ class QNetwork(nn.Module):
             features_BF = torch.cat(
                 [self.image_net(image_B1WW).flatten(1), self.target_net(target_B2)], dim=1
             )
-            q_BA = self.head(features_BF)
-        if self.dueling:
-            value_B1, adv_BA = q_BA[:, :1].float(), q_BA[:, 1:].float()
-            return value_B1 + adv_BA - adv_BA.mean(dim=1, keepdim=True)
-        return q_BA.float()
+            out = self.head(features_BF).float()
+        return out.view(len(out), N_ACTIONS, self.value_bins) if self.value_bins else out
 
 
     def _overlay(self, image_BWW: torch.Tensor, target_B2: torch.Tensor) -> torch.Tensor:
@@ -165,6 +198,7 @@ def fast_network(
     dueling: bool = False,
     trail: bool = False,
     obstacle_memory: bool = False,
+    value_bins: int = 0,
 ) -> QNetwork:
     """Non-overlapping strided convolutions 30 -> 10 -> 5 pixels, ~110k parameters, bf16.
 
@@ -198,7 +232,7 @@ def fast_network(
         image_net=image_net, image_features=features,
         target_features=32, hidden=hidden, width=width, bf16=True, channels_last=True,
         target_overlay=target_overlay, dueling=dueling, trail=trail,
-        obstacle_memory=obstacle_memory,
+        obstacle_memory=obstacle_memory, value_bins=value_bins,
     )
 
 
@@ -215,6 +249,12 @@ def fast_ray_wide_network(width: int = SENSOR_WIDTH) -> QNetwork:
 def fast_ray_dueling_network(width: int = SENSOR_WIDTH) -> QNetwork:
     """`fast-ray` with a dueling head: Q = V + A - mean(A)."""
     return fast_network(width, target_overlay=True, dueling=True)
+
+
+def fast_ray_hl_network(width: int = SENSOR_WIDTH) -> QNetwork:
+    """`fast-ray` whose head gives each action a histogram over `VALUE_BINS` values, learned
+    by classification (HL-Gauss; the learner's `value_loss`); Q is the histogram's mean."""
+    return fast_network(width, target_overlay=True, value_bins=VALUE_BINS)
 
 
 def fast_ray_trail_network(width: int = SENSOR_WIDTH) -> QNetwork:
@@ -236,6 +276,7 @@ NETWORKS: dict[str, Callable[[int], QNetwork]] = {
     "paper": paper_network, "fast": fast_network, "fast-ray": fast_ray_network,
     "fast-ray-wide": fast_ray_wide_network, "fast-ray-dueling": fast_ray_dueling_network,
     "fast-ray-trail": fast_ray_trail_network, "fast-ray-memory": fast_ray_memory_network,
+    "fast-ray-hl": fast_ray_hl_network,
 }
 DEFAULT_NETWORK = "fast-ray"
 

@@ -49,3 +49,9 @@ def test_unknown_keys_and_bad_values_are_clear_errors(tmp_path):
     bad.write_text("[learner\n")
     with pytest.raises(ConfigError, match="not valid TOML"):
         load_config(bad)
+
+
+def test_the_value_histogram_network_refuses_shaped_returns():
+    with pytest.raises(ConfigError, match=r"cannot be combined with replay\.shaping"):
+        load_config(sets=["learner.network=fast-ray-hl", "replay.shaping=0.8"])
+    assert load_config(sets=["learner.network=fast-ray-hl"]).learner.network == "fast-ray-hl"

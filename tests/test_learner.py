@@ -9,7 +9,7 @@ import pytest
 import torch
 
 from common.agent import load_policy
-from common.network import DEFAULT_NETWORK, q_values
+from common.network import DEFAULT_NETWORK, VALUE_BINS, VALUE_RANGE, q_values
 from common.params import SENSOR_WIDTH
 from services.learner.checkpoint import (
     latest_checkpoint,
@@ -17,7 +17,7 @@ from services.learner.checkpoint import (
     load_checkpoint,
     save_checkpoint,
 )
-from services.learner.dqn import DoubleDQN, DQNConfig, resolve_device
+from services.learner.dqn import DoubleDQN, DQNConfig, hl_gauss_target, resolve_device
 
 torch.set_num_threads(1)
 W = SENSOR_WIDTH
@@ -239,6 +239,41 @@ def test_fast_network_learns_a_target_dependent_bandit(bf16: bool) -> None:
     q = q_values(learner.online, test.image, test.target)
     accuracy = np.mean(q.argmax(axis=1) == (test.target[:, 0] > 0))
     assert accuracy > 0.9
+
+
+def test_hl_gauss_target_is_a_histogram_centred_on_y_and_clipped_to_the_support() -> None:
+    support = torch.linspace(*VALUE_RANGE, VALUE_BINS)
+    y = torch.tensor([0.0, 0.3712, 0.95, 1.0])
+    p = hl_gauss_target(y, VALUE_BINS)
+    torch.testing.assert_close(p.sum(dim=1), torch.ones(4))
+    torch.testing.assert_close((p * support).sum(dim=1), y, atol=1e-4, rtol=0)
+    width = support[1] - support[0]
+    spread = ((p * (support - y[:, None]) ** 2).sum(dim=1)).sqrt()
+    assert ((spread > 0.6 * width) & (spread < 1.2 * width)).all()  # about HL_SIGMA bins
+    beyond = hl_gauss_target(torch.tensor([-3.0, 7.0]), VALUE_BINS)
+    assert beyond[0].argmax() == 0 and beyond[1].argmax() == VALUE_BINS - 1
+
+
+def test_histogram_network_learns_the_bandit_by_classification() -> None:
+    """`fast-ray-hl`: the loss is a cross-entropy (not zero at the optimum: the target
+    histogram has width), and the mean of the learned histograms ranks the actions."""
+    learner = DoubleDQN(config=DQNConfig(network="fast-ray-hl", learning_rate=1e-3))
+    losses = []
+    for step in range(250):
+        batch = make_batch(64, seed=step)
+        ahead = batch.target[:, 0] > 0
+        batch.reward = np.where(batch.action == ahead, 0.8, 0.2).astype(np.float32)
+        batch.terminated[:] = 1.0
+        batch.weights[:] = 1.0
+        out = learner.update(batch)
+        losses.append(out["loss"])
+    assert np.mean(losses[-20:]) < 0.6 * np.mean(losses[:20])
+    test = make_batch(200, seed=999)
+    q = q_values(learner.online, test.image, test.target)
+    assert np.mean(q.argmax(axis=1) == (test.target[:, 0] > 0)) > 0.9
+    chosen = q[np.arange(200), (test.target[:, 0] > 0).astype(int)]
+    assert abs(float(np.median(chosen)) - 0.8) < 0.1  # Q is the value, not a score
+    assert np.abs(out["td_errors"]).max() < 0.5
 
 
 def test_checkpoint_round_trip_resumes_exactly(tmp_path) -> None:

@@ -8,6 +8,7 @@ import torch
 
 from common.network import (
     NETWORKS,
+    VALUE_RANGE,
     build_network,
     greedy_actions,
     load_numpy_state_dict,
@@ -116,6 +117,21 @@ def test_fast_ray_draws_the_target_into_the_image() -> None:
     assert behind[1:, :, int(centre + 2) :].sum() == 0
     far = net._overlay(image[:1], torch.tensor([[40.0, 0.0]]))[0]
     assert far[2].sum() == 0 and far[1, rows[0]].sum() == W // 2 + 1  # from -0.5 a on
+
+
+def test_histogram_head_gives_q_as_the_mean_of_each_actions_histogram() -> None:
+    net = build_network("fast-ray-hl")
+    image, target = observations(6, seed=5)
+    with torch.no_grad():
+        logits = net.value_logits(torch.as_tensor(image), torch.as_tensor(target))
+    assert logits.shape == (6, 2, net.value_bins)
+    support = torch.linspace(*VALUE_RANGE, net.value_bins)
+    expected = (logits.softmax(dim=-1) * support).sum(dim=-1)
+    torch.testing.assert_close(torch.as_tensor(q_values(net, image, target)), expected,
+                               rtol=1e-4, atol=1e-5)
+    assert not any("support" in key for key in net.state_dict())  # a constant, not weights
+    with pytest.raises(ValueError, match="no value histogram"):
+        build_network("fast-ray").value_logits(torch.as_tensor(image), torch.as_tensor(target))
 
 
 def test_dueling_head_is_value_plus_centred_advantage() -> None:

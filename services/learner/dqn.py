@@ -9,6 +9,12 @@ With `advantage_alpha` > 0 the target is advantage learning's (Bellemare et al. 
 action keeps its value and the others sink, which widens the gap between ON and OFF; a
 control step is a tenth of tau, so that gap is about one step's discount, 1% of Q.
 
+A network with value histograms (`fast-ray-hl`) learns by classification instead of
+regression (HL-Gauss; Imani & White 2018, Farebrother et al. 2024, "Stop regressing"): y,
+clipped to the support, becomes a Gaussian of width `HL_SIGMA` bins spread over the bins, and
+the loss is the cross-entropy of the taken action's histogram against it; Q is the
+histogram's mean everywhere else (acting, the target y, the priorities |Q - y|).
+
 `n` is the number of environment steps the transition spans (n-step returns; the replay
 server sums the n rewards), `w` the importance weights of prioritised replay (1 for uniform).
 Truncation is not termination: a truncated transition still bootstraps.
@@ -30,8 +36,11 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from common.network import DEFAULT_NETWORK, NETWORKS, build_network, evaluating
+from common.network import DEFAULT_NETWORK, NETWORKS, VALUE_RANGE, build_network, evaluating
 from common.params import SENSOR_WIDTH
+
+HL_SIGMA = 0.75
+"""Width of HL-Gauss's target Gaussian, in bins (the value Farebrother et al. recommend)."""
 
 BATCH_FIELDS = (
     "image", "target", "action", "reward", "next_image", "next_target", "terminated",
@@ -50,7 +59,8 @@ class DQNConfig:
     gamma: float = 0.99
     """Discount per environment step; an n-step transition is discounted by gamma ** n."""
     loss: str = "mse"
-    """'mse' (the paper's code) or 'huber' (smooth L1 with `huber_delta`)."""
+    """'mse' (the paper's code) or 'huber' (smooth L1 with `huber_delta`); networks with
+    value histograms always learn by cross-entropy."""
     huber_delta: float = 1.0
     """Where the Huber loss turns from quadratic to linear."""
     max_grad_norm: float = 1.0
@@ -110,6 +120,19 @@ def _field(batch: Any, name: str, default: Any = None) -> Any:
             raise KeyError(f"batch has no field {name!r}")
         return default
     return value
+
+
+def hl_gauss_target(y_B: torch.Tensor, bins: int) -> torch.Tensor:
+    """(B, bins) probabilities: a Gaussian at y (clipped to `VALUE_RANGE`), `HL_SIGMA` bins
+    wide, integrated over each bin of the support (bin centres from `linspace`); the mass
+    beyond the outer edges is folded back by normalising."""
+    low, high = VALUE_RANGE
+    width = (high - low) / (bins - 1)
+    edges = torch.linspace(low - width / 2, high + width / 2, bins + 1, device=y_B.device)
+    y = y_B.clamp(low, high)[:, None]
+    cdf = torch.special.ndtr((edges - y) / (HL_SIGMA * width))
+    mass = cdf[:, 1:] - cdf[:, :-1]
+    return mass / mass.sum(dim=1, keepdim=True)
 
 
 def _polyak(average: nn.Module, source: nn.Module, tau: float) -> None:
@@ -176,11 +199,17 @@ class DoubleDQN:
                 gap_B = q_now_BA.max(dim=1).values - q_now_BA.gather(1, actions_B[:, None])[:, 0]
                 td_target_B = td_target_B - cfg.advantage_alpha * gap_B
 
-        q_BA = self.online(image_BWW, target_B2)
-        q_B = q_BA.gather(1, actions_B[:, None]).squeeze(1)
-        if cfg.loss == "mse":
+        if self.online.value_bins:
+            logits_BAK = self.online.value_logits(image_BWW, target_B2)
+            logits_BK = logits_BAK[torch.arange(len(actions_B)), actions_B]
+            q_B = self.online.expected_q(logits_BK)
+            elementwise_B = -(hl_gauss_target(td_target_B, logits_BK.shape[1])
+                              * logits_BK.log_softmax(dim=1)).sum(dim=1)
+        elif cfg.loss == "mse":
+            q_B = self._chosen_q(image_BWW, target_B2, actions_B)
             elementwise_B = (q_B - td_target_B) ** 2
         else:
+            q_B = self._chosen_q(image_BWW, target_B2, actions_B)
             elementwise_B = F.huber_loss(q_B, td_target_B, reduction="none", delta=cfg.huber_delta)
         loss = (weights_B * elementwise_B).mean()
 
@@ -199,6 +228,10 @@ class DoubleDQN:
             "grad_norm": float(grad_norm),
             "td_errors": (q_B.detach() - td_target_B).abs().float().cpu().numpy(),
         }
+
+    def _chosen_q(self, image: torch.Tensor, target: torch.Tensor, actions_B: torch.Tensor
+                  ) -> torch.Tensor:
+        return self.online(image, target).gather(1, actions_B[:, None]).squeeze(1)
 
     def _update_target(self) -> None:
         if self.config.tau is None:

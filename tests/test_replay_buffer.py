@@ -247,6 +247,10 @@ def test_id_index_matches_a_dict(ops):
     for is_insert, key, slot in ops:
         ids, slots = np.array([key], dtype=np.uint64), np.array([slot])
         if is_insert:
+            if key not in reference and len(reference) == 8:  # as the buffer: 8 live at most
+                oldest = next(iter(reference))
+                index.remove(np.array([oldest], dtype=np.uint64), np.array([reference[oldest]]))
+                del reference[oldest]
             if index.filled_after(1) > index.max_filled:
                 index.rebuild(
                     np.array(list(reference), dtype=np.uint64),
@@ -261,6 +265,18 @@ def test_id_index_matches_a_dict(ops):
     probe = np.arange(41, dtype=np.uint64)
     expected = [reference.get(k, -1) for k in range(41)]
     assert index.lookup(probe).tolist() == expected
+
+
+def test_a_full_id_index_raises_instead_of_probing_forever():
+    index = IdIndex(8)  # 16 cells
+    index.insert(np.arange(16, dtype=np.uint64), np.arange(16))  # every cell taken
+    assert index.lookup(np.arange(17, dtype=np.uint64)).tolist() == [*range(16), -1]
+    index.insert(np.array([3], dtype=np.uint64), np.array([99]))  # a known id still moves
+    with pytest.raises(ValueError, match="rebuild it first"):
+        index.insert(np.array([16], dtype=np.uint64), np.array([0]))
+    index.remove(np.array([5], dtype=np.uint64), np.array([5]))
+    index.insert(np.array([16], dtype=np.uint64), np.array([0]))  # into the tombstone
+    assert index.lookup(np.array([3, 5, 16, 40], dtype=np.uint64)).tolist() == [99, -1, 0, -1]
 
 
 def test_ids_stay_addressable_through_many_wraps():

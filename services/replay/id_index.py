@@ -35,7 +35,10 @@ class IdIndex:
         return int(self._filled[0]) + n
 
     def insert(self, ids: np.ndarray, slots: np.ndarray) -> None:
-        """Map ids to slots; a repeated id maps to its newest slot."""
+        """Map ids to slots; a repeated id maps to its newest slot.
+
+        The caller rebuilds before `max_filled` is passed (the buffer holds at most
+        `capacity` live ids). A full table raises ValueError instead of probing forever."""
         _insert(self.keys, self.slots, self._filled, self.bits, _u64(ids), _i64(slots))
 
     def remove(self, ids: np.ndarray, slots: np.ndarray) -> None:
@@ -77,13 +80,19 @@ def _insert(keys, slots, filled, bits, ids, new_slots):  # pragma: no cover - co
         key = ids[j]
         i = _home(key, bits)
         free = -1
+        probes = 0
         while slots[i] != EMPTY:
             if slots[i] >= 0 and keys[i] == key:
                 break
             if slots[i] == TOMBSTONE and free < 0:
                 free = i
             i = (i + 1) & mask
-        if slots[i] == EMPTY:
+            probes += 1
+            if probes > mask:  # every cell visited: no empty one left
+                if free >= 0:
+                    break
+                raise ValueError("the id table is full; rebuild it first")
+        if slots[i] == EMPTY or probes > mask:
             if free >= 0:
                 i = free
             else:
@@ -98,7 +107,9 @@ def _remove(keys, slots, bits, ids, old_slots):  # pragma: no cover - compiled
     for j in range(ids.size):
         key = ids[j]
         i = _home(key, bits)
-        while slots[i] != EMPTY:
+        for _ in range(mask + 1):  # at most every cell once: a full table has no EMPTY
+            if slots[i] == EMPTY:
+                break
             if keys[i] == key and slots[i] >= 0:
                 if slots[i] == old_slots[j]:
                     slots[i] = TOMBSTONE
@@ -113,7 +124,9 @@ def _lookup(keys, slots, bits, ids, out):  # pragma: no cover - compiled
         key = ids[j]
         i = _home(key, bits)
         out[j] = -1
-        while slots[i] != EMPTY:
+        for _ in range(mask + 1):
+            if slots[i] == EMPTY:
+                break
             if keys[i] == key and slots[i] >= 0:
                 out[j] = slots[i]
                 break

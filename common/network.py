@@ -253,7 +253,7 @@ def fast_ray_dueling_network(width: int = SENSOR_WIDTH) -> QNetwork:
 
 def fast_ray_hl_network(width: int = SENSOR_WIDTH) -> QNetwork:
     """`fast-ray` whose head gives each action a histogram over `VALUE_BINS` values, learned
-    by classification (HL-Gauss; the learner's `value_loss`); Q is the histogram's mean."""
+    by classification (HL-Gauss, in the learner's update); Q is the histogram's mean."""
     return fast_network(width, target_overlay=True, value_bins=VALUE_BINS)
 
 

@@ -205,12 +205,13 @@ class DoubleDQN:
             q_B = self.online.expected_q(logits_BK)
             elementwise_B = -(hl_gauss_target(td_target_B, logits_BK.shape[1])
                               * logits_BK.log_softmax(dim=1)).sum(dim=1)
-        elif cfg.loss == "mse":
-            q_B = self._chosen_q(image_BWW, target_B2, actions_B)
-            elementwise_B = (q_B - td_target_B) ** 2
         else:
-            q_B = self._chosen_q(image_BWW, target_B2, actions_B)
-            elementwise_B = F.huber_loss(q_B, td_target_B, reduction="none", delta=cfg.huber_delta)
+            q_B = self.online(image_BWW, target_B2).gather(1, actions_B[:, None]).squeeze(1)
+            if cfg.loss == "mse":
+                elementwise_B = (q_B - td_target_B) ** 2
+            else:
+                elementwise_B = F.huber_loss(q_B, td_target_B, reduction="none",
+                                             delta=cfg.huber_delta)
         loss = (weights_B * elementwise_B).mean()
 
         self.optimizer.zero_grad(set_to_none=True)
@@ -228,10 +229,6 @@ class DoubleDQN:
             "grad_norm": float(grad_norm),
             "td_errors": (q_B.detach() - td_target_B).abs().float().cpu().numpy(),
         }
-
-    def _chosen_q(self, image: torch.Tensor, target: torch.Tensor, actions_B: torch.Tensor
-                  ) -> torch.Tensor:
-        return self.online(image, target).gather(1, actions_B[:, None]).squeeze(1)
 
     def _update_target(self) -> None:
         if self.config.tau is None:

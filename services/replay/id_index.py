@@ -80,23 +80,23 @@ def _insert(keys, slots, filled, bits, ids, new_slots):  # pragma: no cover - co
         key = ids[j]
         i = _home(key, bits)
         free = -1
-        probes = 0
-        while slots[i] != EMPTY:
+        found = False
+        for _ in range(mask + 1):  # at most every cell once: a full table has no EMPTY
+            if slots[i] == EMPTY:
+                break
             if slots[i] >= 0 and keys[i] == key:
+                found = True
                 break
             if slots[i] == TOMBSTONE and free < 0:
                 free = i
             i = (i + 1) & mask
-            probes += 1
-            if probes > mask:  # every cell visited: no empty one left
-                if free >= 0:
-                    break
-                raise ValueError("the id table is full; rebuild it first")
-        if slots[i] == EMPTY or probes > mask:
+        if not found:
             if free >= 0:
                 i = free
-            else:
+            elif slots[i] == EMPTY:
                 filled[0] += 1
+            else:
+                raise ValueError("the id table is full; rebuild it first")
         keys[i] = key
         slots[i] = new_slots[j]
 

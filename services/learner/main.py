@@ -54,6 +54,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     a("--metrics-port", type=int, default=0, help="Prometheus port (0 = any free; -1 = off)")
     a("--max-updates", type=int, default=None, help="stop after this many updates in total")
     a("--log-level", default="INFO", help="logging level")
+    a("--torch-threads", type=int, default=1,
+      help="torch intra-op CPU threads (1: the actors keep the other cores)")
     apply_env_defaults(parser)
 
 
@@ -233,7 +235,7 @@ def run(args: argparse.Namespace) -> int:
     logging.basicConfig(
         level=args.log_level.upper(), format="%(asctime)s learner %(levelname)s %(message)s"
     )
-    torch.set_num_threads(1)
+    torch.set_num_threads(max(1, args.torch_threads))
     config = load_config(args.config, args.set)
     registry = CollectorRegistry()
     metrics = LearnerMetrics(registry)

@@ -200,6 +200,23 @@ def load_config(path: str | Path | None = None, sets: list[str] | None = None) -
     return config
 
 
+def validate_choices(config: Config) -> None:
+    """Settings that name one of a fixed set of choices must name a known one."""
+    from common.choices import DEVICE_PATTERN, LOSSES, NETWORK_NAMES
+    from common.params import PRESETS
+
+    def check(name: str, value: str, choices: tuple[str, ...] | list[str]) -> None:
+        if value not in choices:
+            raise ConfigError(f"{name}={value!r} is not one of: {', '.join(choices)}")
+
+    check("learner.network", config.learner.network, NETWORK_NAMES)
+    check("learner.loss", config.learner.loss, LOSSES)
+    check("env.physics", config.env.physics, sorted(PRESETS))
+    if not DEVICE_PATTERN.fullmatch(config.learner.device):
+        raise ConfigError(f"learner.device={config.learner.device!r} is not one of: cpu, "
+                          "cuda, cuda:N, auto, mps")
+
+
 def _toml_value(value: Any) -> str:
     if isinstance(value, bool):
         return "true" if value else "false"
@@ -213,6 +230,7 @@ def _toml_value(value: Any) -> str:
 def to_toml(config: Config, with_docs: bool = True) -> str:
     lines: list[str] = []
     for section in dataclasses.fields(config):
+    validate_choices(config)
         lines.append(f"[{section.name}]")
         values = getattr(config, section.name)
         for f in dataclasses.fields(values):

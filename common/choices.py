@@ -1,0 +1,27 @@
+"""Names that config settings choose among, kept free of heavy imports.
+
+`common.config` validates against these without importing torch; tests check that each
+tuple matches the registry it mirrors (e.g. NETWORK_NAMES and common.network.NETWORKS).
+"""
+
+from __future__ import annotations
+
+import re
+
+NETWORK_NAMES = (
+    "paper",
+    "fast",
+    "fast-ray",
+    "fast-ray-wide",
+    "fast-ray-dueling",
+    "fast-ray-trail",
+    "fast-ray-memory",
+    "fast-ray-hl",
+)
+"""learner.network: the keys of common.network.NETWORKS."""
+
+LOSSES = ("mse", "huber")
+"""learner.loss."""
+
+DEVICE_PATTERN = re.compile(r"cpu|auto|cuda(:\d+)?|mps")
+"""learner.device: cpu, cuda, cuda:N, auto (cuda when available), mps."""

@@ -1,0 +1,39 @@
+"""Settings that name a choice are checked when the config loads, without importing torch."""
+
+import subprocess
+import sys
+
+import pytest
+
+from common.choices import NETWORK_NAMES
+from common.config import ConfigError, load_config
+
+
+def test_network_names_match_the_network_registry():
+    from common.network import NETWORKS
+
+    assert sorted(NETWORK_NAMES) == sorted(NETWORKS)
+
+
+@pytest.mark.parametrize("setting", [
+    "learner.network=bogus", "learner.loss=l1", "learner.device=gpu", "env.physics=bogus",
+])
+def test_an_unknown_choice_is_refused(setting):
+    with pytest.raises(ConfigError, match=setting.split("=")[0]):
+        load_config(sets=[setting])
+
+
+@pytest.mark.parametrize("setting", [
+    "learner.network=fast-ray-dueling", "learner.loss=huber", "learner.device=cuda:1",
+    "learner.device=auto", "env.physics=low-noise",
+])
+def test_known_choices_are_accepted(setting):
+    load_config(sets=[setting])
+
+
+def test_loading_the_config_does_not_import_torch():
+    code = ("import sys; from common.config import load_config; "
+            "load_config(sets=['learner.network=fast']); print('torch' in sys.modules)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         check=True).stdout
+    assert out.strip() == "False"

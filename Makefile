@@ -2,14 +2,22 @@
 VENV ?= .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
+TORCH_VERSION ?= 2.13.0
+# PyTorch's CPU wheels, searched as an extra index beside the ones pip is configured with, so
+# that torch==$(TORCH_VERSION) resolves to the CPU build (2.13.0+cpu sorts above PyPI's
+# CUDA build). Where that index cannot be reached pip warns and goes on with its own
+# indexes; if it fails outright the second command installs from those alone.
+# TORCH_INDEX= (empty) skips it.
+TORCH_INDEX ?= https://download.pytorch.org/whl/cpu
 
 .PHONY: train test lint venv
 
 $(STAMP): pyproject.toml
 	test -x $(PY) || python3 -m venv $(VENV)
 	$(PY) -m pip install -q --upgrade pip
-	# The CPU wheel of torch; an unpinned torch would pull a multi-GB CUDA build.
-	$(PY) -m pip install -q torch==2.13.0
+	$(PY) -m pip install -q torch==$(TORCH_VERSION) \
+		$(if $(TORCH_INDEX),--extra-index-url $(TORCH_INDEX)) \
+		|| $(PY) -m pip install -q torch==$(TORCH_VERSION)
 	$(PY) -m pip install -q -e '.[dev]'
 	touch $(STAMP)
 

@@ -4,13 +4,22 @@
 #   BASE_IMAGE     any Debian-like image with Python 3.11 (default: the official slim image)
 #   TORCH          cpu (default; ~200 MB wheel) or cuda (PyPI's default build, for a GPU learner)
 #   TORCH_VERSION  the torch release to install
+#   TORCH_CPU_INDEX  PyTorch's CPU wheel index, searched beside pip's own (TORCH=cpu)
+#   PIP_INDEX_URL, PIP_EXTRA_INDEX_URL  the index pip uses in the build, as for pip itself
+#                  (empty: pip's default); docker-compose.yml passes the host's variables on
 # A torch wheel placed in ./wheels/ is installed instead of downloading one (TORCH=cpu only).
+# Without one, torch==TORCH_VERSION resolves to the CPU build where the CPU index answers
+# (2.13.0+cpu sorts above the default index's 2.13.0); where it does not, pip warns and
+# installs the default index's build, which on x86-64 Linux is the larger CUDA one.
 ARG BASE_IMAGE=python:3.11-slim
 FROM ${BASE_IMAGE}
 
 ARG TORCH=cpu
 ARG TORCH_VERSION=2.13.0
 ARG TORCH_CPU_INDEX=https://download.pytorch.org/whl/cpu
+# Empty values are ignored by pip, so unset means pip's default index.
+ARG PIP_INDEX_URL=
+ARG PIP_EXTRA_INDEX_URL=
 
 ENV PYTHONUNBUFFERED=1 \
     PYTHONDONTWRITEBYTECODE=1 \
@@ -33,7 +42,7 @@ RUN set -eu; \
         if ls /tmp/wheels/torch-"$TORCH_VERSION"*.whl >/dev/null 2>&1; then \
           pip install /tmp/wheels/torch-"$TORCH_VERSION"*.whl; \
         else \
-          pip install "torch==$TORCH_VERSION" --index-url "$TORCH_CPU_INDEX"; \
+          pip install "torch==$TORCH_VERSION" --extra-index-url "$TORCH_CPU_INDEX"; \
         fi ;; \
       cuda) pip install "torch==$TORCH_VERSION" ;; \
       *) echo "TORCH must be cpu or cuda, not '$TORCH'" >&2; exit 2 ;; \

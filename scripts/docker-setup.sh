@@ -1,7 +1,9 @@
 #!/usr/bin/env bash
 # Idempotent set-up of a Docker engine, the Compose v2 plugin, a local Python 3.11 base image
-# and the local torch wheel, for machines that have only the Docker client and no reachable
-# image registry. Each step runs only if missing.
+# and the CPU torch wheel, for machines that have only the Docker client and no reachable
+# image registry. Each step runs only if missing. It needs no .venv: any python3 with pip
+# fetches the wheel, and without one the image build fetches torch itself. Package sources
+# are the system's own (apt's sources, pip's configuration); no host is named here.
 #
 # Exit codes: 0 ready; 77 the engine cannot be installed or started here (callers skip);
 # anything else is a failure of this script.
@@ -11,7 +13,9 @@ cd "$(dirname "$0")/.."
 BASE_IMAGE=${BASE_IMAGE:-local/python:3.11-bookworm}
 TORCH_VERSION=${TORCH_VERSION:-2.13.0}
 DOCKERD_LOG=${DOCKERD_LOG:-/tmp/dockerd.log}
-PY=${PY:-.venv/bin/python}
+TORCH_CPU_INDEX=${TORCH_CPU_INDEX:-https://download.pytorch.org/whl/cpu}
+# The image's Python (the base image's python3) and this machine's architecture.
+IMAGE_PYTHON=${IMAGE_PYTHON:-3.11}
 
 log() { echo "docker-setup: $*" >&2; }
 skip() { echo "SKIP: $*" >&2; exit 77; }
@@ -31,6 +35,26 @@ apt_install() {
         || skip "apt-get install $* failed"
 }
 
+# The archive that this system's apt already uses for its own Debian release: the URI of the
+# deb822 stanza (or sources.list line) whose suite is this release's codename.
+debian_archive() {
+    local codename
+    codename=$(. /etc/os-release 2>/dev/null && echo "${VERSION_CODENAME:-}")
+    [ -n "$codename" ] || return 0
+    {
+        cat /etc/apt/sources.list.d/*.sources 2>/dev/null | awk -v c="$codename" '
+            function flush() { if (deb && suite && uri != "") print uri; deb = suite = 0; uri = "" }
+            /^[[:space:]]*$/ { flush(); next }
+            $1 == "Types:" { for (i = 2; i <= NF; i++) if ($i == "deb") deb = 1 }
+            $1 == "URIs:" { uri = $2 }
+            $1 == "Suites:" { for (i = 2; i <= NF; i++) if ($i == c) suite = 1 }
+            END { flush() }'
+        cat /etc/apt/sources.list /etc/apt/sources.list.d/*.list 2>/dev/null | awk -v c="$codename" '
+            $1 == "deb" { i = 2; if ($2 ~ /^\[/) while (i <= NF && $i !~ /\]$/) i++
+                          if ($2 ~ /^\[/) i++; if ($(i + 1) == c) print $i }'
+    } | head -n 1
+}
+
 # 1. Engine and debootstrap from Debian.
 if ! command -v dockerd >/dev/null; then
     log "installing docker.io"
@@ -42,9 +66,8 @@ fi
 if ! docker compose version >/dev/null 2>&1; then
     need_root "installing the compose plugin"
     log "installing the Compose v2 plugin from Debian trixie"
-    uri=$(awk '/^URIs:/{print $2; exit}' /etc/apt/sources.list.d/debian.sources 2>/dev/null \
-        || true)
-    uri=${uri:-http://deb.debian.org/debian}
+    uri=$(debian_archive)
+    [ -n "$uri" ] || skip "no Debian archive in apt's sources to take the compose plugin from"
     d=$(mktemp -d)
     mkdir -p "$d/lists/partial"
     printf 'Types: deb\nURIs: %s\nSuites: trixie\nComponents: main\nSigned-By: %s\n' \
@@ -93,12 +116,42 @@ if ! docker image inspect "$BASE_IMAGE" >/dev/null 2>&1; then
     fi
 fi
 
-# 5. The host's CPU torch wheel, so the image build does not fetch a multi-GB CUDA build.
+# 5. The CPU torch wheel for the image, fetched by this machine's pip with its own
+#    configuration (a local wheel store or index it has, else PyTorch's CPU index), so that
+#    the image build, whose pip cannot see those, does not fetch a multi-GB CUDA build.
+#    Any python3 with pip will do: .venv's if there is one, else PY or python3.
+find_pip_python() {
+    local py
+    for py in "${PY:-}" .venv/bin/python python3; do
+        [ -n "$py" ] && command -v "$py" >/dev/null 2>&1 \
+            && "$py" -m pip --version >/dev/null 2>&1 && { echo "$py"; return 0; }
+    done
+    return 1
+}
 if ! ls wheels/torch-"$TORCH_VERSION"*.whl >/dev/null 2>&1; then
-    log "copying torch==$TORCH_VERSION wheel into wheels/"
-    mkdir -p wheels
-    "$PY" -m pip download -q "torch==$TORCH_VERSION" --no-deps -d wheels/ \
-        || log "no local torch wheel; the image will install torch from the CPU index"
+    if ! pip_py=$(find_pip_python); then
+        log "no python3 with pip here; the image build will fetch torch itself"
+    else
+        log "fetching the torch==$TORCH_VERSION CPU wheel into wheels/ with $pip_py"
+        w=$(mktemp -d)
+        arch=$(uname -m)
+        # The image's Python and platform, not necessarily this machine's.
+        if "$pip_py" -m pip download -q --no-deps --only-binary=:all: \
+                --python-version "$IMAGE_PYTHON" --implementation cp \
+                --platform "manylinux_2_28_$arch" --platform "manylinux2014_$arch" \
+                --extra-index-url "$TORCH_CPU_INDEX" -d "$w" "torch==$TORCH_VERSION"; then
+            for f in "$w"/torch-*.whl; do
+                case "$f" in
+                    # On x86-64 the default index's wheel without +cpu is the CUDA build.
+                    *+cpu*|*aarch64*|*arm64*) mkdir -p wheels && mv "$f" wheels/ ;;
+                    *) log "$(basename "$f") is not the CPU build; the image fetches torch" ;;
+                esac
+            done
+        else
+            log "no torch wheel fetched; the image build will fetch torch itself"
+        fi
+        rm -rf "$w"
+    fi
 fi
 
 log "ready: $(docker compose version --short 2>/dev/null || true), base image $BASE_IMAGE"

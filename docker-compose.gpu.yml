@@ -10,9 +10,13 @@ services:
         TORCH: cuda
     environment:
       COLLOIDNAV_DEVICE: ${LEARNER_DEVICE:-cuda}  # `colloidnav learner --device`
-      OMP_NUM_THREADS: ${OMP_NUM_THREADS:-4}
+      # More CPU threads than on a CPU-only machine: batch assembly and the optimiser's
+      # host-side work (`colloidnav learner --torch-threads`, and OpenMP alike).
+      COLLOIDNAV_TORCH_THREADS: ${LEARNER_THREADS:-4}
+      OMP_NUM_THREADS: ${LEARNER_THREADS:-4}
     deploy:
       resources:
+        limits: {cpus: "${LEARNER_CPUS:-4}", memory: "${LEARNER_MEMORY:-8g}"}
         reservations:
           devices:
             - driver: nvidia

@@ -1,13 +1,18 @@
 # colloidnav: distributed training in containers.
 #
+#   cp .env.example .env                      # then set GRAFANA_ADMIN_PASSWORD in .env
 #   docker compose up -d --scale actor=4     # replay, learner, 4 actors, evaluator, monitoring
 #   open http://127.0.0.1:3000                # Grafana (dashboard "colloidnav training")
 #   docker compose logs -f learner            # one line per event
+#   docker compose run --rm report            # the paper's report of this run, into ./reports
 #   docker compose down                       # stop; `down -v` also deletes checkpoints
 #
-# Every setting has a default and is read from the environment (or a .env file beside this
-# file): hyperparameters through COLLOIDNAV_SET="section.key=value;..." (see `colloidnav config`),
-# the image through BASE_IMAGE / TORCH, host ports through *_PORT and PUBLISH_ADDR.
+# Every setting is read from the environment or a .env file beside this file (.env.example
+# lists them all). Every one has a default except GRAFANA_ADMIN_PASSWORD: hyperparameters
+# through COLLOIDNAV_SET="section.key=value;..." (see `colloidnav config`), the image through
+# BASE_IMAGE / TORCH, host ports through *_PORT, the address the ZeroMQ ports are published
+# on through PUBLISH_ADDR and that of Prometheus and Grafana through MONITOR_ADDR (both
+# loopback by default), CPU and memory limits through *_CPUS and *_MEMORY.
 # A GPU learner: docker compose -f docker-compose.yml -f docker-compose.gpu.yml up -d
 
 name: colloidnav
@@ -20,6 +25,10 @@ x-colloidnav-image: &colloidnav-image
     args:
       BASE_IMAGE: ${BASE_IMAGE:-python:3.11-slim}
       TORCH: ${TORCH:-cpu}
+      # The package index the image's pip uses: unset, pip's own default; set these (as for
+      # pip itself) where packages come from another index.
+      PIP_INDEX_URL: ${PIP_INDEX_URL:-}
+      PIP_EXTRA_INDEX_URL: ${PIP_EXTRA_INDEX_URL:-}
 
 x-colloidnav-env: &colloidnav-env
   PYTHONUNBUFFERED: "1"
@@ -58,6 +67,10 @@ services:
     ports:
       # Actors on other machines connect here (set PUBLISH_ADDR=0.0.0.0 to allow them).
       - "${PUBLISH_ADDR:-127.0.0.1}:${REPLAY_PORT:-5555}:5555"
+    deploy:
+      resources:
+        # The buffer is in memory: raise REPLAY_MEMORY with replay.capacity.
+        limits: {cpus: "${REPLAY_CPUS:-1}", memory: "${REPLAY_MEMORY:-6g}"}
 
   learner:
     <<: *colloidnav-service
@@ -65,10 +78,16 @@ services:
               "--checkpoint-dir", "/data/checkpoints", "--resume"]
     environment:
       <<: *colloidnav-env
+      # torch's intra-op threads: 1 on a CPU, where the actors need the other cores
+      # (docker-compose.gpu.yml sets more).
+      COLLOIDNAV_TORCH_THREADS: ${LEARNER_THREADS:-1}
     volumes:
       - checkpoints:/data/checkpoints
     ports:
       - "${PUBLISH_ADDR:-127.0.0.1}:${LEARNER_PORT:-5556}:5556"
+    deploy:
+      resources:
+        limits: {cpus: "${LEARNER_CPUS:-2}", memory: "${LEARNER_MEMORY:-4g}"}
     depends_on:
       replay:
         condition: service_healthy
@@ -82,6 +101,8 @@ services:
       <<: *colloidnav-env
     deploy:
       replicas: ${ACTORS:-2}
+      resources:
+        limits: {cpus: "${ACTOR_CPUS:-1}", memory: "${ACTOR_MEMORY:-2g}"}
     depends_on:
       replay:
         condition: service_healthy
@@ -95,9 +116,49 @@ services:
       <<: *colloidnav-env
     volumes:
       - run:/data/run
+    deploy:
+      resources:
+        limits: {cpus: "${EVALUATOR_CPUS:-1}", memory: "${EVALUATOR_MEMORY:-2g}"}
     depends_on:
       learner:
         condition: service_healthy
+
+  # The paper's report (`colloidnav evaluate`) of this run: the newest checkpoint, and the
+  # training curve from the evaluator's eval.jsonl, both read-only. Not started by `up`:
+  #   mkdir -p reports && REPORT_USER="$(id -u):$(id -g)" docker compose run --rm report
+  #   REPORT_ARGS="--quick --skip-mdp" ...     # a quick check of the plumbing (seconds)
+  # It writes into REPORT_DIR (default ./reports) as REPORT_USER (default 1000:1000, the
+  # image's user), who must be able to write there.
+  report:
+    <<: *colloidnav-image
+    profiles: ["report"]
+    user: "${REPORT_USER:-1000:1000}"
+    # The checkpoints and eval.jsonl live in two volumes; `evaluate --run` wants them in one
+    # folder, so the run is assembled from links in /tmp first.
+    entrypoint:
+      - sh
+      - -c
+      - |
+        if [ ! -w /data/reports ]; then
+          echo "report: REPORT_DIR is not writable by uid $$(id -u): set REPORT_USER=uid:gid of its owner" >&2
+          exit 1
+        fi
+        mkdir -p /tmp/run
+        ln -sfn /data/checkpoints /tmp/run/checkpoints
+        ln -sf /data/run/eval.jsonl /tmp/run/eval.jsonl
+        exec colloidnav evaluate --run /tmp/run --out /data/reports $$REPORT_ARGS
+    environment:
+      PYTHONUNBUFFERED: "1"
+      REPORT_ARGS: ${REPORT_ARGS:-}
+      MPLCONFIGDIR: /tmp/matplotlib
+      OMP_NUM_THREADS: ${REPORT_CPUS:-2}
+    volumes:
+      - checkpoints:/data/checkpoints:ro
+      - run:/data/run:ro
+      - ${REPORT_DIR:-./reports}:/data/reports
+    deploy:
+      resources:
+        limits: {cpus: "${REPORT_CPUS:-2}", memory: "${REPORT_MEMORY:-4g}"}
 
   prometheus:
     image: prom/prometheus:${PROMETHEUS_VERSION:-v2.53.0}
@@ -109,7 +170,11 @@ services:
       - ./monitoring/prometheus.yml:/etc/prometheus/prometheus.yml:ro
       - prometheus-data:/prometheus
     ports:
-      - "${PUBLISH_ADDR:-127.0.0.1}:${PROMETHEUS_PORT:-9090}:9090"
+      # Monitoring has its own address: opening the ZeroMQ ports does not open these.
+      - "${MONITOR_ADDR:-127.0.0.1}:${PROMETHEUS_PORT:-9090}:9090"
+    deploy:
+      resources:
+        limits: {cpus: "${PROMETHEUS_CPUS:-1}", memory: "${PROMETHEUS_MEMORY:-1g}"}
     healthcheck:
       test: ["CMD-SHELL", "wget -q -O /dev/null http://127.0.0.1:9090/-/ready || exit 1"]
       interval: 5s
@@ -122,16 +187,20 @@ services:
     restart: ${RESTART_POLICY:-unless-stopped}
     environment:
       GF_SECURITY_ADMIN_USER: ${GRAFANA_ADMIN_USER:-admin}
-      GF_SECURITY_ADMIN_PASSWORD: ${GRAFANA_ADMIN_PASSWORD:-admin}
-      GF_AUTH_ANONYMOUS_ENABLED: "true"
-      GF_AUTH_ANONYMOUS_ORG_ROLE: Viewer
+      # No default: compose refuses to start until it is set (in .env, see .env.example).
+      GF_SECURITY_ADMIN_PASSWORD: ${GRAFANA_ADMIN_PASSWORD:?set GRAFANA_ADMIN_PASSWORD (see .env.example)}
+      GF_AUTH_ANONYMOUS_ENABLED: "false"
+      GF_USERS_ALLOW_SIGN_UP: "false"
       GF_DASHBOARDS_DEFAULT_HOME_DASHBOARD_PATH: /var/lib/grafana/dashboards/colloidnav.json
     volumes:
       - ./monitoring/grafana/provisioning:/etc/grafana/provisioning:ro
       - ./monitoring/grafana/dashboards:/var/lib/grafana/dashboards:ro
       - grafana-data:/var/lib/grafana
     ports:
-      - "${PUBLISH_ADDR:-127.0.0.1}:${GRAFANA_PORT:-3000}:3000"
+      - "${MONITOR_ADDR:-127.0.0.1}:${GRAFANA_PORT:-3000}:3000"
+    deploy:
+      resources:
+        limits: {cpus: "${GRAFANA_CPUS:-0.5}", memory: "${GRAFANA_MEMORY:-512m}"}
     depends_on:
       prometheus:
         condition: service_healthy

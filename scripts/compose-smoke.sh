@@ -3,7 +3,8 @@
 #   set up the engine where missing (scripts/docker-setup.sh), build the images,
 #   `docker compose up -d --scale actor=2`, wait until the learner's updates rise and
 #   Prometheus reports every target up (both actor replicas included), stop one actor and see
-#   training continue, then `docker compose down -v`.
+#   training continue, run the `report` service (`colloidnav evaluate --quick`) on the run's
+#   volumes, then `docker compose down -v`. It needs no .venv: any python3 will do.
 # Exit: 0 all of that held; 77 "SKIP": no engine can run here; 1 anything failed.
 # Every wait is bounded; the whole run stays within SMOKE_TIMEOUT_S (default 900 s).
 set -uo pipefail
@@ -19,7 +20,10 @@ PY=${PY:-python3}
 
 export BASE_IMAGE=${BASE_IMAGE:-local/python:3.11-bookworm}
 export COLLOIDNAV_IMAGE=${COLLOIDNAV_IMAGE:-colloidnav:smoke}
-export PUBLISH_ADDR=127.0.0.1
+export PUBLISH_ADDR=127.0.0.1 MONITOR_ADDR=127.0.0.1
+# Grafana is not started here (scripts/compose.smoke.yml), but compose wants its password set.
+GRAFANA_ADMIN_PASSWORD=${GRAFANA_ADMIN_PASSWORD:-smoke-$(od -An -N8 -tx1 /dev/urandom | tr -d ' \n')}
+export GRAFANA_ADMIN_PASSWORD
 # Small settings come from scripts/compose.smoke.yml; SMOKE_SET adds config overrides.
 export COLLOIDNAV_SET=${SMOKE_SET:-}
 
@@ -33,6 +37,21 @@ free_port() {
 # Host ports on loopback only, chosen free so that nothing else on this machine clashes.
 PROMETHEUS_PORT=$(free_port); REPLAY_PORT=$(free_port); LEARNER_PORT=$(free_port)
 export PROMETHEUS_PORT REPLAY_PORT LEARNER_PORT
+
+# The image build's pip uses the index that this machine's pip is configured with (PIP_* in
+# the environment, else `pip config`), passed on as build arguments: only http(s) indexes,
+# which a container can reach, and none with credentials (build arguments are kept in the
+# image's history). Unset, pip's default index.
+pip_config_value() {  # KEY (index-url | extra-index-url): http(s) URLs from pip's configuration
+    "$PY" -m pip config list 2>/dev/null \
+        | sed -n "s/^[^=]*\.$1='\(.*\)'\$/\1/p" | tr ' ' '\n' \
+        | grep -E '^https?://' | grep -v '@' | tr '\n' ' ' | sed 's/ $//'
+}
+if "$PY" -m pip --version >/dev/null 2>&1; then
+    PIP_INDEX_URL=${PIP_INDEX_URL:-$(pip_config_value index-url | cut -d' ' -f1)}
+    PIP_EXTRA_INDEX_URL=${PIP_EXTRA_INDEX_URL:-$(pip_config_value extra-index-url)}
+fi
+export PIP_INDEX_URL=${PIP_INDEX_URL:-} PIP_EXTRA_INDEX_URL=${PIP_EXTRA_INDEX_URL:-}
 
 DC=(docker compose --ansi never -p "$PROJECT" -f docker-compose.yml -f scripts/compose.smoke.yml)
 dc() { "${DC[@]}" "$@"; }
@@ -147,6 +166,25 @@ s4=$(wait_above "${actors[1]}" "$STEPS_METRIC" 60 "${s3:-0}") \
     || fail "the remaining actor stopped stepping"
 log "training continues with one actor: updates $u3 -> $u4, remaining actor steps $s3 -> $s4"
 wait_targets 1 60 || fail "Prometheus still lists the stopped actor"
+
+# The paper's report of this run, from the learner's checkpoint volume and the evaluator's
+# eval.jsonl, as a user would make it (quick sizes: this checks the plumbing).
+report_dir=$(mktemp -d /tmp/compose-smoke-report.XXXXXX)
+log "docker compose run --rm report (colloidnav evaluate --quick) into $report_dir"
+timeout "$(left)" env REPORT_DIR="$report_dir" REPORT_USER="$(id -u):$(id -g)" \
+    REPORT_ARGS="--quick --skip-mdp --quiet" "${DC[@]}" run --rm --no-deps report \
+    >/tmp/compose-smoke-report.log 2>&1 \
+    || { tail -n 20 /tmp/compose-smoke-report.log >&2; fail "the report service failed"; }
+"$PY" - "$report_dir" <<'EOF' || fail "the report lacks the run's checkpoint or training curve"
+import json, pathlib, sys
+out = pathlib.Path(sys.argv[1])
+summary = json.loads((out / "summary.json").read_text())
+assert (out / "report.md").stat().st_size > 0
+assert summary["checkpoint"] and not summary["errors"], summary.get("errors")
+assert "training" in summary["section_seconds"], sorted(summary["section_seconds"])
+print(f"compose-smoke: report of {summary['checkpoint']} with its training curve", file=sys.stderr)
+EOF
+rm -rf "$report_dir"
 
 ok=1
 log "PASS in $(( $(date +%s) - T0 ))s"

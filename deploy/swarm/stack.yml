@@ -47,6 +47,9 @@ services:
         published: "${REPLAY_PORT:-5555}"
         mode: host
     networks: [colloidnav]
+    # On SIGTERM it writes its last checkpoint (replay: its snapshot) before exiting; the
+    # default 10 s would cut that short.
+    stop_grace_period: ${STOP_GRACE_PERIOD:-120s}
     deploy:
       endpoint_mode: dnsrr
       replicas: 1
@@ -67,6 +70,9 @@ services:
         published: "${LEARNER_PORT:-5556}"
         mode: host
     networks: [colloidnav]
+    # On SIGTERM it writes its last checkpoint (replay: its snapshot) before exiting; the
+    # default 10 s would cut that short.
+    stop_grace_period: ${STOP_GRACE_PERIOD:-120s}
     deploy:
       endpoint_mode: dnsrr
       replicas: 1
@@ -121,9 +127,10 @@ services:
   grafana:
     image: ${GRAFANA_IMAGE:-grafana/grafana:11.1.0}
     environment:
-      GF_SECURITY_ADMIN_PASSWORD: ${GRAFANA_ADMIN_PASSWORD:-admin}
-      GF_AUTH_ANONYMOUS_ENABLED: "true"
-      GF_AUTH_ANONYMOUS_ORG_ROLE: Viewer
+      # No default: `docker stack deploy` refuses to run until it is set.
+      GF_SECURITY_ADMIN_PASSWORD: ${GRAFANA_ADMIN_PASSWORD:?set GRAFANA_ADMIN_PASSWORD}
+      GF_AUTH_ANONYMOUS_ENABLED: "false"
+      GF_USERS_ALLOW_SIGN_UP: "false"
       GF_DASHBOARDS_DEFAULT_HOME_DASHBOARD_PATH: /var/lib/grafana/dashboards/colloidnav.json
     configs:
       - source: grafana-datasource

@@ -35,8 +35,24 @@ class ActorConfig:
     epsilon: float = opt(0.4, "Ape-X base epsilon: eps_i = eps^(1 + alpha i / (N - 1))")
     epsilon_alpha: float = opt(7.0, "Ape-X exponent alpha of the epsilon ladder")
     ladder_size: int = opt(256, "N of the ladder: particles across all actors share it")
-    maps: list = opt(["FreeSpace", "TrainA", "TrainB"], "training maps (test maps never)")
-    map_weights: list = opt([0.4, 0.3, 0.3], "probability of each training map per episode")
+    maps: list = opt(
+        ["FreeSpace", "Procedural", "TrainA", "TrainB"],
+        "training maps: named maps or a family ('Procedural': a fresh map every few episodes); "
+        "test maps are refused",
+    )
+    map_weights: list = opt([0.2, 0.5, 0.15, 0.15], "probability of each training map per episode")
+    fresh_map_slots: int = opt(4, "maps of a family in use at a time in one actor")
+    episodes_per_map: int = opt(8, "episodes a family's map serves before a fresh one replaces it")
+    teacher: str = opt(
+        "geodesic",
+        "map-aware teacher that labels transitions and acts in a share of episodes: 'geodesic' "
+        "(ON within teacher_angle of the geodesic descent), or 'none' (the paper's method)",
+    )
+    teacher_angle: float = opt(60.0, "half-angle (degrees) of the geodesic teacher's ON cone")
+    teacher_beta: float = opt(0.5, "share of episodes acted by the teacher at the start")
+    teacher_beta_env_steps: int = opt(
+        1_500_000, "env steps (this actor) over which teacher_beta anneals linearly to 0"
+    )
     curriculum_start: list = opt([5.0, 20.0], "start-target distance range (a) at the start")
     curriculum_end: list = opt([15.0, 60.0], "distance range once the curriculum is done")
     detour_fraction: float = opt(
@@ -103,6 +119,10 @@ class LearnerConfig:
         0.0,
         "advantage learning: the TD target less alpha x (max_b Q(s, b) - Q(s, a)), which "
         "widens the action gap; 0 = Double DQN (the paper)",
+    )
+    margin: float = opt(0.05, "m of DQfD's large-margin loss on teacher-labelled transitions")
+    margin_weight: float = opt(
+        1.0, "lambda of the large-margin loss; 0 = TD loss only (the paper's method)"
     )
 
 

@@ -7,7 +7,7 @@ call per map, not N Python envs; it is what actors use.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import Any
 
 import gymnasium as gym
@@ -16,7 +16,7 @@ from gymnasium import spaces
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
-from common.mapgen import get_map
+from common.mapgen import MAP_FAMILIES, get_map
 from common.maps import ObstacleMap, load_map
 from common.memory import Memory, image_planes
 from common.params import PROXY_RADIUS, SENSOR_WIDTH, PhysicsParams, physics_preset
@@ -243,6 +243,64 @@ def render_frame(obstacle_map: ObstacleMap, positions: np.ndarray, goals: np.nda
     return img
 
 
+class FreshMaps:
+    """Maps of one family for a vector env, drawn anew as episodes use them up.
+
+    `slots` maps are in use at a time; one that has started `episodes_per_map` episodes is
+    retired and a fresh one (a new seed from the env's generator) takes its place in
+    `env.maps`, in the entry of a retired map that no particle is on any more, or a new one.
+    """
+
+    def __init__(self, env: ColloidNavVectorEnv, make: Callable[[int], ObstacleMap],
+                 slots: int, episodes_per_map: int) -> None:
+        if slots < 1 or episodes_per_map < 1:
+            raise ValueError("fresh maps need slots >= 1 and episodes_per_map >= 1")
+        self.env, self.make = env, make
+        self.episodes_per_map = episodes_per_map
+        self.slots = slots
+        self.active: list[int] = []  # entries of env.maps that new episodes may draw
+        self.used: dict[int, int] = {}  # episodes started per active entry
+        self.retired: list[int] = []
+        self.made = 0
+
+    def restart(self) -> None:
+        """Retire every map in use (on env.reset(seed=...): fresh maps from the new seed)."""
+        for entry in self.active:
+            self.retired.append(entry)
+        self.active, self.used = [], {}
+
+    def _fresh(self) -> int:
+        env = self.env
+        seed = int(env._rng.integers(2**62))
+        fresh = self.make(seed)
+        self.made += 1
+        on = set(np.unique(env.map_index).tolist())
+        for k, entry in enumerate(self.retired):
+            if entry not in on:
+                del self.retired[k]
+                env.maps[entry] = fresh
+                return entry
+        env.maps.append(fresh)
+        return len(env.maps) - 1
+
+    def draw(self, particles: np.ndarray) -> np.ndarray:
+        """An entry of env.maps for each particle starting an episode on this family."""
+        out = np.empty(particles.size, dtype=np.int64)
+        for i in range(particles.size):
+            while len(self.active) < self.slots:
+                entry = self._fresh()
+                self.active.append(entry)
+                self.used[entry] = 0
+            entry = self.active[int(self.env._rng.integers(len(self.active)))]
+            out[i] = entry
+            self.used[entry] += 1
+            if self.used[entry] >= self.episodes_per_map:
+                self.active.remove(entry)
+                del self.used[entry]
+                self.retired.append(entry)
+        return out
+
+
 class ColloidNavVectorEnv(VectorEnv):
     """N particles stepped in one kernel call per map, with same-step autoreset.
 
@@ -271,16 +329,29 @@ class ColloidNavVectorEnv(VectorEnv):
         channel_first: bool = False,
         trail: bool = False,
         obstacle_memory: bool = False,
+        fresh_map_slots: int = 4,
+        episodes_per_map: int = 8,
     ) -> None:
         if obstacle_map is not None:  # the keyword gymnasium.make_vec passes from the registry
             maps = obstacle_map
         if isinstance(maps, ObstacleMap | str):
             maps = [maps]
-        self.maps = [resolve_map(m) for m in maps]
-        weights = np.ones(len(self.maps)) if map_weights is None else np.asarray(map_weights)
-        if weights.shape != (len(self.maps),) or (weights < 0).any() or weights.sum() <= 0:
+        weights = np.ones(len(maps)) if map_weights is None else np.asarray(map_weights)
+        if weights.shape != (len(maps),) or (weights < 0).any() or weights.sum() <= 0:
             raise ValueError("map_weights must be non-negative, one per map, not all zero")
         self.map_weights = weights / weights.sum()
+        self._rng = np.random.default_rng()
+        # A family name (common.mapgen.MAP_FAMILIES) stands for fresh maps: `fresh_map_slots`
+        # of them in `self.maps` at a time, each replaced after `episodes_per_map` episodes.
+        self.maps: list[ObstacleMap] = []
+        self._choices: list[FreshMaps | int] = []  # per entry of `maps`: a family or an index
+        for m in maps:
+            if isinstance(m, str) and m in MAP_FAMILIES:
+                self._choices.append(FreshMaps(self, MAP_FAMILIES[m], fresh_map_slots,
+                                               episodes_per_map))
+            else:
+                self._choices.append(len(self.maps))
+                self.maps.append(resolve_map(m))
         self.num_envs = int(num_envs)
         self.params = resolve_physics(physics)
         self.max_episode_steps = int(max_episode_steps)
@@ -301,7 +372,6 @@ class ColloidNavVectorEnv(VectorEnv):
         self.steps = np.zeros(n, dtype=np.int64)
         self.episode_ids = np.zeros(n, dtype=np.int64)
         self._episodes_started = 0
-        self._rng = np.random.default_rng()
         # trail / remembered-obstacle pixels, for networks that read them (common.memory)
         self.memory = (
             Memory(n, trail=trail, obstacles=obstacle_memory)
@@ -313,7 +383,11 @@ class ColloidNavVectorEnv(VectorEnv):
         if "map_index" in options:
             self.map_index[idx] = np.broadcast_to(options["map_index"], idx.shape)
         else:
-            self.map_index[idx] = self._rng.choice(len(self.maps), idx.size, p=self.map_weights)
+            picks = self._rng.choice(len(self._choices), idx.size, p=self.map_weights)
+            for k, choice in enumerate(self._choices):
+                sel = idx[picks == k]
+                if sel.size:
+                    self.map_index[sel] = choice if isinstance(choice, int) else choice.draw(sel)
         for m in np.unique(self.map_index[idx]):
             sel = idx[self.map_index[idx] == m]
             starts, goals = sample_tasks(
@@ -354,6 +428,9 @@ class ColloidNavVectorEnv(VectorEnv):
     ) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
         if seed is not None:
             self._rng = np.random.default_rng(seed)
+            for choice in self._choices:
+                if isinstance(choice, FreshMaps):
+                    choice.restart()
         self._new_episodes(np.arange(self.num_envs), options)
         return self._observe(), {"episode_id": self.episode_ids.copy()}
 

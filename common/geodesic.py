@@ -83,25 +83,94 @@ class GoalDistance:
         return d.reshape(self.map.rows, self.map.cols)
 
 
+def interpolate(
+    fields: np.ndarray, which: np.ndarray, cell: np.ndarray, xy: np.ndarray
+) -> np.ndarray:
+    """float64 (n,): distance of each position `xy` to its goal, read from `fields[which]`
+    (a stack of (rows, cols) fields, inf = obstacle or off the map) by bilinear
+    interpolation between the finite cell centres around it; NaN where none is finite."""
+    n = len(which)
+    _, rows, cols = fields.shape
+    u, v = xy[:, 0] / cell - 0.5, xy[:, 1] / cell - 0.5
+    c0, r0 = np.floor(u).astype(np.int64), np.floor(v).astype(np.int64)
+    fu, fv = u - c0, v - r0
+    total = np.zeros(n)
+    weight_sum = np.zeros(n)
+    for dr, dc, w in ((0, 0, (1 - fu) * (1 - fv)), (0, 1, fu * (1 - fv)),
+                      (1, 0, (1 - fu) * fv), (1, 1, fu * fv)):
+        r, c = r0 + dr, c0 + dc
+        inside = (r >= 0) & (r < rows) & (c >= 0) & (c < cols)
+        d = fields[which, np.clip(r, 0, rows - 1), np.clip(c, 0, cols - 1)]
+        ok = inside & np.isfinite(d)
+        total += w * np.where(ok, d, 0.0)
+        weight_sum += w * ok
+    out = np.full(n, np.nan)
+    good = weight_sum > 1e-6
+    out[good] = total[good] / weight_sum[good]
+    return out
+
+
+def descent(
+    fields: np.ndarray, which: np.ndarray, cell: np.ndarray, xy: np.ndarray
+) -> np.ndarray:
+    """float64 (n, 2): unit vectors of steepest descent of the interpolated distance at `xy`
+    (central differences half a cell wide, one-sided beside obstacles); NaN where unknown."""
+    h = 0.5 * cell
+    d0 = interpolate(fields, which, cell, xy)
+    grad = np.zeros((len(which), 2))
+    for axis in (0, 1):
+        step = np.zeros_like(xy)
+        step[:, axis] = h
+        plus = interpolate(fields, which, cell, xy + step)
+        minus = interpolate(fields, which, cell, xy - step)
+        central = (plus - minus) / (2 * h)
+        forward = (plus - d0) / h
+        backward = (d0 - minus) / h
+        g = np.where(np.isfinite(central), central,
+                     np.where(np.isfinite(forward), forward, backward))
+        grad[:, axis] = np.where(np.isfinite(g), g, 0.0)
+    norm = np.hypot(grad[:, 0], grad[:, 1])
+    out = np.full((len(which), 2), np.nan)
+    good = np.isfinite(d0) & (norm > 1e-9)
+    out[good] = -grad[good] / norm[good, None]
+    return out
+
+
 class EpisodeDistances:
-    """Per-particle distance fields of a vector env, refreshed when an episode changes."""
+    """Per-particle distance fields of a vector env, refreshed when an episode changes.
+
+    `maps` is the env's own list: a map it replaces (fresh procedural maps) gets a new
+    solver the next time an episode starts on it.
+    """
 
     def __init__(self, maps: list[ObstacleMap], num_envs: int) -> None:
-        self.solvers = [GoalDistance(m) for m in maps]
-        bounded = [s.map for s in self.solvers if not s.euclidean]
-        rows = max((m.rows for m in bounded), default=1)
-        cols = max((m.cols for m in bounded), default=1)
-        # One padded stack, so that lookups are vectorised; inf = obstacle or off the map.
-        self.fields = np.full((num_envs, rows, cols), np.inf, dtype=np.float32)
+        self.maps = maps
+        self._solvers: dict[int, tuple[ObstacleMap, GoalDistance]] = {}
+        self.fields = np.full((num_envs, 1, 1), np.inf, dtype=np.float32)
         self.known = np.zeros(num_envs, dtype=bool)  # False: Euclidean
-        self.cell = np.array([m.cell for m in maps])
+        self.cell = np.ones(num_envs)
         self.episode = np.full(num_envs, -1, dtype=np.int64)
+
+    def _solver(self, index: int) -> GoalDistance:
+        m = self.maps[index]
+        cached = self._solvers.get(index)
+        if cached is None or cached[0] is not m:
+            cached = (m, GoalDistance(m))
+            self._solvers[index] = cached
+        return cached[1]
 
     def refresh(self, episode_ids: np.ndarray, map_index: np.ndarray, goals: np.ndarray) -> None:
         for i in np.flatnonzero(episode_ids.astype(np.int64) != self.episode):
-            field = self.solvers[map_index[i]].field(goals[i])
+            field = self._solver(int(map_index[i])).field(goals[i])
             self.known[i] = field is not None
+            self.cell[i] = self.maps[int(map_index[i])].cell
             if field is not None:
+                rows = max(self.fields.shape[1], field.shape[0])
+                cols = max(self.fields.shape[2], field.shape[1])
+                if (rows, cols) != self.fields.shape[1:]:  # a larger map: grow the stack
+                    grown = np.full((len(self.fields), rows, cols), np.inf, dtype=np.float32)
+                    grown[:, : self.fields.shape[1], : self.fields.shape[2]] = self.fields
+                    self.fields = grown
                 self.fields[i] = np.inf
                 self.fields[i, : field.shape[0], : field.shape[1]] = field
             self.episode[i] = episode_ids[i]
@@ -109,23 +178,13 @@ class EpisodeDistances:
     def distances(self, map_index: np.ndarray, xy: np.ndarray) -> np.ndarray:
         """float32 (n,): each particle's distance to its goal, bilinear between the finite
         cell centres around it; NaN where unknown (the replay then uses Euclidean)."""
-        n, rows, cols = self.fields.shape
-        cell = self.cell[map_index]
-        u, v = xy[:, 0] / cell - 0.5, xy[:, 1] / cell - 0.5
-        c0, r0 = np.floor(u).astype(np.int64), np.floor(v).astype(np.int64)
-        fu, fv = u - c0, v - r0
-        total = np.zeros(n)
-        weight_sum = np.zeros(n)
-        particles = np.arange(n)
-        for dr, dc, w in ((0, 0, (1 - fu) * (1 - fv)), (0, 1, fu * (1 - fv)),
-                          (1, 0, (1 - fu) * fv), (1, 1, fu * fv)):
-            r, c = r0 + dr, c0 + dc
-            inside = (r >= 0) & (r < rows) & (c >= 0) & (c < cols)
-            d = self.fields[particles, np.clip(r, 0, rows - 1), np.clip(c, 0, cols - 1)]
-            ok = inside & np.isfinite(d)
-            total += w * np.where(ok, d, 0.0)
-            weight_sum += w * ok
-        out = np.full(n, np.nan)
-        good = self.known & (weight_sum > 1e-6)
-        out[good] = total[good] / weight_sum[good]
+        out = interpolate(self.fields, np.arange(len(self.fields)), self.cell, xy)
+        out[~self.known] = np.nan
         return out.astype(np.float32)
+
+    def descent(self, xy: np.ndarray) -> np.ndarray:
+        """(n, 2) unit vectors of steepest descent towards each particle's goal; NaN where
+        the map is unknown (free space, periodic maps) or no free cell is near."""
+        out = descent(self.fields, np.arange(len(self.fields)), self.cell, xy)
+        out[~self.known] = np.nan
+        return out

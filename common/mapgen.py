@@ -456,6 +456,49 @@ def trap_family_map(
     return _retry(build, seed)
 
 
+PROCEDURAL_COVER = (0.10, 0.25)
+"""Obstacle cover range of the procedural training family."""
+
+
+def procedural_map(
+    seed: int,
+    size: int = 80,
+    cover: tuple[float, float] = PROCEDURAL_COVER,
+    shape_size: tuple[float, float] = (8.0, 24.0),
+    gap: int = 4,
+    name: str = "Procedural",
+) -> ObstacleMap:
+    """A fresh training map for every few episodes: notched walls from the edges, and a
+    random mix of blocks, U-shapes, wedges, crescents and blobs of `shape_size` a, up to a
+    cover drawn in `cover`. None of the named test maps' generators is used."""
+    lo, hi = shape_size
+    makers: list[ShapeMaker] = [
+        _block((int(lo), int(hi))),
+        _reentrant((int(lo), int(hi)), (2, 3)),
+        _wedge((lo, hi), (60, 140)),
+        _moon((lo / 2, hi / 2)),
+        _blob((lo, hi)),
+    ]
+
+    def build(rng: np.random.Generator) -> ObstacleMap | None:
+        shape = (size, size)
+        canvas = _Canvas(np.zeros(shape, dtype=bool), gap=gap, edge_gap=2)
+        for _ in range(int(rng.integers(0, 3))):
+            canvas.add(wall_band(rng, shape, int(rng.integers(2, 4)), rng.uniform(0.3, 0.6)))
+        mix = rng.dirichlet(np.ones(len(makers)))
+        aim = rng.uniform(cover[0], cover[0] + 0.8 * (cover[1] - cover[0]))
+        _place_until(
+            canvas, rng, lambda r, s: makers[int(r.choice(len(makers), p=mix))](r, s), cover=aim
+        )
+        return _finish(canvas.grid, name, cover)
+
+    return _retry(build, seed)
+
+
+MAP_FAMILIES: dict[str, Callable[[int], ObstacleMap]] = {"Procedural": procedural_map}
+"""Training-map families: a fresh map is drawn from one every few episodes (actor.maps)."""
+
+
 def large_test_map(
     seed: int,
     size: int = 256,
@@ -552,6 +595,18 @@ COVER_RANGES: dict[str, tuple[float, float]] = {
     "PeriodicDense": (0.25, 0.35),
 }
 """The obstacle cover each named map's generator guarantees."""
+
+
+def check_training_maps(names: list[str]) -> None:
+    """Raise ValueError if a training-map list names a held-out test map (or a file that
+    holds one): the agent is scored on those, so it never trains on them."""
+    held_out = {n.lower() for n in TEST_MAPS}
+    for name in names:
+        stem = Path(name).stem.lower()
+        if name.lower() in held_out or stem in held_out:
+            raise ValueError(f"{name!r} is a held-out test map ({', '.join(TEST_MAPS)}); "
+                             "training maps are named maps such as TrainA or a family "
+                             f"({', '.join(MAP_FAMILIES)})")
 
 
 @lru_cache(maxsize=32)

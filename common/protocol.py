@@ -22,7 +22,10 @@ import numpy as np
 
 from common.params import PROXY_RADIUS, SENSOR_WIDTH
 
-PROTOCOL_VERSION = 1
+PROTOCOL_VERSION = 2
+"""2: chunks and batches carry `teacher_action`; a version-1 sender is refused (bad_version)."""
+NO_LABEL = 2
+"""`teacher_action` of a transition no teacher labelled (free space, relabelled goals)."""
 MAX_FRAME_BYTES = 64 * 1024 * 1024
 """Hard limit for any frame (weights are the largest messages)."""
 MAX_CHUNK_LEN = 8192
@@ -170,6 +173,7 @@ CHUNK_FIELDS: dict[str, tuple[str, tuple]] = {
     "n_steps": ("|u1", ()),
     "goal_distance": ("<f4", ()),
     "next_goal_distance": ("<f4", ()),
+    "teacher_action": ("|u1", ()),
 }
 _FLOAT_FIELDS = ("pose", "next_pose", "target", "reward")
 OPTIONAL_FIELDS = ("goal_distance", "next_goal_distance")
@@ -192,6 +196,8 @@ class TransitionChunk:
     limit ended the episode (bootstrap). With `n_steps > 1` the reward is the discounted
     n-step sum and next_* is s_{t+n}. `goal_distance` / `next_goal_distance` are the
     geodesic distances of pose / next_pose to the target (NaN: unknown), for reward shaping.
+    `teacher_action` is the action a map-aware teacher would take in `pose` (0, 1), or
+    NO_LABEL where no teacher knows the map; the agent's network never reads it.
     """
 
     id: np.ndarray
@@ -211,6 +217,7 @@ class TransitionChunk:
     n_steps: np.ndarray
     goal_distance: np.ndarray
     next_goal_distance: np.ndarray
+    teacher_action: np.ndarray
     width: int = SENSOR_WIDTH
     radius: float = PROXY_RADIUS
     planes: int = 1
@@ -258,6 +265,8 @@ def validate_chunk(chunk: TransitionChunk, width: int | None = None) -> None:
             raise ProtocolError("non_finite", f"{name} holds NaN or inf")
     if chunk.action.max() > 1:
         raise ProtocolError("bad_value", "action not in {0, 1}")
+    if chunk.teacher_action.max() > NO_LABEL:
+        raise ProtocolError("bad_value", f"teacher_action not in {{0, 1, {NO_LABEL} (none)}}")
     if chunk.n_steps.min() < 1:
         raise ProtocolError("bad_value", "n_steps < 1")
     for name in ("terminated", "truncated"):
@@ -288,6 +297,7 @@ def make_chunk(
     n_steps: int | np.ndarray = 1,
     goal_distance: float | np.ndarray = np.nan,
     next_goal_distance: float | np.ndarray = np.nan,
+    teacher_action: int | np.ndarray = NO_LABEL,
     width: int = SENSOR_WIDTH,
     radius: float | None = None,
     planes: int = 1,
@@ -324,6 +334,7 @@ def make_chunk(
         n_steps=col(n_steps, "|u1"),
         goal_distance=col(goal_distance, "<f4"),
         next_goal_distance=col(next_goal_distance, "<f4"),
+        teacher_action=col(teacher_action, "|u1"),
         width=int(width),
         radius=float(PROXY_RADIUS if radius is None else radius),
         planes=planes,
@@ -387,6 +398,7 @@ class SampleBatch:
     relabelled: np.ndarray  # bool (B,) goal replaced by hindsight
     weights_version: np.ndarray  # int64 (B,)
     goal: np.ndarray  # float64 (B, 2) world-frame goal used (relabelled or original)
+    teacher_action: np.ndarray  # int64 (B,) teacher's action in s, NO_LABEL if none
 
     def __len__(self) -> int:
         return len(self.ids)
@@ -407,6 +419,7 @@ BATCH_FIELDS: dict[str, tuple[str, tuple]] = {
     "relabelled": ("|b1", ()),
     "weights_version": ("<i8", ()),
     "goal": ("<f8", (2,)),
+    "teacher_action": ("|u1", ()),
 }
 
 
@@ -440,6 +453,7 @@ def _batch_from_wire(obj: Any) -> SampleBatch:
         relabelled=a["relabelled"],
         weights_version=a["weights_version"],
         goal=a["goal"],
+        teacher_action=a["teacher_action"].astype(np.int64),
     )
 
 

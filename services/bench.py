@@ -19,6 +19,7 @@ BENCHES = {
     "training": "services.bench_training",
     "scaling": "services.bench_scaling",
     "imitation": "services.bench_imitation",
+    "teacher": "services.bench_teacher",
 }
 
 

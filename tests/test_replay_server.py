@@ -134,7 +134,7 @@ def mutate(body, rng):
     elif kind == 8:
         body["chunk"]["radius"] = pick(rng, [float("nan"), float("inf"), -1.0, "30", 30])
     elif kind == 9:
-        body["v"] = pick(rng, [0, 2, "1", None, 1.0])
+        body["v"] = pick(rng, [0, 1, 3, "2", None, 2.0])
     elif kind == 10:
         body["type"] = pick(rng, ["pickle", "", "INSERT", 7, None, "ack"])
     else:
@@ -157,11 +157,11 @@ def malformed_frames(rng, n):
                         rng,
                         [
                             [1, 2],
-                            {"v": 1},
-                            {"v": 1, "type": "sample", "rid": 1, "batch_size": -5},
-                            {"v": 1, "type": "sample", "rid": 2, "batch_size": 10**9},
-                            {"v": 1, "type": "priorities", "ids": [1, 2], "priorities": None},
-                            {"v": 1, "type": "insert", "rid": 3, "chunk": [1, 2, 3]},
+                            {"v": 2},
+                            {"v": 2, "type": "sample", "rid": 1, "batch_size": -5},
+                            {"v": 2, "type": "sample", "rid": 2, "batch_size": 10**9},
+                            {"v": 2, "type": "priorities", "ids": [1, 2], "priorities": None},
+                            {"v": 2, "type": "insert", "rid": 3, "chunk": [1, 2, 3]},
                             "hello",
                             None,
                             3.5,

@@ -20,14 +20,17 @@ import torch
 from prometheus_client import CollectorRegistry, Counter, Gauge
 
 from common.cliutil import apply_env_defaults
-from common.config import Config, add_config_arguments, load_config
+from common.config import Config, ConfigError, add_config_arguments, load_config
 from common.envs import ColloidNavVectorEnv
 from common.geodesic import EpisodeDistances
+from common.logsetup import add_logging_arguments, setup_logging
+from common.mapgen import check_training_maps
 from common.memory import reads_memory
 from common.metrics import serve_metrics
 from common.network import build_network, greedy_actions, load_numpy_state_dict
-from common.protocol import make_chunk
+from common.protocol import NO_LABEL, make_chunk
 from common.replay_client import ReplayClient, ReplayUnavailable
+from common.teacher import TEACHERS, cone_actions
 from common.weights import WeightsSubscriber
 from services.actor.exploration import curriculum_range, epsilon_greedy, ladder_epsilons
 from services.actor.nstep import NStepAccumulator
@@ -52,6 +55,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--max-steps", type=int, default=None, help="stop after this many vector steps"
     )
+    add_logging_arguments(parser)
     apply_env_defaults(parser)
 
 
@@ -103,6 +107,15 @@ class ActorMetrics:
             "Age of the acting weights since the learner broadcast them (received)",
             ["actor_id"], registry=r,
         ).labels(**labels)
+        self.teacher_beta = Gauge(
+            "colloidnav_actor_teacher_beta", "Share of new episodes acted by the teacher",
+            ["actor_id"], registry=r,
+        ).labels(**labels)
+        self.labelled = Counter(
+            "colloidnav_actor_labelled_transitions",
+            "Transitions sent with a teacher's action (their map is known)", ["actor_id"],
+            registry=r,
+        ).labels(**labels)
         self.distance_max = Gauge(
             "colloidnav_actor_curriculum_distance_max", "Upper start-target distance (a)",
             ["actor_id"], registry=r,
@@ -121,7 +134,7 @@ class ChunkBuffer:
 
     FIELDS = ("episode_id", "step", "image", "next_image", "pose", "next_pose", "target",
               "action", "reward", "terminated", "truncated", "n_steps", "goal_distance",
-              "next_goal_distance")
+              "next_goal_distance", "teacher_action")
 
     def __init__(self) -> None:
         self.parts: dict[str, list[np.ndarray]] = {k: [] for k in self.FIELDS}
@@ -142,6 +155,13 @@ class Actor:
     def __init__(self, *, config: Config, actor_id: int, replay: str, learner: str,
                  metrics: ActorMetrics, seed: int) -> None:
         cfg = config.actor
+        try:
+            check_training_maps(list(cfg.maps))
+        except ValueError as e:
+            raise ConfigError(f"actor.maps: {e}") from None
+        if cfg.teacher not in TEACHERS:
+            raise ConfigError(f"actor.teacher must be one of {', '.join(TEACHERS)}, "
+                              f"not {cfg.teacher!r}")
         self.config = config
         self.actor_id = actor_id
         self.rng = np.random.default_rng(seed)
@@ -163,6 +183,8 @@ class Actor:
             sensor_width=config.env.sensor_width,
             trail=trail,
             obstacle_memory=obstacle_memory,
+            fresh_map_slots=cfg.fresh_map_slots,
+            episodes_per_map=cfg.episodes_per_map,
         )
         self.version = -1
         self.learner_updates = 0
@@ -181,11 +203,19 @@ class Actor:
         self.metrics_address = ""
         self._last_heartbeat = 0.0
         self.obs, _ = self.env.reset(seed=seed)
-        # Geodesic goal distances only when the replay shapes rewards with them (they cost
-        # a Dijkstra per episode); NaN otherwise, which the replay reads as the straight line.
-        geodesic = config.replay.shaping > 0 and config.replay.shaping_geodesic
-        self.distances = EpisodeDistances(self.env.maps, cfg.num_envs) if geodesic else None
+        # Geodesic distance fields (a Dijkstra per episode) for the teacher, and for the
+        # replay when it shapes rewards with them; goal distances are sent only then (NaN
+        # otherwise, which the replay reads as the straight line).
+        self.teacher = cfg.teacher != "none"
+        self.send_distances = config.replay.shaping > 0 and config.replay.shaping_geodesic
+        self.distances = (
+            EpisodeDistances(self.env.maps, cfg.num_envs)
+            if self.send_distances or self.teacher else None
+        )
         self.goal_distance = self._fresh_distances()
+        # particles whose episode the teacher acts in (a share teacher_beta of new episodes)
+        self.by_teacher = np.zeros(cfg.num_envs, dtype=bool)
+        self._draw_teacher_episodes(np.ones(cfg.num_envs, dtype=bool))
         metrics.epsilon.set(float(self.epsilons.mean()))
 
     def _fresh_distances(self) -> np.ndarray:
@@ -193,7 +223,31 @@ class Actor:
         if self.distances is None:
             return np.full(env.num_envs, np.nan, dtype=np.float32)
         self.distances.refresh(env.episode_ids, env.map_index, env.goal)
+        if not self.send_distances:
+            return np.full(env.num_envs, np.nan, dtype=np.float32)
         return self.distances.distances(env.map_index, env.pose[:, :2])
+
+    def teacher_beta(self) -> float:
+        cfg = self.config.actor
+        if not self.teacher:
+            return 0.0
+        progress = self.steps * cfg.num_envs / max(cfg.teacher_beta_env_steps, 1)
+        return cfg.teacher_beta * max(0.0, 1.0 - progress)
+
+    def _draw_teacher_episodes(self, new: np.ndarray) -> None:
+        beta = self.teacher_beta()
+        self.by_teacher[new] = self.rng.random(int(new.sum())) < beta
+        self.metrics.teacher_beta.set(beta)
+
+    def teacher_actions(self) -> np.ndarray:
+        """uint8 (n,): the teacher's action in each particle's current state, NO_LABEL
+        where it does not know the map (free space) or has no teacher."""
+        env = self.env
+        if not self.teacher or self.distances is None:
+            return np.full(env.num_envs, NO_LABEL, dtype=np.uint8)
+        direction = self.distances.descent(env.pose[:, :2])
+        angle = np.radians(self.config.actor.teacher_angle)
+        return cone_actions(env.pose[:, 2], direction, angle)
 
     def poll_weights(self) -> None:
         weights = self.weights.poll()
@@ -226,6 +280,9 @@ class Actor:
         env = self.env
         greedy = greedy_actions(self.net, self.obs["image"], self.obs["target"])
         actions = epsilon_greedy(greedy, self.epsilons, self.rng)
+        teacher_action = self.teacher_actions()
+        by_teacher = self.by_teacher & (teacher_action != NO_LABEL)
+        actions = np.where(by_teacher, teacher_action, actions)
         pose, goal = env.pose.copy(), env.goal.copy()
         episode_id, step_index = env.episode_ids.copy(), env.steps.copy()
         map_index = env.map_index.copy()
@@ -242,11 +299,15 @@ class Actor:
         next_pose = np.concatenate([info["position"], info["orientation"][:, None]], axis=1)
         goal_distance = self.goal_distance
         next_goal_distance = goal_distance
-        if self.distances is not None:  # the fields are still those of the ended episodes
+        if self.send_distances:  # the fields are still those of the ended episodes
             next_goal_distance = self.distances.distances(map_index, info["position"])
             self.goal_distance = next_goal_distance
             if done.any():
                 self.goal_distance = np.where(done, self._fresh_distances(), next_goal_distance)
+        elif done.any():
+            self._fresh_distances()  # the teacher's fields for the new episodes
+        if done.any():
+            self._draw_teacher_episodes(done)
         transitions = dict(
             episode_id=(self.incarnation << 32) | episode_id.astype(np.uint64),
             step=step_index,
@@ -262,7 +323,9 @@ class Actor:
             n_steps=np.ones(env.num_envs, dtype=np.uint8),
             goal_distance=goal_distance,
             next_goal_distance=next_goal_distance,
+            teacher_action=teacher_action,
         )
+        self.metrics.labelled.inc(int((teacher_action != NO_LABEL).sum()))
         if self.nstep is not None:
             transitions = self.nstep.add(transitions)
         if transitions is not None:
@@ -335,7 +398,7 @@ class Actor:
 
 
 def run(args: argparse.Namespace) -> int:
-    logging.basicConfig(level=logging.INFO, format="%(asctime)s actor %(levelname)s %(message)s")
+    setup_logging("actor", args.log_level, args.log_format)
     torch.set_num_threads(1)
     config = load_config(args.config, args.set)
     actor_id = default_actor_id() if args.actor_id is None else args.actor_id

@@ -15,6 +15,15 @@ clipped to the support, becomes a Gaussian of width `HL_SIGMA` bins spread over 
 the loss is the cross-entropy of the taken action's histogram against it; Q is the
 histogram's mean everywhere else (acting, the target y, the priorities |Q - y|).
 
+With `margin_weight` > 0, DQfD's large-margin loss (Hester et al. 2018) joins the TD loss on
+transitions a map-aware teacher labelled (`teacher_action`, `common.teacher`):
+
+    J_E     = max_a [Q(s, a) + m * 1(a != a_teacher)] - Q(s, a_teacher)
+    loss    = TD loss + lambda * mean_labelled w_i * J_E(s_i)
+
+which is zero once Q ranks the teacher's action first by the margin m. Unlabelled
+transitions (free space, hindsight goals) learn from the TD loss alone.
+
 `n` is the number of environment steps the transition spans (n-step returns; the replay
 server sums the n rewards), `w` the importance weights of prioritised replay (1 for uniform).
 Truncation is not termination: a truncated transition still bootstraps.
@@ -38,6 +47,7 @@ from torch import nn
 
 from common.network import DEFAULT_NETWORK, NETWORKS, VALUE_RANGE, build_network, evaluating
 from common.params import SENSOR_WIDTH
+from common.protocol import NO_LABEL
 
 HL_SIGMA = 0.75
 """Width of HL-Gauss's target Gaussian, in bins (the value Farebrother et al. recommend)."""
@@ -80,6 +90,10 @@ class DQNConfig:
     """Seeds the network initialisation (nothing else in an update is random)."""
     advantage_alpha: float = 0.0
     """Advantage learning's alpha in [0, 1): 0 is Double DQN itself (the paper)."""
+    margin: float = 0.05
+    """m of the large-margin loss: how far Q(s, a_teacher) must lead the other action."""
+    margin_weight: float = 0.0
+    """lambda of the large-margin loss on teacher-labelled transitions; 0 = TD loss only."""
 
     def __post_init__(self) -> None:
         if self.network not in NETWORKS:
@@ -94,6 +108,8 @@ class DQNConfig:
             raise ValueError("target_update_interval must be >= 1")
         if not 0.0 <= self.advantage_alpha < 1.0:
             raise ValueError(f"advantage_alpha must be in [0, 1), not {self.advantage_alpha}")
+        if self.margin < 0.0 or self.margin_weight < 0.0:
+            raise ValueError("margin and margin_weight must be >= 0")
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
@@ -135,6 +151,26 @@ def hl_gauss_target(y_B: torch.Tensor, bins: int) -> torch.Tensor:
     return mass / mass.sum(dim=1, keepdim=True)
 
 
+class LargeMarginLoss:
+    """DQfD's supervised loss, per transition: max_a [Q(s, a) + m 1(a != a_T)] - Q(s, a_T),
+    zero where no teacher labelled s (teacher_action == NO_LABEL)."""
+
+    def __init__(self, margin: float) -> None:
+        self.margin = margin
+
+    def __call__(
+        self, q_BA: torch.Tensor, teacher_B: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """(loss_B, labelled_B): the per-transition loss and the mask of labelled rows."""
+        labelled_B = teacher_B != NO_LABEL
+        teacher_B = torch.where(labelled_B, teacher_B, torch.zeros_like(teacher_B))
+        margins_BA = torch.full_like(q_BA, self.margin)
+        margins_BA.scatter_(1, teacher_B[:, None], 0.0)
+        q_teacher_B = q_BA.gather(1, teacher_B[:, None]).squeeze(1)
+        loss_B = (q_BA + margins_BA).max(dim=1).values - q_teacher_B
+        return torch.where(labelled_B, loss_B, torch.zeros_like(loss_B)), labelled_B
+
+
 def _polyak(average: nn.Module, source: nn.Module, tau: float) -> None:
     """average <- (1 - tau) average + tau source, parameter by parameter."""
     with torch.no_grad():
@@ -167,6 +203,7 @@ class DoubleDQN:
         self.optimizer = torch.optim.Adam(
             self.online.parameters(), lr=config.learning_rate, fused=fused
         )
+        self.margin_loss = LargeMarginLoss(config.margin) if config.margin_weight > 0 else None
         self.updates = 0
 
     def update(self, batch: Any) -> dict[str, Any]:
@@ -206,13 +243,30 @@ class DoubleDQN:
             elementwise_B = -(hl_gauss_target(td_target_B, logits_BK.shape[1])
                               * logits_BK.log_softmax(dim=1)).sum(dim=1)
         else:
-            q_B = self.online(image_BWW, target_B2).gather(1, actions_B[:, None]).squeeze(1)
+            q_BA = self.online(image_BWW, target_B2)
+            q_B = q_BA.gather(1, actions_B[:, None]).squeeze(1)
             if cfg.loss == "mse":
                 elementwise_B = (q_B - td_target_B) ** 2
             else:
                 elementwise_B = F.huber_loss(q_B, td_target_B, reduction="none",
                                              delta=cfg.huber_delta)
         loss = (weights_B * elementwise_B).mean()
+        stats: dict[str, Any] = {}
+        if self.margin_loss is not None:
+            teacher_B = self._tensor(batch, "teacher_action", torch.int64, default=NO_LABEL)
+            if self.online.value_bins:
+                q_BA = self.online.expected_q(logits_BAK)
+            margin_B, labelled_B = self.margin_loss(q_BA.float(), teacher_B)
+            labelled = int(labelled_B.sum())
+            if labelled:
+                margin = (weights_B * margin_B).sum() / labelled
+                loss = loss + cfg.margin_weight * margin
+                greedy_B = q_BA.detach().argmax(dim=1)
+                stats["margin_loss"] = float(margin.detach())
+                stats["teacher_agreement"] = float(
+                    (greedy_B == teacher_B)[labelled_B].float().mean()
+                )
+            stats["labelled"] = labelled
 
         self.optimizer.zero_grad(set_to_none=True)
         loss.backward()
@@ -228,6 +282,7 @@ class DoubleDQN:
             "mean_q": float(q_B.detach().mean()),
             "grad_norm": float(grad_norm),
             "td_errors": (q_B.detach() - td_target_B).abs().float().cpu().numpy(),
+            **stats,
         }
 
     def _update_target(self) -> None:

@@ -76,6 +76,8 @@ def dqn_config(
         device=device or cfg.device,
         seed=cfg.seed,
         advantage_alpha=cfg.advantage_alpha,
+        margin=cfg.margin,
+        margin_weight=cfg.margin_weight,
     )
 
 
@@ -104,6 +106,15 @@ class LearnerMetrics:
         )
         self.checkpoints = Counter(
             "colloidnav_learner_checkpoints", "Checkpoints written", registry=r
+        )
+        self.margin_loss = Gauge(
+            "colloidnav_learner_margin_loss",
+            "Large-margin (teacher) loss of the latest batch's labelled transitions", registry=r,
+        )
+        self.teacher_agreement = Gauge(
+            "colloidnav_learner_teacher_agreement_ratio",
+            "Share of the latest batch's labelled states whose greedy action is the teacher's",
+            registry=r,
         )
 
 
@@ -223,6 +234,9 @@ class Learner:
         self.metrics.samples.inc(len(batch))
         self.metrics.loss.set(out["loss"])
         self.metrics.mean_q.set(out["mean_q"])
+        if "margin_loss" in out:
+            self.metrics.margin_loss.set(out["margin_loss"])
+            self.metrics.teacher_agreement.set(out["teacher_agreement"])
         if self.dqn.updates % self.config.learner.publish_period == 0:
             self.publish()
 

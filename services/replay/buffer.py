@@ -7,7 +7,13 @@ from dataclasses import dataclass
 import numpy as np
 
 from common.params import SENSOR_WIDTH
-from common.protocol import CHUNK_FIELDS, OPTIONAL_FIELDS, TransitionChunk, packed_len
+from common.protocol import (
+    CHUNK_FIELDS,
+    NO_LABEL,
+    OPTIONAL_FIELDS,
+    TransitionChunk,
+    packed_len,
+)
 from common.reward import reached
 from common.sensing import body_frame_target
 from services.replay.hindsight import EpisodeIndex
@@ -213,6 +219,8 @@ class ReplayBuffer:
         radius = np.tile(d["radius"][slots].astype(np.float64), 2)
         targets = body_frame_target(*both.T, *goals.T, radius=radius)
         target, next_target = targets[: len(slots)], targets[len(slots) :]
+        # the teacher's label holds for the goal it was computed for, not for a relabelled one
+        teacher_action = np.where(relabelled, NO_LABEL, d["teacher_action"][slots]).astype(np.uint8)
         return {
             "ids": d["id"][slots],
             "image": d["image"][slots],
@@ -227,6 +235,7 @@ class ReplayBuffer:
             "relabelled": relabelled,
             "weights_version": d["weights_version"][slots],
             "goal": goal,
+            "teacher_action": teacher_action,
         }
 
     def _shaping(
@@ -339,12 +348,13 @@ class ReplayBuffer:
         n = min(len(state["id"]), self.capacity)
         rows = slice(len(state["id"]) - n, None)
         slots = np.arange(n)
-        missing = set(self.data) - set(state) - set(OPTIONAL_FIELDS)
+        missing = set(self.data) - set(state) - set(OPTIONAL_FIELDS) - {"teacher_action"}
         if missing:
             raise ValueError(f"snapshot lacks fields {sorted(missing)}")
         for name, a in self.data.items():
-            # fields newer than the snapshot (goal distances) read as unknown
-            a[slots] = state[name][rows] if name in state else np.nan
+            # fields newer than the snapshot read as unknown: goal distances, teacher labels
+            unknown = NO_LABEL if name == "teacher_action" else np.nan
+            a[slots] = state[name][rows] if name in state else unknown
         self.tree.set(slots, state["priority"][rows])
         self.ids.rebuild(self.data["id"][:n], slots)
         self.episodes = EpisodeIndex(self.capacity)

@@ -1,0 +1,150 @@
+"""Map-aware teachers: the action a planner that knows the map would take.
+
+A teacher is privileged: it reads the map and the world pose, which the agent never sees.
+Actors label transitions with its action (`teacher_action`, for the learner's large-margin
+loss) and act by it in a share of episodes; the agent's network still reads only its own
+view and the body-frame target.
+
+`geodesic`: ON when the heading lies within `angle` of the steepest descent of the geodesic
+distance to the goal (`common.geodesic`), else OFF to let rotational diffusion turn the
+particle. One Dijkstra per episode; a step costs five field look-ups per particle. On maps
+without a distance field (free space, periodic maps) it gives no label.
+
+`mdp`: the MDP planner's policy for a bank of targets (`MDPBankPolicy`), planned per map and
+target and cached on disk. It is a reference for `colloidnav bench teacher`: planning takes
+seconds per target, too slow for maps drawn fresh every few episodes.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import math
+import os
+from pathlib import Path
+
+import numpy as np
+
+from common.geodesic import GoalDistance, descent
+from common.maps import ObstacleMap
+from common.params import PhysicsParams
+from common.protocol import NO_LABEL
+
+DEFAULT_ANGLE_DEG = 50.0
+"""Half-angle of the ON cone around the geodesic descent (the rule is good for 45-60)."""
+
+TEACHERS = ("geodesic", "none")
+"""`actor.teacher` choices: the geodesic rule, or no teacher (the paper's method)."""
+
+
+def cone_actions(heading: np.ndarray, direction: np.ndarray, angle: float) -> np.ndarray:
+    """uint8 (n,): 1 (ON) where the heading angle lies within `angle` (radians) of the unit
+    vector `direction`, 0 (OFF) elsewhere, NO_LABEL where the direction is NaN."""
+    cos = np.cos(heading) * direction[:, 0] + np.sin(heading) * direction[:, 1]
+    out = np.where(cos >= math.cos(angle), 1, 0).astype(np.uint8)
+    out[~np.isfinite(direction[:, 0])] = NO_LABEL
+    return out
+
+
+class GeodesicPolicy:
+    """The geodesic teacher as a `common.policies.Policy`, for benchmarks and the report.
+
+    Fields are planned once per distinct goal and kept; positions with no field (free space,
+    periodic maps, a goal in an obstacle) fall back to the straight line to the goal.
+    """
+
+    needs_image = False
+
+    def __init__(self, obstacle_map: ObstacleMap, angle_deg: float = DEFAULT_ANGLE_DEG) -> None:
+        self.map = obstacle_map
+        self.angle = math.radians(angle_deg)
+        self.solver = GoalDistance(obstacle_map)
+        self._index: dict[tuple[float, float], int] = {}
+        self._fields: list[np.ndarray] = []
+        self._stack = np.full((1, 1, 1), np.inf, dtype=np.float32)
+
+    def _which(self, goal: np.ndarray) -> np.ndarray:
+        which = np.empty(len(goal), dtype=np.int64)
+        grew = False
+        for i, g in enumerate(goal):
+            key = (float(g[0]), float(g[1]))
+            if key not in self._index:
+                field = self.solver.field(g)
+                self._index[key] = len(self._fields) if field is not None else -1
+                if field is not None:
+                    self._fields.append(field.astype(np.float32))
+                    grew = True
+            which[i] = self._index[key]
+        if grew:
+            self._stack = np.stack(self._fields)
+        return which
+
+    def __call__(self, observation, pose, goal) -> np.ndarray:
+        pose = np.asarray(pose, dtype=np.float64)
+        goal = np.asarray(goal, dtype=np.float64)
+        which = self._which(goal)
+        direction = np.full((len(pose), 2), np.nan)
+        known = which >= 0
+        if known.any():
+            cell = np.full(int(known.sum()), self.map.cell)
+            direction[known] = descent(self._stack, which[known], cell, pose[known, :2])
+        straight = goal - pose[:, :2]
+        straight /= np.maximum(np.hypot(straight[:, 0], straight[:, 1]), 1e-9)[:, None]
+        direction = np.where(np.isfinite(direction), direction, straight)
+        return cone_actions(pose[:, 2], direction, self.angle).astype(np.int64)
+
+
+def mdp_cache_dir() -> Path:
+    """Where MDP plans are kept: $COLLOIDNAV_CACHE or $XDG_CACHE_HOME/colloidnav, + /mdp."""
+    root = os.environ.get("COLLOIDNAV_CACHE") or os.path.join(
+        os.environ.get("XDG_CACHE_HOME") or os.path.expanduser("~/.cache"), "colloidnav"
+    )
+    return Path(root) / "mdp"
+
+
+class MDPBankPolicy:
+    """The MDP planner's policy (`common.mdp`) for a bank of targets on one map.
+
+    Each target is planned once (about 15 s on an 80 x 80 a map) and the plan cached on disk
+    under a key of the map's grid, the target and the physics, so a second run loads it in
+    milliseconds. Goals outside the bank raise ValueError: the MDP only knows its targets.
+    """
+
+    needs_image = False
+
+    def __init__(self, obstacle_map: ObstacleMap, targets: np.ndarray, params: PhysicsParams,
+                 cache_dir: Path | None = None) -> None:
+        from common.mdp import MDPPolicy, MDPResult, solve_map
+
+        cache = cache_dir or mdp_cache_dir()
+        cache.mkdir(parents=True, exist_ok=True)
+        self.plans: dict[tuple[float, float], MDPPolicy] = {}
+        self.planned = 0
+        for target in np.asarray(targets, dtype=np.float64).reshape(-1, 2):
+            key = hashlib.sha1(
+                obstacle_map.grid.tobytes() + repr((obstacle_map.grid.shape, obstacle_map.cell,
+                                                    obstacle_map.periodic, target.tolist(),
+                                                    dataclasses.asdict(params))).encode()
+            ).hexdigest()[:20]
+            path = cache / f"{key}.npz"
+            if path.exists():
+                result = MDPResult.load(path)
+            else:
+                result = solve_map(obstacle_map, (float(target[0]), float(target[1])), params)
+                tmp = path.with_suffix(".tmp.npz")
+                result.save(tmp)
+                os.replace(tmp, path)
+                self.planned += 1
+            self.plans[(float(target[0]), float(target[1]))] = MDPPolicy(result)
+
+    def __call__(self, observation, pose, goal) -> np.ndarray:
+        pose = np.asarray(pose, dtype=np.float64)
+        goal = np.asarray(goal, dtype=np.float64)
+        out = np.zeros(len(pose), dtype=np.int64)
+        keys = [(float(g[0]), float(g[1])) for g in goal]
+        for key in set(keys):
+            if key not in self.plans:
+                raise ValueError(f"target {key} is not in this MDP's bank")
+            rows = np.array([k == key for k in keys])
+            out[rows] = self.plans[key](None, pose[rows], goal[rows])
+        return out

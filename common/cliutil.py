@@ -12,6 +12,32 @@ import os
 ENV_PREFIX = "COLLOIDNAV_"
 
 
+class UsageError(Exception):
+    """A mistake of the user's (a missing file, a wrong name): `colloidnav` prints the
+    message as one line on stderr and exits 2, as argparse does for a wrong flag."""
+
+
+class HelpFormatter(argparse.HelpFormatter):
+    """Help that shows each option's default, unless it is unset (None, False, []) or the
+    help text already names it."""
+
+    def _get_help_string(self, action: argparse.Action) -> str | None:
+        text = action.help or ""
+        default = action.default
+        if (
+            not action.option_strings
+            or default is None
+            or default is False
+            or default == argparse.SUPPRESS
+            or default == ""
+            or (isinstance(default, list | tuple) and not default)
+            or "(default" in text
+            or "%(default)" in text
+        ):
+            return action.help
+        return f"{text} (default: %(default)s)".strip()
+
+
 def env_name(option: str) -> str:
     return ENV_PREFIX + option.lstrip("-").replace("-", "_").upper()
 

@@ -23,9 +23,10 @@ import torch
 from prometheus_client import CollectorRegistry, Counter, Gauge
 
 from common.agent import QNetworkPolicy, load_policy
-from common.cliutil import apply_env_defaults
+from common.cliutil import UsageError, apply_env_defaults
 from common.config import Config, add_config_arguments, load_config
 from common.envs import resolve_map, resolve_physics, sample_tasks
+from common.logsetup import add_logging_arguments, setup_logging
 from common.maps import ObstacleMap
 from common.metrics import serve_metrics
 from common.params import PhysicsParams
@@ -46,6 +47,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--episodes", type=int, default=None, help="episodes per map")
     parser.add_argument("--seed", type=int, default=None, help="seed of the fixed tasks")
     parser.add_argument("--json", action="store_true", help="print a JSON object last")
+    add_logging_arguments(parser)
     apply_env_defaults(parser)
 
 
@@ -130,7 +132,7 @@ def evaluate_all(policy: Policy, config: Config, maps: dict[str, ObstacleMap],
 
 def run_service(args: argparse.Namespace, config: Config) -> int:
     if args.learner is None or args.run_dir is None:
-        raise SystemExit("evaluator: give --learner and --run-dir (service), or --checkpoint")
+        raise UsageError("give --learner and --run-dir (service), or --checkpoint")
     cfg = config.evaluator
     registry = CollectorRegistry()
     metrics = EvaluatorMetrics(registry)
@@ -189,12 +191,15 @@ def run_service(args: argparse.Namespace, config: Config) -> int:
 
 def run_standalone(args: argparse.Namespace, config: Config) -> int:
     policy = load_policy(args.checkpoint)
-    if args.map_path is not None:
-        maps = {Path(args.map_path).stem: resolve_map(map_path=args.map_path)}
-    elif args.map is not None:
-        maps = {args.map: resolve_map(args.map)}
-    else:
-        maps = {name: resolve_map(name) for name in config.evaluator.maps}
+    try:
+        if args.map_path is not None:
+            maps = {Path(args.map_path).stem: resolve_map(map_path=args.map_path)}
+        elif args.map is not None:
+            maps = {args.map: resolve_map(args.map)}
+        else:
+            maps = {name: resolve_map(name) for name in config.evaluator.maps}
+    except KeyError as e:  # an unknown map name
+        raise UsageError(e.args[0]) from None
     episodes = args.episodes or config.evaluator.episodes
     seed = config.evaluator.seed if args.seed is None else args.seed
     results = evaluate_all(policy, config, maps, episodes, seed)
@@ -208,8 +213,7 @@ def run_standalone(args: argparse.Namespace, config: Config) -> int:
 
 
 def run(args: argparse.Namespace) -> int:
-    logging.basicConfig(level=logging.INFO,
-                        format="%(asctime)s evaluator %(levelname)s %(message)s")
+    setup_logging("evaluator", args.log_level, args.log_format)
     torch.set_num_threads(1)
     config = load_config(args.config, args.set)
     if args.checkpoint is not None:

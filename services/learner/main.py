@@ -23,6 +23,7 @@ from prometheus_client import CollectorRegistry, Counter, Gauge
 
 from common.cliutil import apply_env_defaults
 from common.config import Config, LearnerConfig, add_config_arguments, load_config
+from common.logsetup import add_logging_arguments, setup_logging
 from common.metrics import serve_metrics
 from common.network import state_dict_to_numpy
 from common.params import SENSOR_WIDTH
@@ -47,13 +48,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_config_arguments(parser)
     a = parser.add_argument
     a("--replay", default="tcp://127.0.0.1:5555", help="replay server address")
-    a("--bind", default="tcp://*:5556", help="PUB endpoint the weights are published on")
+    a("--bind", default="tcp://127.0.0.1:5556",
+      help="PUB endpoint the weights are published on (tcp://0.0.0.0:PORT: every interface)")
     a("--checkpoint-dir", type=Path, default=None, help="checkpoint folder (none: no checkpoints)")
     a("--resume", action="store_true", help="continue from the newest checkpoint, if any")
     a("--device", default=None, help="override learner.device: cpu, cuda, cuda:N, auto")
     a("--metrics-port", type=int, default=0, help="Prometheus port (0 = any free; -1 = off)")
     a("--max-updates", type=int, default=None, help="stop after this many updates in total")
-    a("--log-level", default="INFO", help="logging level")
+    add_logging_arguments(parser)
     a("--torch-threads", type=int, default=1,
       help="torch intra-op CPU threads (1: the actors keep the other cores)")
     apply_env_defaults(parser)
@@ -246,9 +248,7 @@ class Learner:
 
 
 def run(args: argparse.Namespace) -> int:
-    logging.basicConfig(
-        level=args.log_level.upper(), format="%(asctime)s learner %(levelname)s %(message)s"
-    )
+    setup_logging("learner", args.log_level, args.log_format)
     torch.set_num_threads(max(1, args.torch_threads))
     config = load_config(args.config, args.set)
     registry = CollectorRegistry()

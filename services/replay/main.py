@@ -9,6 +9,7 @@ from pathlib import Path
 
 from common.cliutil import apply_env_defaults
 from common.config import add_config_arguments, load_config
+from common.logsetup import add_logging_arguments, setup_logging
 from common.metrics import serve_metrics
 from services.replay.buffer import SamplingConfig
 from services.replay.server import ReplayServer, ServerConfig
@@ -20,7 +21,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Settings left unset come from the config's [replay] section (`colloidnav config`)."""
     add_config_arguments(parser)
     a = parser.add_argument
-    a("--bind", default="tcp://127.0.0.1:5555", help="ZeroMQ endpoint (port * = any free)")
+    a("--bind", default="tcp://127.0.0.1:5555",
+      help="ZeroMQ endpoint (port * = any free; tcp://0.0.0.0:PORT: every interface)")
     a("--metrics-port", type=int, default=0, help="Prometheus port (0 = any free; -1 = off)")
     a("--snapshot-dir", type=Path, default=None, help="snapshot folder (restored on start)")
     a("--snapshot-interval", type=float, default=None, help="seconds between snapshots")
@@ -66,7 +68,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="larger frames are rejected (reason oversized)",
     )
     a("--seed", type=int, default=None, help="seed of the sampler")
-    a("--log-level", default="INFO", help="logging level")
+    add_logging_arguments(parser)
     apply_env_defaults(parser)
 
 
@@ -96,9 +98,7 @@ def resolve_from_config(args: argparse.Namespace) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    logging.basicConfig(
-        level=args.log_level.upper(), format="%(asctime)s %(name)s %(levelname)s %(message)s"
-    )
+    setup_logging("replay", args.log_level, args.log_format)
     resolve_from_config(args)
     config = ServerConfig(
         bind=args.bind,

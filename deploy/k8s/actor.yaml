@@ -16,7 +16,12 @@ spec:
       labels: {app.kubernetes.io/name: colloidnav, app.kubernetes.io/component: actor}
     spec:
       enableServiceLinks: false
-      securityContext: {runAsUser: 1000, runAsGroup: 1000}
+      securityContext:
+        runAsNonRoot: true
+        runAsUser: 1000
+        runAsGroup: 1000
+        fsGroup: 1000
+        seccompProfile: {type: RuntimeDefault}
       containers:
         - name: actor
           image: colloidnav
@@ -34,6 +39,10 @@ spec:
             periodSeconds: 10
           resources:
             requests: {cpu: "1", memory: 1Gi}
+            limits: {cpu: "1", memory: 2Gi}
+          securityContext:
+            allowPrivilegeEscalation: false
+            capabilities: {drop: [ALL]}
 ---
 apiVersion: v1
 kind: Service

@@ -15,7 +15,12 @@ spec:
       labels: {app.kubernetes.io/name: colloidnav, app.kubernetes.io/component: evaluator}
     spec:
       enableServiceLinks: false
-      securityContext: {runAsUser: 1000, runAsGroup: 1000, fsGroup: 1000}
+      securityContext:
+        runAsNonRoot: true
+        runAsUser: 1000
+        runAsGroup: 1000
+        fsGroup: 1000
+        seccompProfile: {type: RuntimeDefault}
       containers:
         - name: evaluator
           image: colloidnav
@@ -29,6 +34,10 @@ spec:
             periodSeconds: 5
           resources:
             requests: {cpu: 500m, memory: 1Gi}
+            limits: {cpu: "1", memory: 2Gi}
+          securityContext:
+            allowPrivilegeEscalation: false
+            capabilities: {drop: [ALL]}
           volumeMounts:
             - {name: run, mountPath: /data/run}
       volumes:

@@ -1,16 +1,38 @@
 # kubectl apply -k deploy/k8s     (then: kubectl -n colloidnav scale deployment/actor --replicas=16)
+# Grafana's admin password is a Secret that you create (there is no default); Grafana starts
+# once it exists:
+#   kubectl -n colloidnav create secret generic grafana-admin \
+#       --from-literal=password="$(openssl rand -base64 24)"
 apiVersion: kustomize.config.k8s.io/v1beta1
 kind: Kustomization
 namespace: colloidnav
 resources:
   - namespace.yaml
-  - config.yaml
   - volumes.yaml
   - replay.yaml
   - learner.yaml
   - actor.yaml
   - evaluator.yaml
   - prometheus.yaml
+  - grafana.yaml
+  - networkpolicy.yaml
+# ConfigMaps from files: a changed file gets a new name (a hash suffix), and the Deployments
+# that use it roll out by themselves on the next `kubectl apply -k`.
+configMapGenerator:
+  # The environment of every colloidnav container; hyperparameters in COLLOIDNAV_SET as
+  # "section.key=value;..." (`colloidnav config` lists them).
+  - name: colloidnav-env
+    envs: [colloidnav.env]
+  - name: prometheus-config
+    files: [prometheus.yml]
+  - name: grafana-datasources
+    files: [grafana/datasources.yml]
+  - name: grafana-dashboard-provider
+    files: [grafana/dashboards.yml]
+  # A copy of monitoring/grafana/dashboards/colloidnav.json (kustomize reads no file outside
+  # this folder); tests/test_compose_files.py checks that the two are the same.
+  - name: grafana-dashboards
+    files: [grafana/colloidnav.json]
 # Point every service at your registry's copy of the image:
 images:
   - name: colloidnav

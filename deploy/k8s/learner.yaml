@@ -1,6 +1,6 @@
 # Learner: one pod; publishes weights on 5556 behind the Service `learner`. For a GPU, add
-# `nvidia.com/gpu: 1` to resources.limits, use an image built with TORCH=cuda and set
-# COLLOIDNAV_SET to include learner.device=cuda.
+# `nvidia.com/gpu: 1` to resources.limits, use an image built with TORCH=cuda, set
+# COLLOIDNAV_SET to include learner.device=cuda and COLLOIDNAV_TORCH_THREADS to 4 or so.
 apiVersion: apps/v1
 kind: Deployment
 metadata:
@@ -17,7 +17,14 @@ spec:
       labels: {app.kubernetes.io/name: colloidnav, app.kubernetes.io/component: learner}
     spec:
       enableServiceLinks: false
-      securityContext: {runAsUser: 1000, runAsGroup: 1000, fsGroup: 1000}
+      # On SIGTERM the service writes its last checkpoint/snapshot: give it the time.
+      terminationGracePeriodSeconds: 120
+      securityContext:
+        runAsNonRoot: true
+        runAsUser: 1000
+        runAsGroup: 1000
+        fsGroup: 1000
+        seccompProfile: {type: RuntimeDefault}
       containers:
         - name: learner
           image: colloidnav
@@ -25,6 +32,9 @@ spec:
           args: ["learner", "--replay", "tcp://replay:5555", "--bind", "tcp://0.0.0.0:5556",
                  "--checkpoint-dir", "/data/checkpoints", "--resume"]
           envFrom: [{configMapRef: {name: colloidnav-env}}]
+          env:
+            # torch's intra-op threads (`--torch-threads`): more with a GPU or spare cores.
+            - {name: COLLOIDNAV_TORCH_THREADS, value: "1"}
           ports:
             - {name: weights, containerPort: 5556}
             - {name: metrics, containerPort: 9100}
@@ -37,6 +47,10 @@ spec:
             periodSeconds: 10
           resources:
             requests: {cpu: "1", memory: 2Gi}
+            limits: {cpu: "2", memory: 4Gi}
+          securityContext:
+            allowPrivilegeEscalation: false
+            capabilities: {drop: [ALL]}
           volumeMounts:
             - {name: checkpoints, mountPath: /data/checkpoints}
       volumes:

@@ -1,29 +1,6 @@
-# Prometheus for the cluster: static targets for the single-pod services, DNS discovery of the
-# actor pods through the headless Service `actor`. Reach it with
+# Prometheus for the cluster, configured by prometheus.yml (a generated ConfigMap, see
+# kustomization.yaml); its data is on the PersistentVolumeClaim prometheus-data. Reach it with
 # `kubectl -n colloidnav port-forward svc/prometheus 9090`.
-apiVersion: v1
-kind: ConfigMap
-metadata:
-  name: prometheus-config
-  namespace: colloidnav
-data:
-  prometheus.yml: |
-    global:
-      scrape_interval: 5s
-    scrape_configs:
-      - job_name: replay
-        static_configs: [{targets: ["replay:9100"]}]
-      - job_name: learner
-        static_configs: [{targets: ["learner:9100"]}]
-      - job_name: evaluator
-        static_configs: [{targets: ["evaluator:9100"]}]
-      - job_name: actor
-        dns_sd_configs:
-          - names: ["actor.colloidnav.svc.cluster.local"]
-            type: A
-            port: 9100
-            refresh_interval: 10s
----
 apiVersion: apps/v1
 kind: Deployment
 metadata:
@@ -32,21 +9,41 @@ metadata:
   labels: {app.kubernetes.io/name: colloidnav, app.kubernetes.io/component: prometheus}
 spec:
   replicas: 1
+  strategy: {type: Recreate}  # the data volume is ReadWriteOnce
   selector:
     matchLabels: {app.kubernetes.io/component: prometheus}
   template:
     metadata:
       labels: {app.kubernetes.io/name: colloidnav, app.kubernetes.io/component: prometheus}
     spec:
+      enableServiceLinks: false
+      securityContext:
+        # The official image's user (nobody).
+        runAsNonRoot: true
+        runAsUser: 65534
+        runAsGroup: 65534
+        fsGroup: 65534
+        seccompProfile: {type: RuntimeDefault}
       containers:
         - name: prometheus
           image: prom/prometheus:v2.53.0
           args: ["--config.file=/etc/prometheus/prometheus.yml",
-                 "--storage.tsdb.path=/prometheus"]
+                 "--storage.tsdb.path=/prometheus", "--storage.tsdb.retention.time=15d"]
           ports:
             - {name: http, containerPort: 9090}
           readinessProbe:
             httpGet: {path: /-/ready, port: http}
+          livenessProbe:
+            httpGet: {path: /-/healthy, port: http}
+            initialDelaySeconds: 30
+            periodSeconds: 15
+          resources:
+            requests: {cpu: 250m, memory: 512Mi}
+            limits: {cpu: "1", memory: 2Gi}
+          securityContext:
+            allowPrivilegeEscalation: false
+            readOnlyRootFilesystem: true
+            capabilities: {drop: [ALL]}
           volumeMounts:
             - {name: config, mountPath: /etc/prometheus}
             - {name: data, mountPath: /prometheus}
@@ -54,7 +51,7 @@ spec:
         - name: config
           configMap: {name: prometheus-config}
         - name: data
-          emptyDir: {}
+          persistentVolumeClaim: {claimName: prometheus-data}
 ---
 apiVersion: v1
 kind: Service

@@ -16,7 +16,14 @@ spec:
       labels: {app.kubernetes.io/name: colloidnav, app.kubernetes.io/component: replay}
     spec:
       enableServiceLinks: false
-      securityContext: {runAsUser: 1000, runAsGroup: 1000, fsGroup: 1000}
+      # On SIGTERM the service writes its last checkpoint/snapshot: give it the time.
+      terminationGracePeriodSeconds: 120
+      securityContext:
+        runAsNonRoot: true
+        runAsUser: 1000
+        runAsGroup: 1000
+        fsGroup: 1000
+        seccompProfile: {type: RuntimeDefault}
       containers:
         - name: replay
           image: colloidnav
@@ -35,6 +42,11 @@ spec:
             periodSeconds: 10
           resources:
             requests: {cpu: "1", memory: 4Gi}
+            # The buffer is in memory: raise the memory limit with replay.capacity.
+            limits: {cpu: "2", memory: 6Gi}
+          securityContext:
+            allowPrivilegeEscalation: false
+            capabilities: {drop: [ALL]}
           volumeMounts:
             - {name: snapshots, mountPath: /data/replay}
       volumes:

@@ -31,3 +31,15 @@ spec:
   resources:
     requests:
       storage: 1Gi
+---
+# Prometheus's time series outlive its pod.
+apiVersion: v1
+kind: PersistentVolumeClaim
+metadata:
+  name: prometheus-data
+  namespace: colloidnav
+spec:
+  accessModes: [ReadWriteOnce]
+  resources:
+    requests:
+      storage: 10Gi

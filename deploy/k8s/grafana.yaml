@@ -1,0 +1,79 @@
+# Grafana with the Prometheus datasource and the colloidnav dashboard provisioned from
+# generated ConfigMaps (kustomization.yaml). No anonymous access; the admin password comes
+# from the Secret grafana-admin (key: password), which you create:
+#   kubectl -n colloidnav create secret generic grafana-admin \
+#       --from-literal=password="$(openssl rand -base64 24)"
+#   kubectl -n colloidnav port-forward svc/grafana 3000
+# Its own state (users, preferences) is in an emptyDir: everything else is provisioned.
+apiVersion: apps/v1
+kind: Deployment
+metadata:
+  name: grafana
+  namespace: colloidnav
+  labels: {app.kubernetes.io/name: colloidnav, app.kubernetes.io/component: grafana}
+spec:
+  replicas: 1
+  selector:
+    matchLabels: {app.kubernetes.io/component: grafana}
+  template:
+    metadata:
+      labels: {app.kubernetes.io/name: colloidnav, app.kubernetes.io/component: grafana}
+    spec:
+      enableServiceLinks: false
+      securityContext:
+        # The official image's user.
+        runAsNonRoot: true
+        runAsUser: 472
+        runAsGroup: 472
+        fsGroup: 472
+        seccompProfile: {type: RuntimeDefault}
+      containers:
+        - name: grafana
+          image: grafana/grafana:11.1.0
+          env:
+            - {name: GF_SECURITY_ADMIN_USER, value: admin}
+            - name: GF_SECURITY_ADMIN_PASSWORD
+              valueFrom:
+                secretKeyRef: {name: grafana-admin, key: password}
+            - {name: GF_AUTH_ANONYMOUS_ENABLED, value: "false"}
+            - {name: GF_USERS_ALLOW_SIGN_UP, value: "false"}
+            - name: GF_DASHBOARDS_DEFAULT_HOME_DASHBOARD_PATH
+              value: /var/lib/grafana/dashboards/colloidnav.json
+          ports:
+            - {name: http, containerPort: 3000}
+          readinessProbe:
+            httpGet: {path: /api/health, port: http}
+          livenessProbe:
+            httpGet: {path: /api/health, port: http}
+            initialDelaySeconds: 60
+            periodSeconds: 15
+          resources:
+            requests: {cpu: 100m, memory: 256Mi}
+            limits: {cpu: 500m, memory: 512Mi}
+          securityContext:
+            allowPrivilegeEscalation: false
+            capabilities: {drop: [ALL]}
+          volumeMounts:
+            - {name: data, mountPath: /var/lib/grafana}
+            - {name: datasources, mountPath: /etc/grafana/provisioning/datasources}
+            - {name: dashboard-provider, mountPath: /etc/grafana/provisioning/dashboards}
+            - {name: dashboards, mountPath: /var/lib/grafana/dashboards}
+      volumes:
+        - name: data
+          emptyDir: {}
+        - name: datasources
+          configMap: {name: grafana-datasources}
+        - name: dashboard-provider
+          configMap: {name: grafana-dashboard-provider}
+        - name: dashboards
+          configMap: {name: grafana-dashboards}
+---
+apiVersion: v1
+kind: Service
+metadata:
+  name: grafana
+  namespace: colloidnav
+spec:
+  selector: {app.kubernetes.io/component: grafana}
+  ports:
+    - {name: http, port: 3000, targetPort: http}

@@ -2,13 +2,20 @@
 
 Subcommands import their module lazily so that `colloidnav --help` is instant and each
 service loads only what it needs.
+
+A user's mistake (a bad `--set` value, an unknown choice, a missing file) is one line on
+stderr and exit status 2, as argparse does for a wrong flag; COLLOIDNAV_TRACEBACK=1 shows the
+traceback instead.
 """
 
 from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import sys
+
+from common.cliutil import HelpFormatter, UsageError
 
 # name -> (module with `add_arguments(parser)` and `run(args) -> int`, one-line help)
 SUBCOMMANDS: dict[str, tuple[str, str]] = {}
@@ -19,6 +26,8 @@ def register(name: str, module: str, help_text: str) -> None:
 
 
 register("train", "services.train", "run replay, learner, actors and evaluator locally (no Docker)")
+register("status", "services.status", "how a run stands: processes, counters, last evaluation")
+register("plot", "services.plot", "plot a run's learning curves against env steps (PNG)")
 register("actor", "services.actor.main", "simulate particles epsilon-greedily, stream transitions")
 register("evaluator", "services.evaluator.main", "greedy evaluation of weights or a checkpoint")
 register("mdp", "services.mdp", "plan the model-based MDP baseline on a known map and save it")
@@ -32,27 +41,60 @@ register("bench", "services.bench",
          "benchmarks that print figures: sim, replay, learner, actor, training, scaling, imitation")
 
 
-def build_parser() -> argparse.ArgumentParser:
+def version() -> str:
+    from importlib.metadata import PackageNotFoundError
+    from importlib.metadata import version as package_version
+
+    try:
+        return package_version("colloidnav")
+    except PackageNotFoundError:  # run from a source tree that was never installed
+        return "unknown"
+
+
+def build_parser(command: str | None = None) -> argparse.ArgumentParser:
+    """The parser; only `command`'s module (default: the one named in sys.argv) is imported."""
+    command = (sys.argv[1:2] or [None])[0] if command is None else command
     parser = argparse.ArgumentParser(
         prog="colloidnav",
         description="Distributed deep Q-learning for colloidal robots navigating unknown "
         "obstacle fields (Yang, Bevan & Li). Every service also runs alone.",
+        formatter_class=HelpFormatter,
     )
+    parser.add_argument("--version", action="version", version=f"colloidnav {version()}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
     for name, (module, help_text) in SUBCOMMANDS.items():
-        p = sub.add_parser(name, help=help_text, description=help_text)
+        p = sub.add_parser(name, help=help_text, description=help_text,
+                           formatter_class=HelpFormatter)
         p.set_defaults(_module=module)
         # Modules are imported to add their own arguments only when that command runs.
-        if name in sys.argv[1:2]:
+        if name == command:
             importlib.import_module(module).add_arguments(p)
     return parser
+
+
+def user_error_types() -> tuple[type[BaseException], ...]:
+    from common.config import ConfigError
+    from common.maps import MapFormatError
+
+    return (UsageError, ConfigError, MapFormatError, FileNotFoundError, NotADirectoryError,
+            IsADirectoryError)
 
 
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     sys.argv[1:] = argv
-    args = build_parser().parse_args(argv)
-    return int(importlib.import_module(args._module).run(args) or 0)
+    command = argv[0] if argv else None
+    try:
+        args = build_parser(command).parse_args(argv)
+        return int(importlib.import_module(args._module).run(args) or 0)
+    except user_error_types() as e:
+        if os.environ.get("COLLOIDNAV_TRACEBACK"):
+            raise
+        message = str(e) if not isinstance(e, OSError) or not e.filename else (
+            f"{e.strerror or e}: {e.filename}")
+        prog = f"colloidnav {command}" if command else "colloidnav"
+        print(f"{prog}: error: {message}", file=sys.stderr)
+        return 2
 
 
 if __name__ == "__main__":

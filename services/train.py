@@ -2,9 +2,11 @@
 
 Starts replay, learner, N actors and the evaluator as child processes running the very same
 commands that docker compose runs (`colloidnav replay|learner|actor|evaluator`), supervises
-them (a crashed child is restarted), shows one live progress line, writes the Prometheus
-file-SD targets, and on Ctrl-C / SIGTERM / --duration stops them in data-flow order so that the
-learner writes a final checkpoint and the replay server a final snapshot.
+them (a crashed child is restarted, at most --max-restarts times; then the run stops and
+`train` exits 1), shows one live progress line, appends it to progress.csv, writes the
+Prometheus file-SD targets, and on Ctrl-C / SIGTERM / --duration stops them in data-flow order
+so that the learner writes a final checkpoint and the replay server a final snapshot. The run
+folder's files are described in services.runfolder.
 """
 
 from __future__ import annotations
@@ -12,6 +14,8 @@ from __future__ import annotations
 import argparse
 import contextlib
 import json
+import logging
+import math
 import os
 import signal
 import subprocess
@@ -20,17 +24,26 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from common.cliutil import free_port
+from common.cliutil import UsageError, free_port
 from common.config import add_config_arguments, load_config, save_config
+from common.logsetup import add_logging_arguments, setup_logging
 from common.metrics import scrape, total
 from common.replay_client import ReplayClient
+from services.runfolder import (
+    ProgressWriter,
+    progress_columns,
+    read_json,
+    read_progress,
+    write_json,
+)
 
 HOST = "127.0.0.1"
+log = logging.getLogger("colloidnav.train")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_config_arguments(parser)
-    parser.add_argument("--actors", type=int, default=2, help="actor processes (default 2)")
+    parser.add_argument("--actors", type=int, default=2, help="actor processes")
     parser.add_argument(
         "--duration", type=float, default=None, help="seconds to train (default: until Ctrl-C)"
     )
@@ -38,21 +51,40 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--run-dir", default=None, help="run folder (default runs/YYYYmmdd-HHMMSS)"
     )
     parser.add_argument(
-        "--resume", action="store_true", help="continue the run in --run-dir from its checkpoint"
+        "--resume", action="store_true",
+        help="continue the run in --run-dir (its config.toml, checkpoint, replay snapshot and "
+        "progress.csv); extra --set values apply on top",
     )
     parser.add_argument(
         "--seed", type=int, default=None, help="seed of the learner and actors (default: config)"
     )
     parser.add_argument("--no-evaluator", action="store_true", help="do not run the evaluator")
     parser.add_argument(
-        "--progress-interval", type=float, default=2.0, help="seconds between progress updates"
+        "--progress-interval", type=float, default=2.0,
+        help="seconds between progress updates (one row of progress.csv each)",
     )
+    parser.add_argument(
+        "--max-restarts", type=int, default=10,
+        help="restarts allowed to each child; its next exit stops the run (exit status 1)",
+    )
+    add_logging_arguments(parser)
 
 
-def write_json(path: Path, data: object) -> None:
-    tmp = path.with_suffix(".tmp")
-    tmp.write_text(json.dumps(data, indent=1))
-    os.replace(tmp, path)
+class MonotoneSum:
+    """A total over processes whose counters restart at 0 when the process does."""
+
+    def __init__(self, start: float = 0.0) -> None:
+        self.base = start
+        self.last: dict[str, float] = {}
+
+    def update(self, source: str, value: float) -> None:
+        if value < self.last.get(source, 0.0):  # the process restarted: keep what it counted
+            self.base += self.last[source]
+        self.last[source] = value
+
+    @property
+    def total(self) -> float:
+        return self.base + sum(self.last.values())
 
 
 @dataclass
@@ -72,17 +104,16 @@ class Child:
     exit_codes: list[int] = field(default_factory=list)
 
     def start(self, run_start: float) -> None:
-        log = open(self.log_path, "ab")  # noqa: SIM115 — the child owns it for its life
-        env = dict(os.environ, PYTHONUNBUFFERED="1", COLLOIDNAV_LOG_FORMAT="plain",
-                   COLLOIDNAV_RUN_START=str(run_start))
+        out = open(self.log_path, "ab")  # noqa: SIM115 — the child owns it for its life
+        env = dict(os.environ, PYTHONUNBUFFERED="1", COLLOIDNAV_RUN_START=str(run_start))
         self.process = subprocess.Popen(
             [sys.executable, "-m", "services.cli", self.role, *self.args],
-            stdout=log,
+            stdout=out,
             stderr=subprocess.STDOUT,
             env=env,
             start_new_session=True,  # Ctrl-C reaches the launcher only; it stops children
         )
-        log.close()
+        out.close()
         self.started_at = time.monotonic()
 
     def alive(self) -> bool:
@@ -94,33 +125,52 @@ class Launcher:
         self.args = args
         stamp = time.strftime("%Y%m%d-%H%M%S")
         self.run_dir = Path(args.run_dir or Path("runs") / stamp).resolve()
-        if self.run_dir.exists() and any(self.run_dir.iterdir()) and not args.resume:
+        base_config = args.config
+        if args.resume:
+            if args.run_dir is None:
+                raise UsageError("--resume needs --run-dir RUN, the run folder to continue")
+            if not (self.run_dir / "config.toml").is_file():
+                raise UsageError(f"{self.run_dir} holds no run to resume (no config.toml)")
+            base_config = args.config or self.run_dir / "config.toml"
+        elif self.run_dir.exists() and any(self.run_dir.iterdir()):
             ckpt = self.run_dir / "checkpoints"
-            if ckpt.exists() and any(ckpt.iterdir()):
-                raise SystemExit(
+            if (ckpt.exists() and any(ckpt.iterdir())) or (self.run_dir / "progress.csv").exists():
+                raise UsageError(
                     f"{self.run_dir} already holds a run; pass --resume to continue it "
                     "or choose another --run-dir"
                 )
-        for sub in ("checkpoints", "replay", "logs", "prometheus"):
-            (self.run_dir / sub).mkdir(parents=True, exist_ok=True)
         sets = list(args.set)
         if args.seed is not None:
             sets.append(f"learner.seed={args.seed}")
-        self.config = load_config(args.config, sets)
+        self.config = load_config(base_config, sets)  # before any folder is made
+        for sub in ("checkpoints", "replay", "logs", "prometheus"):
+            (self.run_dir / sub).mkdir(parents=True, exist_ok=True)
         self.config_path = self.run_dir / "config.toml"
         save_config(self.config, self.config_path)
         self.replay_address = f"tcp://{HOST}:{free_port()}"
         self.weights_address = f"tcp://{HOST}:{free_port()}"
         self.children: list[Child] = []
         self._replay: ReplayClient | None = None  # asks replay which actors joined by hand
+        self._joined: list[str] = []  # metrics addresses of actors started by hand
         self.stop_requested = False
+        self.failed: str | None = None  # why the run stopped early, if it did
+        # A resumed run continues its clock and counters from the last row of progress.csv.
+        self.progress_path = self.run_dir / "progress.csv"
+        previous = read_progress(self.progress_path)[-1:] if args.resume else []
+        prev = previous[0] if previous else {}
+        self.time_offset = float(prev.get("time_s") or 0.0)
+        self.env_steps = MonotoneSum(float(prev.get("env_steps") or 0.0))
+        self.updates = MonotoneSum(float(prev.get("updates") or 0.0))
+        self.progress = ProgressWriter(self.progress_path,
+                                       progress_columns(list(self.config.evaluator.maps)))
         self.started = time.monotonic()
-        self.run_start = time.time()
+        self.run_start = time.time() - self.time_offset  # the evaluator's time_s origin too
         self._build_children()
 
     def _child(self, name: str, role: str, extra: list[str]) -> Child:
         port = free_port()
-        common_args = ["--metrics-port", str(port), "--config", str(self.config_path)]
+        common_args = ["--metrics-port", str(port), "--config", str(self.config_path),
+                       "--log-level", self.args.log_level, "--log-format", self.args.log_format]
         log_path = self.run_dir / "logs" / f"{name}.log"
         return Child(name, role, [*common_args, *extra], port, log_path)
 
@@ -176,13 +226,16 @@ class Launcher:
             }
             for c in self.children
         ]
-        groups += self._joined_actor_targets()
+        joined = self._joined_actor_targets()
+        self._joined = [addr for group in joined for addr in group["targets"]]
+        groups += joined
         write_json(self.run_dir / "prometheus" / "targets.json", groups)
         write_json(
             self.run_dir / "processes.json",
             [
                 {"name": c.name, "role": c.role, "pid": c.process.pid if c.alive() else None,
-                 "metrics": f"http://{HOST}:{c.metrics_port}/metrics", "restarts": c.restarts}
+                 "metrics": f"http://{HOST}:{c.metrics_port}/metrics", "restarts": c.restarts,
+                 "exit_codes": c.exit_codes[-5:]}
                 for c in self.children
             ],
         )
@@ -213,12 +266,20 @@ class Launcher:
             if child.process is not None and child.next_start == 0.0:
                 code = child.process.returncode
                 child.exit_codes.append(code)
+                if child.restarts >= self.args.max_restarts:
+                    self.failed = (f"{child.name} exited with code {code} after "
+                                   f"{child.restarts} restarts (--max-restarts "
+                                   f"{self.args.max_restarts}); log: {child.log_path}")
+                    self.log(self.failed, logging.ERROR)
+                    self.stop_requested = True
+                    child.next_start = math.inf
+                    continue
                 # Back off when a child keeps crashing right after its start.
                 quick = now - child.started_at < 10.0
                 delay = min(30.0, 2.0 ** min(child.restarts, 5)) if quick else 1.0
                 child.next_start = now + delay
                 self.log(f"{child.name} exited with code {code}; restarting in {delay:.0f} s "
-                         f"(log: {child.log_path})")
+                         f"(log: {child.log_path})", logging.WARNING)
                 continue
             if now >= child.next_start:
                 if child.process is not None:
@@ -243,25 +304,69 @@ class Launcher:
                 try:
                     child.process.wait(max(0.1, deadline - time.monotonic()))
                 except subprocess.TimeoutExpired:
-                    self.log(f"{child.name} did not stop within 60 s; killing it")
+                    self.log(f"{child.name} did not stop within 60 s; killing it",
+                             logging.WARNING)
                     child.process.kill()
                     child.process.wait()
 
     # --- progress ------------------------------------------------------------------------------
-    def metrics(self, role: str) -> list[dict]:
-        out = []
-        for child in self.children:
-            if child.role == role and child.alive():
-                with contextlib.suppress(OSError):
-                    out.append(scrape(f"http://{HOST}:{child.metrics_port}/metrics", 1.0))
-        return out
+    def _scrape(self, child: Child) -> dict | None:
+        if not child.alive():
+            return None
+        try:
+            return scrape(f"http://{HOST}:{child.metrics_port}/metrics", 1.0)
+        except OSError:
+            return None
 
     def snapshot(self) -> dict:
-        actors = self.metrics("actor")
-        learner = self.metrics("learner")
-        env_steps = sum(total(m, "colloidnav_actor_env_steps_total") for m in actors)
-        updates = sum(total(m, "colloidnav_learner_updates_total") for m in learner)
-        return {"time": time.monotonic(), "env_steps": env_steps, "updates": updates}
+        """Counters over every process (a restarted one's count kept) and the latest gauges."""
+        gauges: dict[str, list[float]] = {"loss": [], "mean_q": [], "epsilon": [],
+                                          "replay_size": []}
+        for child in self.children:
+            m = self._scrape(child)
+            if m is None:
+                continue
+            if child.role == "actor":
+                self.env_steps.update(child.name, total(m, "colloidnav_actor_env_steps_total"))
+                if "colloidnav_actor_epsilon" in m:
+                    gauges["epsilon"].append(total(m, "colloidnav_actor_epsilon"))
+            elif child.role == "learner":
+                self.updates.update(child.name, total(m, "colloidnav_learner_updates_total"))
+                if total(m, "colloidnav_learner_updates_total") > 0:  # gauges set by an update
+                    gauges["loss"].append(total(m, "colloidnav_learner_loss"))
+                    gauges["mean_q"].append(total(m, "colloidnav_learner_mean_q"))
+            elif child.role == "replay" and "colloidnav_replay_size" in m:
+                gauges["replay_size"].append(total(m, "colloidnav_replay_size"))
+        for addr in self._joined:  # actors started by hand count too
+            with contextlib.suppress(OSError):
+                m = scrape(f"http://{addr}/metrics", 1.0)
+                self.env_steps.update(addr, total(m, "colloidnav_actor_env_steps_total"))
+                if "colloidnav_actor_epsilon" in m:
+                    gauges["epsilon"].append(total(m, "colloidnav_actor_epsilon"))
+        snap: dict = {"time": time.monotonic(), "env_steps": self.env_steps.total,
+                      "updates": self.updates.total}
+        for name, values in gauges.items():
+            snap[name] = sum(values) / len(values) if values else None
+        return snap
+
+    def progress_row(self, prev: dict, cur: dict) -> dict:
+        dt = cur["time"] - prev["time"]
+        row = {
+            "time_s": round(time.time() - self.run_start, 2),
+            "env_steps": int(cur["env_steps"]),
+            "updates": int(cur["updates"]),
+            "env_steps_per_s": (cur["env_steps"] - prev["env_steps"]) / dt if dt > 0 else None,
+            "updates_per_s": (cur["updates"] - prev["updates"]) / dt if dt > 0 else None,
+            "loss": cur["loss"],
+            "mean_q": cur["mean_q"],
+            "epsilon": cur["epsilon"],
+            "replay_size": None if cur["replay_size"] is None else int(cur["replay_size"]),
+        }
+        ev = self.latest_eval()
+        for name, res in ((ev or {}).get("results") or {}).items():
+            if isinstance(res, dict):
+                row[f"success_{name}"] = res.get("success_rate")
+        return row
 
     def latest_eval(self) -> dict | None:
         path = self.run_dir / "eval.jsonl"
@@ -295,10 +400,28 @@ class Launcher:
             line += f"  down: {','.join(down)}"
         return line
 
-    def log(self, message: str) -> None:
+    def log(self, message: str, level: int = logging.INFO) -> None:
         if sys.stdout.isatty():
             sys.stdout.write("\r\033[K")
-        print(message, flush=True)
+            sys.stdout.flush()
+        log.log(level, message)
+
+    def write_run_json(self, state: str, exit_code: int | None = None) -> None:
+        info = read_json(self.run_dir / "run.json") if state != "running" else None
+        info = info if isinstance(info, dict) else {}
+        info.update({
+            "replay": self.replay_address, "learner": self.weights_address,
+            "config": str(self.config_path),
+            "join": f"colloidnav actor --replay {self.replay_address} "
+                    f"--learner {self.weights_address} --config {self.config_path}",
+            "launcher_pid": os.getpid(), "actors": self.args.actors, "state": state,
+        })
+        if state == "running":
+            info["started"] = time.strftime("%Y-%m-%dT%H:%M:%S%z")
+        else:
+            info.update(exit_code=exit_code, error=self.failed,
+                        finished=time.strftime("%Y-%m-%dT%H:%M:%S%z"))
+        write_json(self.run_dir / "run.json", info)
 
     def write_summary(self, last: dict) -> None:
         checkpoints = sorted((self.run_dir / "checkpoints").glob("*.pt"))
@@ -311,6 +434,7 @@ class Launcher:
             "latest_checkpoint": str(checkpoints[-1]) if checkpoints else None,
             "restarts": {c.name: c.restarts for c in self.children if c.restarts},
             "final_eval": self.latest_eval(),
+            "error": self.failed,
         }
         (self.run_dir / "summary.json").write_text(json.dumps(summary, indent=2))
 
@@ -323,13 +447,7 @@ class Launcher:
         self.log(f"run folder {self.run_dir}  (logs in {self.run_dir / 'logs'})")
         self.log(f"more actors: colloidnav actor --replay {self.replay_address} "
                  f"--learner {self.weights_address} --config {self.config_path}")
-        write_json(
-            self.run_dir / "run.json",
-            {"replay": self.replay_address, "learner": self.weights_address,
-             "config": str(self.config_path),
-             "join": f"colloidnav actor --replay {self.replay_address} "
-                     f"--learner {self.weights_address} --config {self.config_path}"},
-        )
+        self.write_run_json("running")
         for child in self.children:
             child.start(self.run_start)
         self.write_targets()
@@ -344,27 +462,35 @@ class Launcher:
                 self.supervise_once()
                 if time.monotonic() >= next_progress:
                     last = self.snapshot()
+                    self.progress.write(self.progress_row(prev, last))
                     line = self.progress_line(prev, last)
                     if tty:
                         sys.stdout.write("\r\033[K" + line)
                         sys.stdout.flush()
                     elif time.monotonic() >= next_plain:  # one line per 30 s in logs
-                        print(line, flush=True)
+                        log.info(line)
                         next_plain = time.monotonic() + 30.0
                     prev = last
                     next_progress = time.monotonic() + self.args.progress_interval
                     self.write_targets()
                 time.sleep(0.2)
         finally:
-            last = self.snapshot()
+            final = self.snapshot()
+            self.progress.write(self.progress_row(prev, final))
             self.log("stopping: final checkpoint and replay snapshot ...")
             if self._replay is not None:
                 self._replay.close()
             self.stop()
-            self.write_summary(last)
+            self.write_targets()  # every pid now null
+            self.write_summary(final)
+            code = 1 if self.failed else 0
+            self.write_run_json("failed" if self.failed else "finished", code)
             self.log(f"summary written to {self.run_dir / 'summary.json'}")
-        return 0
+        return code
 
 
 def run(args: argparse.Namespace) -> int:
+    setup_logging("train", args.log_level, args.log_format, stream=sys.stdout)
+    if args.log_format == "text":  # the launcher's own lines stay as short as the progress line
+        logging.getLogger().handlers[0].setFormatter(logging.Formatter("%(message)s"))
     return Launcher(args).run()

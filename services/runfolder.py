@@ -1,0 +1,135 @@
+"""The files of a run folder that `colloidnav train` writes and `status` and `plot` read.
+
+- run.json: the join addresses, the launcher's pid and the run's state (running, finished,
+  failed) with its exit code;
+- processes.json: each child process, its pid (null when down) and its restarts;
+- progress.csv: one row per progress interval (Stable-Baselines3's convention), the columns
+  of PROGRESS_FIELDS then `success_<map>`, the latest greedy success rate of each evaluation
+  map (empty until the first evaluation); an unknown value is an empty cell;
+- eval.jsonl: one JSON object per evaluation (written by the evaluator);
+- summary.json: written when the run stops.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import os
+from pathlib import Path
+from typing import Any
+
+PROGRESS_FIELDS = (
+    "time_s",
+    "env_steps",
+    "updates",
+    "env_steps_per_s",
+    "updates_per_s",
+    "loss",
+    "mean_q",
+    "epsilon",
+    "replay_size",
+)
+SUCCESS_PREFIX = "success_"
+
+
+def progress_columns(eval_maps: list[str]) -> list[str]:
+    return [*PROGRESS_FIELDS, *(SUCCESS_PREFIX + name for name in eval_maps)]
+
+
+def _cell(value: Any) -> str:
+    if value is None or (isinstance(value, float) and not math.isfinite(value)):
+        return ""
+    if isinstance(value, float):
+        return f"{value:.6g}"
+    return str(value)
+
+
+class ProgressWriter:
+    """Appends rows to progress.csv; a file with other columns is rewritten with these."""
+
+    def __init__(self, path: Path, columns: list[str]) -> None:
+        self.path = Path(path)
+        self.columns = list(columns)
+        if self.path.exists():
+            with open(self.path, newline="") as f:
+                header = next(csv.reader(f), None)
+            if header != self.columns:
+                rows = read_progress(self.path)
+                self._write_header()
+                for row in rows:
+                    self.write(row)
+        else:
+            self._write_header()
+
+    def _write_header(self) -> None:
+        with open(self.path, "w", newline="") as f:
+            csv.writer(f).writerow(self.columns)
+
+    def write(self, row: dict[str, Any]) -> None:
+        with open(self.path, "a", newline="") as f:
+            csv.writer(f).writerow([_cell(row.get(c)) for c in self.columns])
+
+
+def read_progress(path: Path) -> list[dict[str, float | None]]:
+    """The rows of a progress.csv as numbers (None for an empty cell); [] when absent."""
+    path = Path(path)
+    if not path.is_file():
+        return []
+    rows = []
+    with open(path, newline="") as f:
+        for raw in csv.DictReader(f):
+            row: dict[str, float | None] = {}
+            for key, value in raw.items():
+                if key is None:
+                    continue
+                try:
+                    row[key] = float(value) if value not in (None, "") else None
+                except ValueError:
+                    row[key] = None
+            if row.get("time_s") is not None:  # a line cut short by a kill is skipped
+                rows.append(row)
+    return rows
+
+
+def read_eval_log(path: Path) -> list[dict[str, Any]]:
+    """The records of an eval.jsonl; damaged lines (a run killed mid-write) are skipped."""
+    path = Path(path)
+    if not path.is_file():
+        return []
+    records = []
+    for line in path.read_text().splitlines():
+        try:
+            rec = json.loads(line)
+        except json.JSONDecodeError:
+            continue
+        if isinstance(rec, dict) and isinstance(rec.get("results"), dict):
+            records.append(rec)
+    return records
+
+
+def read_json(path: Path) -> Any:
+    """A JSON file's content, or None when it is absent or unreadable."""
+    try:
+        return json.loads(Path(path).read_text())
+    except (OSError, json.JSONDecodeError):
+        return None
+
+
+def write_json(path: Path, data: object) -> None:
+    path = Path(path)
+    tmp = path.with_suffix(".tmp")
+    tmp.write_text(json.dumps(data, indent=1))
+    os.replace(tmp, path)
+
+
+def pid_alive(pid: Any) -> bool:
+    if not isinstance(pid, int) or pid <= 0:
+        return False
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # exists, another user's
+        return True
+    return True

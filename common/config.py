@@ -200,26 +200,6 @@ def parse_assignments(items: list[str]) -> dict[str, dict[str, Any]]:
     return out
 
 
-def load_config(path: str | Path | None = None, sets: list[str] | None = None) -> Config:
-    config = Config()
-    if path is not None:
-        try:
-            with open(path, "rb") as f:
-                apply(config, tomllib.load(f))
-        except tomllib.TOMLDecodeError as e:
-            raise ConfigError(f"{path}: not valid TOML: {e}") from None
-        except FileNotFoundError:
-            raise ConfigError(f"config file {path} does not exist") from None
-    env_sets = [s for s in os.environ.get("COLLOIDNAV_SET", "").split(";") if s.strip()]
-    apply(config, parse_assignments(env_sets))
-    apply(config, parse_assignments(sets or []))
-    if config.learner.network == "fast-ray-hl" and config.replay.shaping:
-        # shaped returns leave [0, 1], the support of that network's value histograms
-        raise ConfigError("learner.network=fast-ray-hl learns values in [0, 1]; it cannot "
-                          "be combined with replay.shaping (shaped returns go below 0)")
-    return config
-
-
 def validate_choices(config: Config) -> None:
     """Settings that name one of a fixed set of choices must name a known one."""
     from common.choices import DEVICE_PATTERN, LOSSES, NETWORK_NAMES
@@ -237,6 +217,27 @@ def validate_choices(config: Config) -> None:
                           "cuda, cuda:N, auto, mps")
 
 
+def load_config(path: str | Path | None = None, sets: list[str] | None = None) -> Config:
+    config = Config()
+    if path is not None:
+        try:
+            with open(path, "rb") as f:
+                apply(config, tomllib.load(f))
+        except tomllib.TOMLDecodeError as e:
+            raise ConfigError(f"{path}: not valid TOML: {e}") from None
+        except FileNotFoundError:
+            raise ConfigError(f"config file {path} does not exist") from None
+    env_sets = [s for s in os.environ.get("COLLOIDNAV_SET", "").split(";") if s.strip()]
+    apply(config, parse_assignments(env_sets))
+    apply(config, parse_assignments(sets or []))
+    validate_choices(config)
+    if config.learner.network == "fast-ray-hl" and config.replay.shaping:
+        # shaped returns leave [0, 1], the support of that network's value histograms
+        raise ConfigError("learner.network=fast-ray-hl learns values in [0, 1]; it cannot "
+                          "be combined with replay.shaping (shaped returns go below 0)")
+    return config
+
+
 def _toml_value(value: Any) -> str:
     if isinstance(value, bool):
         return "true" if value else "false"
@@ -250,7 +251,6 @@ def _toml_value(value: Any) -> str:
 def to_toml(config: Config, with_docs: bool = True) -> str:
     lines: list[str] = []
     for section in dataclasses.fields(config):
-    validate_choices(config)
         lines.append(f"[{section.name}]")
         values = getattr(config, section.name)
         for f in dataclasses.fields(values):

@@ -22,7 +22,8 @@ transitions a map-aware teacher labelled (`teacher_action`, `common.teacher`):
     loss    = TD loss + lambda * mean_labelled w_i * J_E(s_i)
 
 which is zero once Q ranks the teacher's action first by the margin m. Unlabelled
-transitions (free space, hindsight goals) learn from the TD loss alone.
+transitions (free space, hindsight goals) learn from the TD loss alone. The priorities sent
+back are |TD error| + J_E, so the states where Q still disagrees with the teacher come back.
 
 `n` is the number of environment steps the transition spans (n-step returns; the replay
 server sums the n rewards), `w` the importance weights of prioritised replay (1 for uniform).
@@ -252,12 +253,15 @@ class DoubleDQN:
                                              delta=cfg.huber_delta)
         loss = (weights_B * elementwise_B).mean()
         stats: dict[str, Any] = {}
+        priority_B = (q_B.detach() - td_target_B).abs().float()
         if self.margin_loss is not None:
             teacher_B = self._tensor(batch, "teacher_action", torch.int64, default=NO_LABEL)
             if self.online.value_bins:
                 q_BA = self.online.expected_q(logits_BAK)
             margin_B, labelled_B = self.margin_loss(q_BA.float(), teacher_B)
             labelled = int(labelled_B.sum())
+            # states where Q still disagrees with the teacher are replayed more often
+            priority_B = priority_B + margin_B.detach()
             if labelled:
                 margin = (weights_B * margin_B).sum() / labelled
                 loss = loss + cfg.margin_weight * margin
@@ -281,7 +285,7 @@ class DoubleDQN:
             "loss": float(loss.detach()),
             "mean_q": float(q_B.detach().mean()),
             "grad_norm": float(grad_norm),
-            "td_errors": (q_B.detach() - td_target_B).abs().float().cpu().numpy(),
+            "td_errors": priority_B.cpu().numpy(),
             **stats,
         }
 

@@ -17,6 +17,7 @@ from common.params import PhysicsParams
 from common.policies import AlwaysOnPolicy, RulePolicy
 from services.cli import main
 from services.report import displacements, msd, rule_fit, training
+from services.report.references import PAPER_METHOD, REFERENCE_LABELS, training_setup
 from services.report.report import shortfalls
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
@@ -24,6 +25,31 @@ PARAMS = PhysicsParams()
 FIGURES = ("fig2_trajectories.png", "fig2_displacements.png", "fig3_length_time.png",
            "fig4_msd.png", "fig5_tsne.png", "fig5_value_field.png", "fig_rule.png",
            "fig_training.png", "fig_trap_size.png", "fig_success_failures.png")
+
+
+TEACHER_CONFIG = {
+    "env": {"physics": "default"},
+    "actor": {"maps": ["FreeSpace", "Procedural", "TrainA", "TrainB"],
+              "map_weights": [0.2, 0.5, 0.15, 0.15], "teacher": "geodesic",
+              "teacher_angle": 60.0, "teacher_beta": 0.5},
+    "learner": {"margin_weight": 1.0},
+}
+PAPER_CONFIG = {
+    "env": {"physics": "default"},
+    "actor": {"maps": ["FreeSpace", "TrainA", "TrainB"], "map_weights": [0.3, 0.35, 0.35],
+              "teacher": "none", "teacher_beta": 0.5},
+    "learner": {"margin_weight": 0.0},
+}
+
+
+def _write_checkpoint(folder: Path, config: dict, seed: int) -> Path:
+    """A run folder holding one untrained checkpoint trained (nominally) under `config`."""
+    net = QNetworkPolicy.untrained("fast", seed=seed).net
+    (folder / "checkpoints").mkdir(parents=True)
+    torch.save({"learner": {"online": net.state_dict(), "config": {"network": "fast"}},
+                "counters": {"weights_version": 3}, "config": config},
+               folder / "checkpoints" / "ckpt-00000003.pt")
+    return folder
 
 
 def _write_run(root: Path) -> Path:
@@ -97,6 +123,109 @@ def test_summary_holds_the_headline_numbers(drl_report: tuple[int, Path]):
     assert any("Greedy success" in line for line in shortfalls(s))
 
 
+def test_quick_report_scores_the_reference_policies_beside_the_agent(
+        drl_report: tuple[int, Path]):
+    _, out = drl_report
+    s = json.loads((out / "summary.json").read_text())
+    rule, teacher = REFERENCE_LABELS["rule"], REFERENCE_LABELS["geodesic"]
+    assert rule == "rule (Eq. 3, no map)"
+    assert teacher == "geodesic teacher (knows the map; ceiling)"
+    maps = set(s["success_rate"]) | set(s["success_rate_training_maps"])
+    assert set(s["success_rate_reference"]) == {rule, teacher}
+    for rates in s["success_rate_reference"].values():
+        assert set(rates) == maps and all(0.0 <= v <= 1.0 for v in rates.values())
+    sc = s["sections"]["success"]
+    for who in ("rule", "geodesic"):  # the same tasks: as many episodes per map
+        assert {k: v["episodes"] for k, v in sc["references"][who]["maps"].items()} == {
+            k: v["episodes"] for k, v in sc["maps"].items()}
+    assert "baseline" not in sc and s["baseline"] is None
+    rows = (out / "success.csv").read_text().splitlines()
+    assert rows[0].startswith("map,who,label,success_rate")
+    assert sum(",rule," in r and rule in r for r in rows) == len(maps)
+    assert sum(",geodesic," in r and teacher in r for r in rows) == len(maps)
+    # Fig. 3: reference curves, and their ratios to the MDP on both panels
+    header = (out / "fig3_length_time.csv").read_text().splitlines()[0].split(",")
+    assert {"T_policy", "T_mdp", "T_rule", "T_geodesic", "success_geodesic"} <= set(header)
+    assert set(s["T_ratio_reference_mdp"]) == set(s["T_ratio_drl_mdp"])
+    for name, ratios in s["T_ratio_reference_mdp"].items():
+        assert set(ratios) == {rule, teacher}
+        assert all(len(r) == len(s["L_s"][name]) for r in ratios.values())
+    assert all("rule" in v and "geodesic" in v for v in s["speed_L_over_T_vmax"].values())
+    report = (out / "report.md").read_text()
+    assert f"reference: {rule}" in report and f"reference: {teacher}" in report
+    assert "<T>_rule" in report and "geodesic <T>/<T>_MDP" in report
+    # the run's checkpoint names no teacher: an older run, the paper's method
+    assert s["training"]["method"] == PAPER_METHOD
+    assert "## Training distribution and method" in report and "an older run" in report
+
+
+def test_baseline_agent_is_scored_beside_the_evaluated_one(tmp_path: Path):
+    main_run = _write_checkpoint(tmp_path / "teacher", TEACHER_CONFIG, seed=0)
+    paper_run = _write_checkpoint(tmp_path / "paper", PAPER_CONFIG, seed=1)
+    out = tmp_path / "out"
+    rc = main(["evaluate", "--run", str(main_run), "--baseline", str(paper_run), "--out",
+               str(out), "--quick", "--quiet", "--only", "success"])
+    assert rc == 0
+    s = json.loads((out / "summary.json").read_text())
+    assert s["training"]["method"] == "with teacher (geodesic)"
+    assert s["baseline"]["training"]["method"] == PAPER_METHOD
+    assert s["baseline"]["checkpoint"].endswith("ckpt-00000003.pt")
+    assert "--baseline" in s["command"]
+    base = s["success_rate_baseline"]
+    assert base["label"] == "baseline DRL, paper's method (no teacher)"
+    assert set(base["maps"]) == set(s["success_rate"]) | set(s["success_rate_training_maps"])
+    # two different networks on the same tasks: both are scored, separately
+    sc = s["sections"]["success"]
+    assert sc["label"] == "DRL, with teacher (geodesic)"
+    assert {k: v["episodes"] for k, v in sc["baseline"]["maps"].items()} == {
+        k: v["episodes"] for k, v in sc["maps"].items()}
+    report = (out / "report.md").read_text()
+    side_by_side = next(line for line in report.splitlines()
+                        if line.startswith("| map |") and "reference:" in line)
+    assert "DRL, with teacher (geodesic)" in side_by_side
+    assert "baseline DRL, paper's method (no teacher)" in side_by_side
+    assert side_by_side.index("with teacher") < side_by_side.index("paper's method")
+    # the training distribution and method of both runs, from their checkpoints
+    assert "FreeSpace 0.2, Procedural 0.5, TrainA 0.15, TrainB 0.15" in report
+    assert "FreeSpace 0.3, TrainA 0.35, TrainB 0.35" in report
+    assert "geodesic (cone 60 degrees) | 0.50 | 1.00" in report
+    assert "| none | - | 0.00 |" in report
+    csv_rows = (out / "success.csv").read_text().splitlines()
+    assert any(r.startswith("Moon,baseline,") for r in csv_rows)
+
+
+def test_training_setup_reads_the_method_from_the_config():
+    assert training_setup({})["method"] == PAPER_METHOD  # an older run
+    assert training_setup({"env": {}})["recorded"] is False
+    setup = training_setup(TEACHER_CONFIG)
+    assert setup["method"] == "with teacher (geodesic)" and setup["recorded"]
+    assert setup["teacher_beta"] == 0.5 and setup["margin_weight"] == 1.0
+    assert setup["maps"][1] == "Procedural" and setup["map_weights"][1] == 0.5
+    assert training_setup(PAPER_CONFIG)["method"] == PAPER_METHOD
+    assert training_setup(PAPER_CONFIG)["teacher_beta"] is None  # no teacher: no share
+    no_margin = {"actor": {"teacher": "geodesic"}, "learner": {"margin_weight": 0}}
+    assert training_setup(no_margin)["method"] == "with teacher (geodesic), no margin loss"
+
+
+def test_shortfalls_compare_the_agent_with_the_rule_and_the_baseline():
+    summary = {
+        "policy": "drl", "errors": {}, "sections": {}, "wanted_L_s": [],
+        "T_ratio_drl_mdp": {}, "L_s": {}, "far_mode_vmax_tau": {}, "speed_L_over_T_vmax": {},
+        "msd_exponents": {}, "success_rate": {"Moon": 0.6, "Rectangles": 0.99},
+        "success_rate_reference": {REFERENCE_LABELS["rule"]: {"Moon": 0.7, "Rectangles": 0.9}},
+        "success_rate_baseline": {"label": "baseline", "method": PAPER_METHOD,
+                                  "maps": {"Moon": 0.5, "Rectangles": 1.0}},
+    }
+    lines = shortfalls(summary)
+    rule = [x for x in lines if "straight-line rule" in x]
+    assert len(rule) == 1 and "Moon (60.0% vs 70.0%)" in rule[0] and "Rectangles" not in rule[0]
+    base = [x for x in lines if "baseline agent" in x]
+    assert len(base) == 1 and "Rectangles (100.0% vs 99.0%)" in base[0]
+    assert "Moon" not in base[0] and PAPER_METHOD in base[0]
+    # the rule evaluated against itself is no shortfall
+    assert not any("straight-line rule" in x for x in shortfalls({**summary, "policy": "rule"}))
+
+
 def test_rule_policy_needs_no_run_and_skips_fig5(tmp_path: Path):
     out = tmp_path / "rule"
     rc = main(["evaluate", "--policy", "rule", "--out", str(out), "--quick", "--quiet",
@@ -107,6 +236,8 @@ def test_rule_policy_needs_no_run_and_skips_fig5(tmp_path: Path):
     assert not (out / "fig5_tsne.png").exists()
     report = (out / "report.md").read_text()
     assert "Fig. 5 is not drawn" in report and "rule reference policy" in report
+    assert "None: `rule` is a reference policy, not a trained run." in report
+    assert s["training"] is None
 
 
 def test_drl_without_a_checkpoint_is_a_usage_error(tmp_path: Path, capsys):

@@ -93,6 +93,12 @@ class Context:
     skip_mdp: bool = False
     quick: bool = False
     progress: Progress = field(default_factory=Progress)
+    method: str | None = None
+    """the evaluated run's method ('with teacher (geodesic)', ...); None for a reference
+    policy."""
+    baseline: Policy | None = None
+    """a second trained agent (`--baseline`) scored beside the policy on the success maps."""
+    baseline_method: str | None = None
 
     @property
     def q_policy(self) -> Any | None:
@@ -103,6 +109,17 @@ class Context:
     def label(self) -> str:
         return {"drl": "DRL", "rule": "rule (Eq. 3)", "always-on": "always ON"}.get(
             self.policy_name, self.policy_name)
+
+    @property
+    def agent_label(self) -> str:
+        """The policy under test with its training method: 'DRL, with teacher (geodesic)'."""
+        return f"{self.label}, {self.method}" if self.method else self.label
+
+    @property
+    def baseline_label(self) -> str | None:
+        if self.baseline is None:
+            return None
+        return f"baseline DRL, {self.baseline_method or 'method not recorded'}"
 
     @property
     def vmax_tau(self) -> float:

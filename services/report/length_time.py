@@ -1,6 +1,7 @@
 """Fig. 3: mean path length <L> and mean first-arrival time <T> against L_s, for the policy
 under test and the MDP baseline planned on the known map, in free space and on an obstacle
-map (a crop of LargeTest, small enough for the MDP to solve in minutes)."""
+map (a crop of LargeTest, small enough for the MDP to solve in minutes). The rule of Eq. 3 (no
+map) and the geodesic teacher (knows the map) run the same tasks as reference curves."""
 
 from __future__ import annotations
 
@@ -20,6 +21,7 @@ from services.report.context import (
     save_figure,
     write_csv,
 )
+from services.report.references import REFERENCE_LABELS, REFERENCES, reference_policy
 from services.report.tasks import starts_by_length
 from services.report.trajectories import draw_trajectory
 
@@ -94,6 +96,10 @@ def _plan(ctx: Context, m: Any, target: np.ndarray, size: tuple[int, int] | None
     return result
 
 
+def _ratio(res: dict[str, list], mdp: dict[str, list]) -> list[float]:
+    return [a / b for a, b in zip(res["T"], mdp["T"], strict=True)]
+
+
 def speed(res: dict[str, list], vmax: float) -> float:
     """Least-squares slope of <L> against <T> through the origin, in vmax."""
     t, length = np.asarray(res["T"]), np.asarray(res["L"])
@@ -113,19 +119,24 @@ def build(ctx: Context) -> dict[str, Any]:
         entry["policy"] = _measure(ctx.policy, m, target, starts, ctx.sizes.length_runs, ctx,
                                    f"length_time/{name}/policy")
         entry["speed_policy_vmax"] = finite_or_none(speed(entry["policy"], ctx.params.vmax))
+        for who in REFERENCES:
+            entry[who] = _measure(reference_policy(who, m), m, target, starts,
+                                  ctx.sizes.length_runs, ctx, f"length_time/{name}/{who}")
+            entry[f"speed_{who}_vmax"] = finite_or_none(speed(entry[who], ctx.params.vmax))
         if not ctx.skip_mdp:
             ctx.progress(f"fig3: {name}: planning the MDP baseline")
             mdp = MDPPolicy(_plan(ctx, m, target, size, name))
             entry["mdp"] = _measure(mdp, m, target, starts, ctx.sizes.length_runs, ctx,
                                     f"length_time/{name}/mdp")
             entry["speed_mdp_vmax"] = finite_or_none(speed(entry["mdp"], ctx.params.vmax))
-            entry["T_ratio"] = [a / b for a, b in zip(entry["policy"]["T"], entry["mdp"]["T"],
-                                                      strict=True)]
+            entry["T_ratio"] = _ratio(entry["policy"], entry["mdp"])
+            for who in REFERENCES:
+                entry[f"T_ratio_{who}"] = _ratio(entry[who], entry["mdp"])
         for i, length in enumerate(ls):
-            row = [name, length, entry["policy"]["L"][i], entry["policy"]["T"][i],
-                   entry["policy"]["success"][i]]
-            if "mdp" in entry:
-                row += [entry["mdp"]["L"][i], entry["mdp"]["T"][i], entry["mdp"]["success"][i]]
+            row = [name, length]
+            for who in ("policy", "mdp", *REFERENCES):
+                if who in entry:
+                    row += [entry[who]["L"][i], entry[who]["T"][i], entry[who]["success"][i]]
             rows.append(row)
         summary[name] = entry
         if name == "Obstacles" and len(starts):
@@ -135,16 +146,16 @@ def build(ctx: Context) -> dict[str, Any]:
                                max_steps=ctx.sizes.length_max_steps, record=True)
             examples = {"map": m, "target": target, "starts": starts,
                         "xy": out["trajectories"][:, 0, :2], "actions": out["actions"][:, 0]}
-    header = ["panel", "L_s", "L_policy", "T_policy", "success_policy"]
-    if not ctx.skip_mdp:
-        header += ["L_mdp", "T_mdp", "success_mdp"]
+    header = ["panel", "L_s"]
+    for who in ("policy", *(() if ctx.skip_mdp else ("mdp",)), *REFERENCES):
+        header += [f"L_{who}", f"T_{who}", f"success_{who}"]
     write_csv(ctx.path("fig3_length_time.csv"), header, rows)
     _draw(ctx, summary, examples)
     return summary
 
 
 def _draw(ctx: Context, summary: dict[str, Any], example: dict[str, Any]) -> None:
-    fig, axes = new_figure(1, 4, figsize=(19, 4.6))
+    fig, axes = new_figure(1, 4, figsize=(19, 5.4))
     if example:
         ax = axes[0]
         draw_map(ax, example["map"])
@@ -156,18 +167,25 @@ def _draw(ctx: Context, summary: dict[str, Any], example: dict[str, Any]) -> Non
         ax.legend(fontsize=7, loc="upper right")
         ax.set_title(f"(a) {example['map'].name}: starts and one {ctx.label} run", fontsize=10)
     styles = {"FreeSpace": ("f", "tab:blue", "o"), "Obstacles": ("o", "tab:orange", "s")}
+    agent = "DRL" if ctx.policy_name == "drl" else ctx.label
+    curves = (("policy", agent, "-", None), ("mdp", "MDP", "--", "none"),
+              ("rule", REFERENCE_LABELS["rule"], ":", "none"),
+              ("geodesic", REFERENCE_LABELS["geodesic"], "-.", "none"))
     for name, entry in summary.items():
         tag, colour, marker = styles[name]
         ls = entry["L_s"]
-        for who, res, fill in (("DRL" if ctx.policy_name == "drl" else ctx.label,
-                                entry["policy"], colour), ("MDP", entry.get("mdp"), "none")):
+        for who, label, line, fill in curves:
+            res = entry.get(who)
             if res is None:
                 continue
-            kw = {"color": colour, "marker": marker, "mfc": fill, "label": f"{who} ({tag})"}
-            axes[1].plot(ls, res["L"], ls="-" if fill != "none" else "--", **kw)
-            axes[2].plot(ls, res["T"], ls="-" if fill != "none" else "--", **kw)
-        if "T_ratio" in entry:
-            axes[3].plot(ls, entry["T_ratio"], color=colour, marker=marker, label=f"({tag})")
+            kw = {"color": colour, "marker": marker if who in ("policy", "mdp") else None,
+                  "mfc": fill or colour, "ls": line, "lw": 1.5 if who in ("policy", "mdp") else 1,
+                  "label": f"{label} ({tag})"}
+            axes[1].plot(ls, res["L"], **kw)
+            axes[2].plot(ls, res["T"], **kw)
+            ratio = entry.get("T_ratio" if who == "policy" else f"T_ratio_{who}")
+            if ratio is not None:
+                axes[3].plot(ls, ratio, **kw)
     axes[1].set_xlabel("L_s (a)")
     axes[1].set_ylabel("<L> (a)")
     axes[1].set_title("(b) mean path length", fontsize=10)
@@ -175,13 +193,16 @@ def _draw(ctx: Context, summary: dict[str, Any], example: dict[str, Any]) -> Non
     axes[2].set_ylabel("<T> (tau)")
     axes[2].set_title("(c) mean first-arrival time (unarrived count as the cap)", fontsize=10)
     axes[3].axhline(1.0, color="0.6", lw=0.8)
-    axes[3].axhline(1.2, color="red", ls=":", lw=1, label="1.2")
+    limit = axes[3].axhline(1.2, color="red", ls=":", lw=1, label="1.2")
     axes[3].set_xlabel("L_s (a)")
     axes[3].set_ylabel("<T> / <T>_MDP")
     axes[3].set_title("(d) arrival-time ratio to the MDP", fontsize=10)
+    axes[3].legend(handles=[limit], fontsize=8)
     for ax in axes[1:]:
-        ax.legend(fontsize=8)
         ax.grid(alpha=0.3)
+    handles, labels = axes[2].get_legend_handles_labels()
+    if handles:  # one legend for panels b-d, below them: the curves are the same in each
+        fig.legend(handles, labels, loc="outside lower center", ncol=4, fontsize=8)
     fig.suptitle("Fig. 3: performance across length scales, free space (f) and obstacles (o)",
                  fontsize=11)
     save_figure(fig, ctx.path("fig3_length_time.png"))

@@ -4,6 +4,10 @@
     colloidnav evaluate --checkpoint runs/exp1/checkpoints/ckpt-00050000.pt --out rep
     colloidnav evaluate --policy rule --out reports/rule           # no trained run needed
     colloidnav evaluate --policy rule --quick --out /tmp/smoke     # seconds
+    colloidnav evaluate --run runs/teacher --baseline runs/paper --out rep   # two agents
+
+Beside the policy, the success and Fig. 3 steps score two reference policies on the same
+tasks: the rule of Eq. 3 (no map) and the geodesic teacher (knows the map; a ceiling).
 
 Each step writes its PNG and data (CSV/NPZ) to OUT; a step that fails is reported in
 summary.json and report.md and the others still run (exit status 1).
@@ -39,6 +43,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--policy", default="drl", choices=("drl", "rule", "always-on"),
                         help="what to evaluate: the checkpoint's greedy Q (default), or a "
                         "reference policy (no trained run needed)")
+    parser.add_argument("--baseline", default=None, metavar="RUN_OR_CHECKPOINT",
+                        help="a second trained agent (run folder or checkpoint), typically the "
+                        "paper's method (actor.teacher=none, learner.margin_weight=0), scored "
+                        "on the success maps beside the evaluated one")
     parser.add_argument("--physics", default=None, choices=sorted(PRESETS),
                         help="physics preset (default: the run's, else 'default')")
     parser.add_argument("--quick", action="store_true",
@@ -53,24 +61,32 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     apply_env_defaults(parser)
 
 
-def _policy(args: argparse.Namespace) -> tuple[Any, str | None, str | None]:
-    """(policy, checkpoint path, physics preset named by the checkpoint's config)."""
-    from common.policies import make_policy
-
-    if args.policy != "drl":
-        return make_policy(args.policy), None, None
-    source = args.checkpoint or args.run
-    if source is None:
-        raise ValueError("--policy drl needs --run or --checkpoint (or use --policy rule)")
+def _agent(source: str) -> tuple[Any, str, dict[str, Any], str | None]:
+    """(policy, checkpoint path, training setup, physics preset) of a run or checkpoint."""
     import torch
 
     from common.agent import find_checkpoint, load_checkpoint_payload, load_policy
+    from services.report.references import training_setup
 
     torch.set_num_threads(1)
     path = find_checkpoint(source)
     config = load_checkpoint_payload(path).get("config", {})
     env = config.get("env", {}) if isinstance(config, dict) else {}
-    return load_policy(path), str(path), env.get("physics") if isinstance(env, dict) else None
+    physics = env.get("physics") if isinstance(env, dict) else None
+    return load_policy(path), str(path), training_setup(config), physics
+
+
+def _policy(args: argparse.Namespace) -> tuple[Any, str | None, dict[str, Any] | None,
+                                               str | None]:
+    """(policy, checkpoint path, its training setup, physics preset named by its config)."""
+    from common.policies import make_policy
+
+    if args.policy != "drl":
+        return make_policy(args.policy), None, None, None
+    source = args.checkpoint or args.run
+    if source is None:
+        raise ValueError("--policy drl needs --run or --checkpoint (or use --policy rule)")
+    return _agent(source)
 
 
 def _steps(ctx: Context, run_dir: Path | None) -> dict[str, Callable[[], dict[str, Any]]]:
@@ -106,7 +122,7 @@ def _steps(ctx: Context, run_dir: Path | None) -> dict[str, Callable[[], dict[st
 def _command(args: argparse.Namespace) -> str:
     """The command line that reproduces this report."""
     parts = ["colloidnav", "evaluate"]
-    for flag in ("run", "checkpoint", "out", "policy", "physics", "only"):
+    for flag in ("run", "checkpoint", "baseline", "out", "policy", "physics", "only"):
         value = getattr(args, flag)
         if value is not None and not (flag == "policy" and value == "drl"):
             parts += [f"--{flag}", str(value)]
@@ -135,7 +151,10 @@ def run(args: argparse.Namespace) -> int:
     t0 = time.perf_counter()
     progress = Progress(args.quiet)
     try:
-        policy, checkpoint, run_physics = _policy(args)
+        policy, checkpoint, setup, run_physics = _policy(args)
+        baseline = baseline_path = baseline_setup = None
+        if args.baseline is not None:
+            baseline, baseline_path, baseline_setup, _ = _agent(args.baseline)
         physics = args.physics or run_physics or "default"
         params = physics_preset(physics)
         wanted = STEPS if args.only is None else tuple(x.strip() for x in args.only.split(","))
@@ -149,7 +168,9 @@ def run(args: argparse.Namespace) -> int:
     out.mkdir(parents=True, exist_ok=True)
     sizes = QUICK if args.quick else DEFAULT
     ctx = Context(policy=policy, policy_name=args.policy, params=params, out=out, sizes=sizes,
-                  seed=args.seed, skip_mdp=args.skip_mdp, quick=args.quick, progress=progress)
+                  seed=args.seed, skip_mdp=args.skip_mdp, quick=args.quick, progress=progress,
+                  method=setup["method"] if setup else None, baseline=baseline,
+                  baseline_method=baseline_setup["method"] if baseline_setup else None)
     steps = _steps(ctx, Path(args.run) if args.run else None)
     sections: dict[str, Any] = {}
     seconds: dict[str, float] = {}
@@ -169,6 +190,9 @@ def run(args: argparse.Namespace) -> int:
     summary: dict[str, Any] = {
         "command": _command(args),
         "policy": args.policy, "checkpoint": checkpoint, "physics": physics,
+        "training": setup, "label": ctx.agent_label,
+        "baseline": {"checkpoint": baseline_path, "training": baseline_setup,
+                     "label": ctx.baseline_label} if baseline is not None else None,
         "vmax": params.vmax, "control_interval_tau": params.control_interval,
         "quick": args.quick, "seed": args.seed, "wanted_L_s": list(sizes.lengths),
         "runtime_s": round(time.perf_counter() - t0, 1), "section_seconds": seconds,

@@ -7,6 +7,8 @@ import math
 from pathlib import Path
 from typing import Any
 
+from services.report.references import REFERENCE_LABELS, REFERENCES, describe_maps
+
 PAPER = {
     "far_mode_vmax_tau": 0.75,
     "speed_free_vmax": 0.5,
@@ -33,10 +35,22 @@ def headline(sections: dict[str, Any]) -> dict[str, Any]:
     lt = sections.get("length_time") or {}
     out["T_ratio_drl_mdp"] = {e["map"]: e["T_ratio"] for e in lt.values() if "T_ratio" in e}
     out["L_s"] = {e["map"]: e["L_s"] for e in lt.values()}
+    out["T_ratio_reference_mdp"] = {
+        e["map"]: {REFERENCE_LABELS[who]: e[f"T_ratio_{who}"] for who in REFERENCES
+                   if f"T_ratio_{who}" in e}
+        for e in lt.values() if "T_ratio" in e}
     out["speed_L_over_T_vmax"] = {
-        e["map"]: {"policy": e.get("speed_policy_vmax"), "mdp": e.get("speed_mdp_vmax")}
+        e["map"]: {who: e.get(f"speed_{who}_vmax") for who in ("policy", "mdp", *REFERENCES)}
         for e in lt.values()}
-    success = (sections.get("success") or {}).get("maps", {})
+    sc = sections.get("success") or {}
+    success = sc.get("maps", {})
+    out["success_rate_reference"] = {
+        ref["label"]: {k: v["success_rate"] for k, v in ref["maps"].items()}
+        for ref in (sc.get("references") or {}).values()}
+    if sc.get("baseline"):
+        out["success_rate_baseline"] = {
+            "label": sc["baseline"]["label"], "method": sc["baseline"].get("method"),
+            "maps": {k: v["success_rate"] for k, v in sc["baseline"]["maps"].items()}}
     out["success_rate"] = {
         k: v["success_rate"] for k, v in success.items() if not v.get("seen_in_training")}
     out["success_rate_training_maps"] = {
@@ -116,6 +130,20 @@ def shortfalls(summary: dict[str, Any]) -> list[str]:
     for name, rate in summary["success_rate"].items():
         if rate < SUCCESS_LIMIT:
             out.append(f"Greedy success on {name} is {rate:.1%} (< {SUCCESS_LIMIT:.0%}).")
+    rates = {**summary["success_rate"], **summary.get("success_rate_training_maps", {})}
+    by_rule = summary.get("success_rate_reference", {}).get(REFERENCE_LABELS["rule"], {})
+    worse = [f"{k} ({rate:.1%} vs {by_rule[k]:.1%})" for k, rate in rates.items()
+             if summary["policy"] == "drl" and by_rule.get(k, 0) > 0 and rate <= by_rule[k]]
+    if worse:
+        out.append("The agent does not beat the straight-line rule of Eq. 3, which sees "
+                   "neither image nor map, on " + ", ".join(worse) + ".")
+    base = summary.get("success_rate_baseline") or {}
+    better = [f"{k} ({rate:.1%} vs {rates[k]:.1%})" for k, rate in base.get("maps", {}).items()
+              if k in rates and rate > rates[k]]
+    if better:
+        out.append(f"The baseline agent, {base.get('method') or 'method not recorded'}, "
+                   "beats the evaluated one on "
+                   + ", ".join(better) + ".")
     for name, v in summary.get("success_beside_mdp", {}).items():
         if v["mdp"] - v["policy"] > 0.05:
             out.append(f"On {v['tasks']} tasks of {name} the MDP (whole map known) arrives in "
@@ -160,6 +188,55 @@ def _figure(lines: list[str], out: Path, name: str, caption: str) -> None:
         lines += [f"![{caption}]({name})", ""]
 
 
+def _training_lines(summary: dict[str, Any]) -> list[str]:
+    """What the evaluated run (and the baseline) was trained on, from its checkpoint."""
+    lines = ["## Training distribution and method", ""]
+    setup = summary.get("training")
+    if not setup:
+        lines += [f"None: `{summary['policy']}` is a reference policy, not a trained run.", ""]
+    else:
+        lines += _setup_table(setup, "evaluated run")
+    base = summary.get("baseline")
+    if base and base.get("training"):
+        lines += _setup_table(base["training"], f"baseline (`{base['checkpoint']}`)")
+    return lines
+
+
+def _setup_table(setup: dict[str, Any], who: str) -> list[str]:
+    note = "" if setup.get("recorded") else (" (the checkpoint's config names no teacher or "
+                                             "margin: an older run, the paper's method)")
+    teacher = setup["teacher"]
+    if teacher != "none" and setup.get("teacher_angle") is not None:
+        teacher += f" (cone {_fmt(setup['teacher_angle'], 0)} degrees)"
+    lines = [f"**{who}**: {setup['method']}{note}", ""]
+    return lines + _table(["actor.maps (map_weights)", "teacher", "teacher_beta",
+                           "margin_weight"],
+                          [[describe_maps(setup), teacher,
+                            _fmt(setup.get("teacher_beta")) if setup["teacher"] != "none"
+                            else "-", _fmt(setup["margin_weight"])]])
+
+
+def _success_beside(sc: dict[str, Any]) -> list[str]:
+    """The success rates side by side: the agent, the baseline agent, the references."""
+    columns = [(sc.get("label", "policy"), sc["maps"])]
+    if sc.get("baseline"):
+        columns.append((sc["baseline"]["label"], sc["baseline"]["maps"]))
+    refs = sc.get("references") or {}
+    columns += [(f"reference: {refs[w]['label']}", refs[w]["maps"]) for w in REFERENCES
+                if w in refs]
+    if len(columns) == 1:
+        return []
+    lines = ["Beside it on the same tasks: "
+             + ("the baseline agent and " if sc.get("baseline") else "")
+             + "the straight-line rule of Eq. 3 (true offset to the target, no image, no map) "
+             "and the geodesic teacher (reads the whole map: a ceiling for a local view).", ""]
+    return lines + _table(["map", *(label for label, _ in columns)],
+                          [[k + (" (training map)" if v.get("seen_in_training") else ""),
+                            *(_pct(maps[k]["success_rate"]) if k in maps else "n/a"
+                              for _, maps in columns)]
+                           for k, v in sc["maps"].items()])
+
+
 def write_report(summary: dict[str, Any], out: Path) -> None:
     s = summary["sections"]
     lines = ["# colloidnav evaluation report", "",
@@ -169,6 +246,7 @@ def write_report(summary: dict[str, Any], out: Path) -> None:
              f"{'quick sizes' if summary['quick'] else 'default sizes'}; "
              f"{summary['runtime_s']:.0f} s on one core.", "",
              "Produced by:", "", f"    {summary['command']}", ""]
+    lines += _training_lines(summary)
     lines += ["## Where we fall short", ""]
     falls = shortfalls(summary)
     lines += [f"- {x}" for x in falls] if falls else ["- Nowhere, by the checks below."]
@@ -191,11 +269,20 @@ def write_report(summary: dict[str, Any], out: Path) -> None:
         _figure(lines, out, "fig2_displacements.png", "Fig. 2e-h")
     if "length_time" in s:
         lines += ["## Fig. 3: path length and arrival time against L_s", ""]
+        refs = "; ".join(f"{w} = {REFERENCE_LABELS[w]}" for w in REFERENCES)
+        lines += [f"Reference policies on the same tasks ({refs}), with their <T>/<T>_MDP "
+                  "where the MDP ran. Without a distance field (free space) the teacher "
+                  "steers by the straight line to the target.", ""]
         for entry in s["length_time"].values():
             has_mdp = "mdp" in entry
             header = ["L_s (a)", "<L> (a)", "<T> (tau)", "success"]
             if has_mdp:
                 header += ["<L>_MDP", "<T>_MDP", "MDP success", "<T>/<T>_MDP"]
+            for who in REFERENCES:
+                if who in entry:
+                    header += [f"<T>_{who}", f"{who} success"]
+                    if has_mdp:
+                        header += [f"{who} <T>/<T>_MDP"]
             rows = []
             for i, length in enumerate(entry["L_s"]):
                 p = entry["policy"]
@@ -203,13 +290,21 @@ def write_report(summary: dict[str, Any], out: Path) -> None:
                 if has_mdp:
                     m = entry["mdp"]
                     row += [m["L"][i], m["T"][i], _pct(m["success"][i]), entry["T_ratio"][i]]
+                for who in REFERENCES:
+                    if who in entry:
+                        row += [entry[who]["T"][i], _pct(entry[who]["success"][i])]
+                        if has_mdp:
+                            row += [entry[f"T_ratio_{who}"][i]]
                 rows.append(row)
             lines += [f"**{entry['map']}** (target {_fmt(entry['target'][0], 1)}, "
                       f"{_fmt(entry['target'][1], 1)})", ""]
             lines += _table(header, rows)
         paper = {"FreeSpace": "~0.5"}
-        lines += _table(["map", "<L>/<T> (vmax)", "MDP <L>/<T> (vmax)", "paper (DRL)"],
+        lines += _table(["map", "<L>/<T> (vmax)", "MDP <L>/<T> (vmax)",
+                         *(f"{w} <L>/<T> (vmax)" for w in REFERENCES),
+                         "paper (DRL)"],
                         [[e["map"], e.get("speed_policy_vmax"), e.get("speed_mdp_vmax"),
+                          *(e.get(f"speed_{w}_vmax") for w in REFERENCES),
                           paper.get(e["map"], "~0.36")] for e in s["length_time"].values()])
         _figure(lines, out, "fig3_length_time.png", "Fig. 3")
     if "msd" in s:
@@ -252,10 +347,12 @@ def write_report(summary: dict[str, Any], out: Path) -> None:
         sc = s["success"]
         lines += [f"## Greedy success (start-target {sc['distance_range'][0]:g}-"
                   f"{sc['distance_range'][1]:g} a, cap {sc['max_steps']} steps)", ""]
+        lines += [f"Evaluated: **{sc.get('label', summary['policy'])}**.", ""]
         lines += _table(["map", "episodes", "success", "mean T of successes (tau)", "<L> (a)"],
                         [[k + (" (training map)" if v.get("seen_in_training") else ""),
                           v["episodes"], _pct(v["success_rate"]), v["mean_arrival_time_tau"],
                           v["mean_path_length"]] for k, v in sc["maps"].items()])
+        lines += _success_beside(sc)
         lines += ["The training maps are measured the same way: where they score no better "
                   "than the test maps, the shortfall is in learning, not in generalisation.", ""]
         _figure(lines, out, "fig_success_failures.png", "failed runs")

@@ -1,4 +1,6 @@
-"""Greedy success on fixed-seed tasks at start-target distance 20-40 a, per map."""
+"""Greedy success on fixed-seed tasks at start-target distance 20-40 a, per map, beside the
+reference policies (the rule of Eq. 3 and the geodesic teacher) and an optional baseline agent
+on the same tasks."""
 
 from __future__ import annotations
 
@@ -16,6 +18,7 @@ from services.report.context import (
     save_figure,
     write_csv,
 )
+from services.report.references import REFERENCE_LABELS, REFERENCES, reference_policy
 
 MAPS = ("FreeSpace", "Rectangles", "Reentrant", "Moon", "LargeTest")
 SEEN_MAPS = ("TrainA", "TrainB")
@@ -26,14 +29,33 @@ MAX_DRAWN = 25
 DISTANCE = (20.0, 40.0)
 
 
+def _score(out: dict[str, np.ndarray], cap: int, tc: float, seen: bool) -> dict[str, Any]:
+    ok = out["success"]
+    return {
+        "success_rate": float(np.mean(ok)), "episodes": int(ok.size),
+        "mean_arrival_time_tau": finite_or_none(np.nanmean(out["arrival_time"]))
+        if ok.any() else None,
+        "censored_mean_time_tau": censored_mean_time(out, cap, tc),
+        "mean_path_length": float(np.mean(out["path_length"])),
+        "seen_in_training": seen,
+    }
+
+
 def build(ctx: Context) -> dict[str, Any]:
+    """The policy's success per map, and beside it, on the same tasks: the reference policies
+    (`services.report.references`) and the `--baseline` agent when there is one."""
     from common.envs import sample_tasks
 
     summary: dict[str, Any] = {}
+    others: dict[str, dict[str, Any]] = {who: {} for who in REFERENCES}
+    if ctx.baseline is not None:
+        others["baseline"] = {}
     failures: dict[str, Any] = {}
-    cap = ctx.sizes.success_max_steps
+    cap, tc = ctx.sizes.success_max_steps, ctx.params.control_interval
+    rows = []
     for name in MAPS + SEEN_MAPS:
         m = get_map(name)
+        seen = name in SEEN_MAPS
         rng = ctx.rng(f"success/{name}")
         starts, goals = sample_tasks(m, ctx.sizes.success_episodes, rng, DISTANCE)
         out = run_episodes(ctx.policy, m, starts, goals, ctx.params, rng, max_steps=cap,
@@ -43,22 +65,37 @@ def build(ctx: Context) -> dict[str, Any]:
             failed = np.flatnonzero(~ok)[:MAX_DRAWN]
             failures[name] = (m, out["trajectories"][:, failed, :2], starts[failed],
                               goals[failed], int((~ok).sum()))
-        summary[name] = {
-            "success_rate": float(np.mean(ok)), "episodes": int(ok.size),
-            "mean_arrival_time_tau": finite_or_none(np.nanmean(out["arrival_time"]))
-            if ok.any() else None,
-            "censored_mean_time_tau": censored_mean_time(out, cap, ctx.params.control_interval),
-            "mean_path_length": float(np.mean(out["path_length"])),
-            "seen_in_training": name in SEEN_MAPS,
-        }
-        ctx.progress(f"success: {name}: {np.mean(ok):.1%} of {ok.size}")
+        summary[name] = _score(out, cap, tc, seen)
+        rows.append((name, "policy", ctx.agent_label, *_csv_fields(summary[name])))
+        line = [f"{ctx.label} {np.mean(ok):.1%}"]
+        for who in others:
+            policy = ctx.baseline if who == "baseline" else reference_policy(who, m)
+            res = run_episodes(policy, m, starts, goals, ctx.params,
+                               ctx.rng(f"success/{name}/{who}"), max_steps=cap)
+            others[who][name] = _score(res, cap, tc, seen)
+            label = ctx.baseline_label if who == "baseline" else REFERENCE_LABELS[who]
+            rows.append((name, who, label, *_csv_fields(others[who][name])))
+            line.append(f"{who} {np.mean(res['success']):.1%}")
+        ctx.progress(f"success: {name}: {', '.join(line)} of {ok.size}")
     _failure_figure(ctx, failures, summary)
     write_csv(ctx.path("success.csv"),
-              ("map", "success_rate", "episodes", "mean_arrival_time_tau", "mean_path_length",
-               "seen_in_training"),
-              [(k, v["success_rate"], v["episodes"], v["mean_arrival_time_tau"],
-                v["mean_path_length"], v["seen_in_training"]) for k, v in summary.items()])
-    return {"max_steps": cap, "distance_range": list(DISTANCE), "maps": summary}
+              ("map", "who", "label", "success_rate", "episodes", "mean_arrival_time_tau",
+               "mean_path_length", "seen_in_training"), rows)
+    result: dict[str, Any] = {
+        "max_steps": cap, "distance_range": list(DISTANCE), "label": ctx.agent_label,
+        "maps": summary,
+        "references": {who: {"label": REFERENCE_LABELS[who], "maps": others[who]}
+                       for who in REFERENCES},
+    }
+    if "baseline" in others:
+        result["baseline"] = {"label": ctx.baseline_label, "method": ctx.baseline_method,
+                              "maps": others["baseline"]}
+    return result
+
+
+def _csv_fields(v: dict[str, Any]) -> tuple[Any, ...]:
+    return (v["success_rate"], v["episodes"], v["mean_arrival_time_tau"], v["mean_path_length"],
+            v["seen_in_training"])
 
 
 def _failure_figure(ctx: Context, failures: dict[str, Any], summary: dict[str, Any]) -> None:

@@ -71,7 +71,10 @@ class ReplayConfig:
     prioritized: bool = opt(True, "proportional prioritised sampling (else uniform)")
     alpha: float = opt(0.6, "priority exponent")
     beta: float = opt(0.4, "importance-weight exponent")
-    her_k: float = opt(4.0, "hindsight 'future' ratio: k relabelled per original")
+    her_k: float = opt(
+        1.0, "hindsight 'future' ratio: k relabelled per original (relabelled goals carry no "
+        "teacher label; the paper's method ran 4)"
+    )
     n_step: int = opt(
         3, "n-step returns built at sample time, for own and relabelled goals (1 = the paper)"
     )
@@ -99,7 +102,7 @@ class LearnerConfig:
         "or a variant of fast-ray (common.network.NETWORKS)"
     )
     batch_size: int = opt(128, "transitions per update")
-    lr: float = opt(1e-4, "Adam learning rate (the authors' code: 2.5e-4)")
+    lr: float = opt(3e-4, "Adam learning rate (the authors' code: 2.5e-4; DQN alone ran 1e-4)")
     gamma: float = opt(0.99, "discount")
     loss: str = opt("mse", "'mse' (as the authors' code) or 'huber'")
     grad_clip: float = opt(1.0, "gradient-norm clip")

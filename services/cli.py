@@ -38,7 +38,8 @@ register("evaluate", "services.report.main",
 register("config", "services.config_cmd", "print the config as commented TOML (defaults)")
 register("prometheus-config", "services.prometheus_config", "print a Prometheus scrape config")
 register("bench", "services.bench",
-         "benchmarks that print figures: sim, replay, learner, actor, training, scaling, imitation, teacher")
+         "benchmarks that print figures: sim, replay, learner, actor, training, scaling, "
+         "imitation, teacher")
 
 
 def version() -> str:

@@ -8,7 +8,10 @@ plane for the binary obstacle images, more when pixels also carry memories (trai
 remembered obstacles 4; see `common.memory.image_planes`).
 Nothing is ever unpickled: msgpack carries only plain data, and a frame that does not fit
 the schema raises `ProtocolError` with a short `reason` that servers count in their
-rejection metrics.
+rejection metrics. Input is bounded before it is used: each message type has a frame cap
+(TYPE_MAX_FRAME_BYTES), a large frame's msgpack objects are counted from their headers
+before anything is unpacked (MAX_OBJECTS), every chunk field has a magnitude bound (poses,
+goals, radius, reward, distances) and every float of a batch must be finite.
 """
 
 from __future__ import annotations
@@ -36,6 +39,35 @@ MAX_PLANES = 4
 """Most bit planes of a packed image (pixel values below 2**MAX_PLANES)."""
 MAX_STATS_ITEMS = 256
 MAX_TENSORS = 1024
+MAX_POSITION = 1e6
+"""Largest |x|, |y| of a pose or goal, in a (maps have no size on the wire: a generous bound)."""
+MAX_ANGLE = 1e6
+"""Largest |theta| of a pose (orientations are not wrapped, they diffuse)."""
+MAX_RADIUS = 1e3
+"""Largest proxy-target radius of a chunk, in a."""
+MAX_REWARD = 1e3
+"""Largest |reward| of a transition (an n-step sum included)."""
+MAX_DISTANCE = 1e7
+"""Largest geodesic goal distance of a transition, in a."""
+SMALL_FRAME_BYTES = 64 * 1024
+"""Frame cap of every message type not listed in TYPE_MAX_FRAME_BYTES."""
+TYPE_MAX_FRAME_BYTES: dict[str, int] = {
+    "insert": MAX_FRAME_BYTES,
+    "batch": MAX_FRAME_BYTES,
+    "weights": MAX_FRAME_BYTES,
+    "info_reply": 8 * 1024 * 1024,
+    "priorities": 2 * 1024 * 1024,
+    "heartbeat": 256 * 1024,
+    "stats": 256 * 1024,
+}
+"""Largest frame of each message type (never above the receiver's max_frame_bytes)."""
+MAX_OBJECTS = 1 << 17
+"""Most msgpack objects (containers and scalars) in one frame: bounds what unpacking builds,
+whatever the frame's size (a legitimate info reply about 1000 actors holds ~72k)."""
+MAX_ARRAY_LEN = 4096
+"""Longest msgpack array of any message (the actors of an info reply; tensors: 1024)."""
+MAX_MAP_LEN = MAX_STATS_ITEMS
+"""Largest msgpack map of any message (a stats map)."""
 
 # Rejection reasons, the label values of `..._rejected_messages_total{reason=...}`.
 REASONS = (
@@ -260,9 +292,19 @@ def validate_chunk(chunk: TransitionChunk, width: int | None = None) -> None:
             raise ProtocolError("bad_dtype", f"{name}: {got} is not {dtype}")
         if a.shape != _field_shape(name, n, chunk.width, chunk.planes):
             raise ProtocolError("bad_shape", f"{name}: shape {a.shape}")
+    if chunk.radius > MAX_RADIUS:
+        raise ProtocolError("bad_value", f"radius {chunk.radius:.3g} > {MAX_RADIUS:g}")
     for name in _FLOAT_FIELDS:
         if not np.isfinite(getattr(chunk, name)).all():
             raise ProtocolError("non_finite", f"{name} holds NaN or inf")
+    for name in ("pose", "next_pose", "target"):  # x, y within a generous map bound
+        if np.abs(getattr(chunk, name)[:, :2]).max() > MAX_POSITION:
+            raise ProtocolError("bad_value", f"{name}: |x| or |y| > {MAX_POSITION:g}")
+    for name in ("pose", "next_pose"):
+        if np.abs(getattr(chunk, name)[:, 2]).max() > MAX_ANGLE:
+            raise ProtocolError("bad_value", f"{name}: |theta| > {MAX_ANGLE:g}")
+    if np.abs(chunk.reward).max() > MAX_REWARD:
+        raise ProtocolError("bad_value", f"reward outside [-{MAX_REWARD:g}, {MAX_REWARD:g}]")
     if chunk.action.max() > 1:
         raise ProtocolError("bad_value", "action not in {0, 1}")
     if chunk.teacher_action.max() > NO_LABEL:
@@ -272,10 +314,12 @@ def validate_chunk(chunk: TransitionChunk, width: int | None = None) -> None:
     for name in ("terminated", "truncated"):
         if getattr(chunk, name).view(np.uint8).max() > 1:
             raise ProtocolError("bad_value", f"{name} is not a 0/1 bool")
-    for name in OPTIONAL_FIELDS:  # geodesic distances: NaN (unknown) or finite and >= 0
+    for name in OPTIONAL_FIELDS:  # geodesic distances: NaN (unknown) or in [0, MAX_DISTANCE]
         a = getattr(chunk, name)
-        if not (np.isnan(a) | (np.isfinite(a) & (a >= 0))).all():
-            raise ProtocolError("bad_value", f"{name} must be NaN or a finite distance >= 0")
+        if not (np.isnan(a) | ((a >= 0) & (a <= MAX_DISTANCE))).all():
+            raise ProtocolError(
+                "bad_value", f"{name} must be NaN or a distance in [0, {MAX_DISTANCE:g}]"
+            )
 
 
 def make_chunk(
@@ -439,6 +483,8 @@ def _batch_from_wire(obj: Any) -> SampleBatch:
     for name, (dtype, trail) in BATCH_FIELDS.items():
         shape = (n, *(packed_len(w, planes) if d == "bits" else d for d in trail))
         a[name] = _decode_array(fields[name], name, dtype, shape)
+        if a[name].dtype.kind == "f" and not np.isfinite(a[name]).all():
+            raise ProtocolError("non_finite", f"batch {name} holds NaN or inf")
     return SampleBatch(
         ids=a["ids"],
         image=unpack_images(a["image"], w, planes),
@@ -808,6 +854,75 @@ _PARSERS: dict[str, Any] = {
 }
 
 
+# msgpack's first byte -> (bytes of the length that follows, bytes per unit of length,
+# fixed payload bytes, container kind); see the msgpack spec.
+def _msgpack_layout() -> list[tuple[int, int, int, str]]:
+    table: list[tuple[int, int, int, str]] = [(0, 0, 0, "")] * 256
+    for b in range(0x80):
+        table[b] = (0, 0, 0, "")  # positive fixint
+    for b in range(0xE0, 0x100):
+        table[b] = (0, 0, 0, "")  # negative fixint
+    for b in range(0x80, 0x90):
+        table[b] = (0, 0, b & 0x0F, "map")  # fixmap: the count is in the byte
+    for b in range(0x90, 0xA0):
+        table[b] = (0, 0, b & 0x0F, "array")
+    for b in range(0xA0, 0xC0):
+        table[b] = (0, 0, b & 0x1F, "")  # fixstr: its length in the byte
+    table[0xC1] = (-1, 0, 0, "")  # never used
+    for b, n in ((0xC4, 1), (0xC5, 2), (0xC6, 4), (0xD9, 1), (0xDA, 2), (0xDB, 4)):
+        table[b] = (n, 1, 0, "")  # bin and str 8/16/32
+    for b, n in ((0xC7, 1), (0xC8, 2), (0xC9, 4)):
+        table[b] = (n, 1, 1, "")  # ext 8/16/32: length, type byte, data
+    for b, n in ((0xCA, 4), (0xCB, 8), (0xCC, 1), (0xCD, 2), (0xCE, 4), (0xCF, 8)):
+        table[b] = (0, 0, n, "")  # float 32/64, uint 8..64
+    for b, n in ((0xD0, 1), (0xD1, 2), (0xD2, 4), (0xD3, 8)):
+        table[b] = (0, 0, n, "")  # int 8..64
+    for b, n in ((0xD4, 2), (0xD5, 3), (0xD6, 5), (0xD7, 9), (0xD8, 17)):
+        table[b] = (0, 0, n, "")  # fixext: type byte and data
+    for b, n, kind in ((0xDC, 2, "array"), (0xDD, 4, "array"), (0xDE, 2, "map"), (0xDF, 4, "map")):
+        table[b] = (n, 0, 0, kind)
+    return table
+
+
+_LAYOUT = _msgpack_layout()
+
+
+def count_objects(frame: bytes, limit: int = MAX_OBJECTS) -> int:
+    """The number of msgpack objects in `frame`, read from its headers without building any;
+    raise ProtocolError (oversized) past `limit`, not_msgpack if the headers do not fit.
+
+    msgpack's own limits bound each container's length, not their number: without this a
+    1 MiB frame of empty maps unpacks to some 70 MB of Python objects."""
+    view = memoryview(frame)
+    pos, end, count, todo = 0, len(frame), 0, 1
+    while todo:
+        if pos >= end:
+            raise ProtocolError("not_msgpack", "frame ends inside an object")
+        todo -= 1
+        count += 1
+        if count > limit:
+            raise ProtocolError("oversized", f"more than {limit} msgpack objects")
+        length_bytes, unit, fixed, kind = _LAYOUT[view[pos]]
+        pos += 1
+        if length_bytes < 0:
+            raise ProtocolError("not_msgpack", "reserved byte 0xc1")
+        if kind:
+            n = fixed
+            if length_bytes:
+                n = int.from_bytes(view[pos : pos + length_bytes], "big")
+                pos += length_bytes
+            todo += 2 * n if kind == "map" else n
+            continue
+        n = 0
+        if length_bytes:
+            n = int.from_bytes(view[pos : pos + length_bytes], "big")
+            pos += length_bytes
+        pos += fixed + unit * n
+    if pos > end:
+        raise ProtocolError("not_msgpack", "frame ends inside an object")
+    return count
+
+
 def decode_message(
     frame: bytes, *, max_frame_bytes: int = MAX_FRAME_BYTES, width: int | None = None
 ) -> Message:
@@ -817,6 +932,8 @@ def decode_message(
     """
     if len(frame) > max_frame_bytes:
         raise ProtocolError("oversized", f"{len(frame)} bytes > {max_frame_bytes}")
+    if len(frame) > SMALL_FRAME_BYTES:  # a smaller frame cannot unpack to much
+        count_objects(frame, MAX_OBJECTS)
     try:
         body = msgpack.unpackb(
             frame,
@@ -824,8 +941,8 @@ def decode_message(
             strict_map_key=True,
             max_bin_len=max_frame_bytes,
             max_str_len=1 << 16,
-            max_array_len=1 << 16,
-            max_map_len=1 << 10,
+            max_array_len=MAX_ARRAY_LEN,
+            max_map_len=MAX_MAP_LEN,
             max_ext_len=0,
         )
     except Exception as exc:  # msgpack raises several types (ExtraData, ValueError, ...)
@@ -837,6 +954,11 @@ def decode_message(
     parser = _PARSERS.get(body.get("type")) if isinstance(body.get("type"), str) else None
     if parser is None:
         raise ProtocolError("unknown_type", f"message type {str(body.get('type'))[:40]!r}")
+    cap = TYPE_MAX_FRAME_BYTES.get(body["type"], SMALL_FRAME_BYTES)
+    if len(frame) > cap:
+        error = ProtocolError("oversized", f"{body['type']}: {len(frame)} bytes > {cap}")
+        error.rid = _valid_rid(body)
+        raise error
     try:
         return parser(body, width)
     except ProtocolError as exc:

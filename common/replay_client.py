@@ -41,6 +41,9 @@ class ReplayTimeout(TimeoutError):
 class ReplayError(RuntimeError):
     """The server refused a request (the reason is its rejection reason)."""
 
+    reason: str = ""
+    """The rejection reason (one of `common.protocol.REASONS`), when known."""
+
 
 class ReplayClient:
     def __init__(
@@ -155,6 +158,10 @@ class ReplayClient:
                 msg = p.decode_message(frame)
             except p.ProtocolError as error:
                 log.warning("ignored malformed reply: %s", error)
+                if error.rid is not None and self._samples.pop(error.rid, None) is not None:
+                    # a refused batch (e.g. non-finite): the caller hears of it, and the
+                    # request no longer counts as in flight
+                    self._errors.append(p.ErrorReply(error.rid, error.reason, error.detail))
                 continue
             self._dispatch(msg)
 
@@ -179,7 +186,9 @@ class ReplayClient:
     def _raise_errors(self) -> None:
         if self._errors:
             error = self._errors.popleft()
-            raise ReplayError(f"replay server refused a request: {error.reason}: {error.detail}")
+            exc = ReplayError(f"replay server refused a request: {error.reason}: {error.detail}")
+            exc.reason = error.reason
+            raise exc
 
     # ------------------------------------------------------------ API
 

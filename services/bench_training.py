@@ -15,6 +15,8 @@ import sys
 import time
 from pathlib import Path
 
+from services.runfolder import read_eval_log
+
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--seeds", type=int, default=3, help="independent runs")
@@ -38,8 +40,7 @@ def read_curves(run_dir: Path) -> dict[str, list[tuple[float, float]]]:
     path = run_dir / "eval.jsonl"
     if not path.exists():
         return curves
-    for line in path.read_text().splitlines():
-        record = json.loads(line)
+    for record in read_eval_log(path):  # a torn last line is skipped
         for name, res in record["results"].items():
             curves.setdefault(name, []).append((record["time_s"], res["success_rate"]))
     return curves

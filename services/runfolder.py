@@ -93,19 +93,45 @@ def read_progress(path: Path) -> list[dict[str, float | None]]:
 
 
 def read_eval_log(path: Path) -> list[dict[str, Any]]:
-    """The records of an eval.jsonl; damaged lines (a run killed mid-write) are skipped."""
+    """The records of an eval.jsonl; damaged lines (a torn last line of a writer killed
+    mid-write, stray bytes) are skipped, as are records without a results map."""
     path = Path(path)
-    if not path.is_file():
+    try:
+        text = path.read_bytes().decode("utf-8", errors="replace")
+    except OSError:  # absent (no evaluation yet) or unreadable
         return []
     records = []
-    for line in path.read_text().splitlines():
+    for line in text.splitlines():
         try:
             rec = json.loads(line)
-        except json.JSONDecodeError:
+        except ValueError:  # JSONDecodeError, and numbers too large for a float
             continue
         if isinstance(rec, dict) and isinstance(rec.get("results"), dict):
             records.append(rec)
     return records
+
+
+def latest_eval(path: Path) -> dict[str, Any] | None:
+    """The newest whole record of an eval.jsonl, None when there is none."""
+    records = read_eval_log(path)
+    return records[-1] if records else None
+
+
+def append_jsonl(path: Path, record: object) -> None:
+    """Append one JSON object as one line, with a single write on an O_APPEND descriptor
+    (unbuffered: nothing is left to flush). Should the file end in a torn line (a writer
+    killed mid-write), the record starts on a fresh line, so readers lose only the torn one."""
+    data = (json.dumps(record) + "\n").encode()
+    fd = os.open(path, os.O_RDWR | os.O_APPEND | os.O_CREAT, 0o644)
+    try:
+        size = os.fstat(fd).st_size
+        if size and os.pread(fd, 1, size - 1) != b"\n":
+            data = b"\n" + data
+        view = memoryview(data)
+        while view:  # a regular file takes it in one write; loop should it not
+            view = view[os.write(fd, view) :]
+    finally:
+        os.close(fd)
 
 
 def read_json(path: Path) -> Any:

@@ -31,6 +31,7 @@ from common.metrics import scrape, total
 from common.replay_client import ReplayClient
 from services.runfolder import (
     ProgressWriter,
+    latest_eval,
     progress_columns,
     read_json,
     read_progress,
@@ -369,16 +370,8 @@ class Launcher:
         return row
 
     def latest_eval(self) -> dict | None:
-        path = self.run_dir / "eval.jsonl"
-        if not path.exists():
-            return None
-        lines = path.read_text().strip().splitlines()
-        if not lines:
-            return None
-        try:
-            return json.loads(lines[-1])
-        except json.JSONDecodeError:
-            return None
+        """The newest whole evaluation record (a torn last line is passed over)."""
+        return latest_eval(self.run_dir / "eval.jsonl")
 
     def progress_line(self, prev: dict, cur: dict) -> str:
         dt = max(cur["time"] - prev["time"], 1e-9)

@@ -32,6 +32,7 @@ from common.metrics import serve_metrics
 from common.params import PhysicsParams
 from common.policies import Policy, run_episodes
 from common.weights import WeightsSubscriber
+from services.runfolder import append_jsonl
 
 log = logging.getLogger("colloidnav.evaluator")
 
@@ -174,8 +175,7 @@ def run_service(args: argparse.Namespace, config: Config) -> int:
             "weights_version": policy.version,
             "results": results,
         }
-        with open(out_path, "a") as f:
-            f.write(json.dumps(record) + "\n")
+        append_jsonl(out_path, record)  # one whole line, one write
         metrics.record(results)
         metrics.version.set(policy.version)
         metrics.evaluations.inc()

@@ -2,11 +2,17 @@
 
 A checkpoint is written to a temporary file in the same folder, fsynced and renamed over its
 final name (`os.replace` is atomic on POSIX), so a crash or kill -9 mid-write never leaves a
-truncated newest checkpoint. Files are `ckpt-<updates, 10 digits>.pt`; the newest `keep` stay.
+truncated newest checkpoint; a failed write (a full disk) removes its temporary file and
+raises OSError. Files are `ckpt-<updates, 10 digits>.pt`; the newest `keep` stay.
+
+`load_newest_checkpoint` restores the newest checkpoint that reads back whole and finite: a
+damaged one (truncated, foreign, NaN weights) is renamed to `<name>.bad`, set aside with a
+log line, and the next older one is tried.
 """
 
 from __future__ import annotations
 
+import logging
 import os
 import re
 import tempfile
@@ -19,8 +25,16 @@ import torch
 
 from services.learner.dqn import DoubleDQN
 
+log = logging.getLogger("colloidnav.learner")
+
 FORMAT_VERSION = 1
 _NAME = re.compile(r"^ckpt-(\d{10})\.pt$")
+BAD_SUFFIX = ".bad"
+"""Suffix of a checkpoint set aside as damaged (no longer listed, kept for inspection)."""
+
+
+class CheckpointError(ValueError):
+    """A checkpoint file that does not read back as a whole, finite colloidnav checkpoint."""
 
 
 @dataclass(frozen=True)
@@ -87,19 +101,75 @@ def save_checkpoint(
 
 
 def load_checkpoint(path: str | Path, *, learner: DoubleDQN | None = None) -> Checkpoint:
-    """Read a checkpoint; when `learner` is given, restore it exactly (next update included)."""
+    """Read a checkpoint; when `learner` is given, restore it exactly (next update included).
+
+    Raises CheckpointError for a damaged file (unreadable, unknown format, missing parts,
+    non-finite network tensors), ValueError when it holds another network or sensor width."""
     map_location = learner.device if learner is not None else "cpu"
-    payload = torch.load(Path(path), map_location=map_location, weights_only=True)
-    if payload.get("format") != FORMAT_VERSION:
-        raise ValueError(f"{path}: unknown checkpoint format {payload.get('format')!r}")
+    try:
+        payload = torch.load(Path(path), map_location=map_location, weights_only=True)
+    except Exception as exc:  # torch raises many kinds for a truncated or foreign file
+        raise CheckpointError(f"{path}: unreadable ({type(exc).__name__}: {exc})"[:300]) from None
+    if not isinstance(payload, dict) or payload.get("format") != FORMAT_VERSION:
+        found = payload.get("format") if isinstance(payload, dict) else type(payload).__name__
+        raise CheckpointError(f"{path}: unknown checkpoint format {found!r}")
+    state = payload.get("learner")
+    if (
+        not isinstance(state, dict)
+        or not isinstance(payload.get("counters"), dict)
+        or any(
+            not isinstance(state.get(k), dict) for k in ("online", "target", "optimizer", "config")
+        )
+    ):
+        raise CheckpointError(f"{path}: incomplete checkpoint")
+    for net in ("online", "target", "acting"):
+        for name, t in (state.get(net) or {}).items():
+            if torch.is_tensor(t) and t.is_floating_point() and not torch.isfinite(t).all():
+                raise CheckpointError(f"{path}: {net}.{name} holds NaN or inf")
     if learner is not None:
-        learner.load_state_dict(payload["learner"])
+        learner.load_state_dict(state)
     return Checkpoint(
         path=Path(path),
-        learner=payload["learner"],
+        learner=state,
         counters={k: int(v) for k, v in payload["counters"].items()},
-        config=payload["config"],
+        config=payload.get("config") or {},
     )
+
+
+def set_aside(path: str | Path) -> Path | None:
+    """Rename a damaged checkpoint to `<name>.bad`; None when even that fails."""
+    path = Path(path)
+    bad = path.with_name(path.name + BAD_SUFFIX)
+    try:
+        os.replace(path, bad)
+    except OSError as exc:
+        log.error("could not set aside %s: %s", path, exc)
+        return None
+    return bad
+
+
+def load_newest_checkpoint(
+    directory: str | Path, *, learner: DoubleDQN | None = None
+) -> tuple[Checkpoint | None, list[tuple[Path, str]]]:
+    """The newest checkpoint of `directory` that loads (into `learner`, when given), and the
+    damaged ones tried before it, each set aside as `<name>.bad` with a log line and listed
+    as (path, reason). (None, skipped) when none loads. A checkpoint of another network or
+    sensor width raises ValueError, as `load_checkpoint` does: that is a configuration error,
+    and older checkpoints would hold the same."""
+    skipped: list[tuple[Path, str]] = []
+    for path in reversed(list_checkpoints(directory)):
+        try:
+            ckpt = load_checkpoint(path)  # on the CPU, validated before the learner is touched
+        except CheckpointError as exc:
+            bad = set_aside(path)
+            log.error("skipped damaged checkpoint %s (%s); set aside as %s", path.name,
+                      exc, bad.name if bad else "-")
+            skipped.append((path, str(exc)))
+            continue
+        if learner is not None:
+            learner.load_state_dict(ckpt.learner)
+        return ckpt, skipped
+    return None, skipped
 
 
 def _fsync_dir(folder: Path) -> None:
@@ -120,8 +190,12 @@ def record_weights_version(directory: str | Path, version: int) -> None:
     folder = Path(directory)
     folder.mkdir(parents=True, exist_ok=True)
     tmp = folder / f".{VERSION_FILE}.tmp"
-    tmp.write_text(f"{int(version)}\n")
-    os.replace(tmp, folder / VERSION_FILE)
+    try:
+        tmp.write_text(f"{int(version)}\n")
+        os.replace(tmp, folder / VERSION_FILE)
+    except BaseException:  # e.g. a full disk: no partial file stays behind
+        tmp.unlink(missing_ok=True)
+        raise
 
 
 def recorded_weights_version(directory: str | Path) -> int:

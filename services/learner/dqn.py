@@ -206,10 +206,16 @@ class DoubleDQN:
         )
         self.margin_loss = LargeMarginLoss(config.margin) if config.margin_weight > 0 else None
         self.updates = 0
+        self._nonfinite_input = False  # set by _tensor, read by update
 
     def update(self, batch: Any) -> dict[str, Any]:
-        """One gradient step on `batch`; returns loss, mean_q, grad_norm and abs td_errors."""
+        """One gradient step on `batch`; returns loss, mean_q, grad_norm and abs td_errors.
+
+        A batch with a NaN or inf, or a step whose loss or gradient norm is not finite, is
+        skipped: nothing changes (no step, no target update, `updates` stays) and the result
+        holds `skipped`, the reason ("batch", "loss" or "gradient"), and no td_errors."""
         cfg = self.config
+        self._nonfinite_input = False
         image_BWW = self._tensor(batch, "image")
         target_B2 = self._tensor(batch, "target", torch.float32)
         actions_B = self._tensor(batch, "action", torch.int64)
@@ -219,6 +225,8 @@ class DoubleDQN:
         terminated_B = self._tensor(batch, "terminated", torch.float32)
         n_steps_B = self._tensor(batch, "n_steps", torch.float32, default=1.0)
         weights_B = self._tensor(batch, "weights", torch.float32, default=1.0)
+        if self._nonfinite_input:  # before any forward pass: BatchNorm statistics stay clean
+            return self._skipped("batch")
 
         # TD target: the online net picks the next action, the target net evaluates it.
         with torch.no_grad(), evaluating(self.online):
@@ -275,6 +283,12 @@ class DoubleDQN:
         self.optimizer.zero_grad(set_to_none=True)
         loss.backward()
         grad_norm = nn.utils.clip_grad_norm_(self.online.parameters(), cfg.max_grad_norm)
+        finite_loss, finite_grad = torch.stack(
+            [torch.isfinite(loss.detach()), torch.isfinite(grad_norm)]
+        ).tolist()  # one device sync for both checks
+        if not (finite_loss and finite_grad):
+            self.optimizer.zero_grad(set_to_none=True)
+            return self._skipped("loss" if not finite_loss else "gradient", loss, grad_norm)
         self.optimizer.step()
         self.updates += 1
         self._update_target()
@@ -288,6 +302,29 @@ class DoubleDQN:
             "td_errors": priority_B.cpu().numpy(),
             **stats,
         }
+
+    def _skipped(
+        self, reason: str, loss: torch.Tensor | None = None, grad_norm: torch.Tensor | None = None
+    ) -> dict[str, Any]:
+        return {
+            "skipped": reason,
+            "loss": float("nan") if loss is None else float(loss.detach()),
+            "mean_q": float("nan"),
+            "grad_norm": float("nan") if grad_norm is None else float(grad_norm),
+        }
+
+    def weights_finite(self) -> bool:
+        """Whether every floating tensor of the online, target and acting networks (buffers
+        such as BatchNorm statistics included) is finite; one device sync."""
+        tensors = [
+            t
+            for net in {id(n): n for n in (self.online, self.target, self.acting)}.values()
+            for t in net.state_dict().values()
+            if t.is_floating_point()
+        ]
+        if not tensors:
+            return True
+        return bool(torch.stack([torch.isfinite(t).all() for t in tensors]).all())
 
     def _update_target(self) -> None:
         if self.config.tau is None:
@@ -303,6 +340,8 @@ class DoubleDQN:
         if np.isscalar(value):  # an absent optional field: broadcast its default
             value = np.full(len(_field(batch, "action")), value, dtype=np.float32)
         array = np.ascontiguousarray(value)
+        if array.dtype.kind == "f" and not np.isfinite(array).all():
+            self._nonfinite_input = True
         if not array.flags.writeable:  # e.g. decoded from a message buffer; torch wants to own it
             array = array.copy()
         tensor = torch.as_tensor(array)

@@ -5,7 +5,15 @@ waits on the network while replay can serve; each update's |TD errors| go back a
 priorities of the sampled ids; every `publish_period` updates the online weights go out on a
 PUB socket with a growing version number. Checkpoints are written every
 `checkpoint_interval_s` and on SIGTERM / SIGINT; `--resume` continues from the newest one
-(updates, weights version, optimiser state and all).
+that reads back whole (updates, weights version, optimiser state and all), setting damaged
+ones aside.
+
+Nothing non-finite gets through: an update whose batch, loss or gradient holds a NaN or inf
+is skipped and counted (colloidnav_learner_skipped_updates_total{reason}); weights that are
+not finite are never published or checkpointed (colloidnav_learner_withheld_weights_total)
+and the learner rolls back to its newest good checkpoint. A checkpoint that cannot be
+written (a full disk) is logged and counted (colloidnav_learner_checkpoint_errors_total) and
+tried again at the next interval.
 """
 
 from __future__ import annotations
@@ -30,8 +38,7 @@ from common.params import SENSOR_WIDTH
 from common.replay_client import PrefetchingSampler, ReplayClient, ReplayError, ReplayUnavailable
 from common.weights import WeightsPublisher
 from services.learner.checkpoint import (
-    latest_checkpoint,
-    load_checkpoint,
+    load_newest_checkpoint,
     record_weights_version,
     recorded_weights_version,
     save_checkpoint,
@@ -42,6 +49,8 @@ log = logging.getLogger("colloidnav.learner")
 
 IDLE_PUBLISH_S = 1.0
 """While no batch arrives, re-send the current weights this often (for actors joining late)."""
+SKIP_REASONS = ("batch", "loss", "gradient")
+"""Label values of colloidnav_learner_skipped_updates_total{reason}."""
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -118,6 +127,27 @@ class LearnerMetrics:
             "Share of the latest batch's labelled states whose greedy action is the teacher's",
             registry=r,
         )
+        self.skipped = Counter(
+            "colloidnav_learner_skipped_updates",
+            "Updates skipped because the batch, loss or gradient was not finite", ["reason"],
+            registry=r,
+        )
+        for reason in SKIP_REASONS:
+            self.skipped.labels(reason=reason)
+        self.withheld = Counter(
+            "colloidnav_learner_withheld_weights",
+            "Times non-finite weights were held back from a publish or a checkpoint", ["at"],
+            registry=r,
+        )
+        for at in ("publish", "checkpoint"):
+            self.withheld.labels(at=at)
+        self.checkpoint_errors = Counter(
+            "colloidnav_learner_checkpoint_errors",
+            "Checkpoint files that failed: op=write (e.g. a full disk), op=restore (damaged "
+            "file set aside)", ["op"], registry=r,
+        )
+        for op in ("write", "restore"):
+            self.checkpoint_errors.labels(op=op)
 
 
 class Learner:
@@ -149,20 +179,43 @@ class Learner:
             replay, config.learner.batch_size, depth=config.learner.prefetch
         )
         self.stop = False
+        self._skips = 0
         self._last_checkpoint = time.monotonic()
         self._last_publish = 0.0
 
     def _resume(self, directory: Path) -> None:
-        path = latest_checkpoint(directory)
-        if path is None:
+        ckpt = self._load_newest(directory)
+        if ckpt is None:
             log.info("no checkpoint in %s: starting fresh", directory)
             return
-        ckpt = load_checkpoint(path, learner=self.dqn)
         self.weights_version = ckpt.counters.get("weights_version", 0)
         self.env_steps = ckpt.counters.get("env_steps", 0)
-        log.info("resumed %s: updates=%d", path.name, self.dqn.updates)
+        log.info("resumed %s: updates=%d", ckpt.path.name, self.dqn.updates)
+
+    def _load_newest(self, directory: Path) -> Any | None:
+        """The newest checkpoint that loads, loaded into the learner; damaged ones counted."""
+        ckpt, skipped = load_newest_checkpoint(directory, learner=self.dqn)
+        if skipped:
+            self.metrics.checkpoint_errors.labels(op="restore").inc(len(skipped))
+        return ckpt
+
+    def _weights_ok(self, at: str) -> bool:
+        """True when the networks are finite; otherwise count, log and roll back."""
+        if self.dqn.weights_finite():
+            return True
+        self.metrics.withheld.labels(at=at).inc()
+        ckpt = self._load_newest(self.checkpoint_dir) if self.checkpoint_dir is not None else None
+        if ckpt is None:
+            log.error("weights not finite at %s: withheld (no good checkpoint to go back to)", at)
+        else:
+            log.error("weights not finite at %s: withheld; rolled back to %s (updates=%d)",
+                      at, ckpt.path.name, self.dqn.updates)
+        return False
 
     def publish(self, new_version: bool = True) -> None:
+        if not self._weights_ok("publish"):
+            self._last_publish = time.monotonic()  # actors keep the last good weights
+            return
         if new_version:
             self.weights_version += 1
         tensors = state_dict_to_numpy(self.dqn.acting)
@@ -172,7 +225,11 @@ class Learner:
         meta = {"updates": self.dqn.updates, "env_steps": self.env_steps, "time": time.time()}
         self.publisher.publish(self.weights_version, self.dqn.config.network, tensors, meta)
         if new_version and self.checkpoint_dir is not None:
-            record_weights_version(self.checkpoint_dir, self.weights_version)
+            try:
+                record_weights_version(self.checkpoint_dir, self.weights_version)
+            except OSError as exc:  # a full disk: the next publish writes it again
+                log.warning("could not record weights version %d: %s",
+                            self.weights_version, exc)
         self.metrics.weights_version.set(self.weights_version)
         self._last_publish = time.monotonic()
 
@@ -180,14 +237,22 @@ class Learner:
         self._last_checkpoint = time.monotonic()
         if self.checkpoint_dir is None:
             return None
+        if not self._weights_ok("checkpoint"):  # the good checkpoints on disk stay
+            return None
         self.env_steps = self._replay_inserted() or self.env_steps
-        path = save_checkpoint(
-            self.checkpoint_dir,
-            learner=self.dqn,
-            counters={"weights_version": self.weights_version, "env_steps": self.env_steps},
-            config=self.config.to_dict(),
-            keep=self.config.learner.keep_checkpoints,
-        )
+        try:
+            path = save_checkpoint(
+                self.checkpoint_dir,
+                learner=self.dqn,
+                counters={"weights_version": self.weights_version, "env_steps": self.env_steps},
+                config=self.config.to_dict(),
+                keep=self.config.learner.keep_checkpoints,
+            )
+        except OSError as exc:  # e.g. a full disk: keep learning, try at the next interval
+            self.metrics.checkpoint_errors.labels(op="write").inc()
+            log.error("checkpoint failed (next try in %.0f s): %s",
+                      self.config.learner.checkpoint_interval_s, exc)
+            return None
         self.metrics.checkpoints.inc()
         log.info("checkpoint %s", path.name)
         return path
@@ -224,6 +289,8 @@ class Learner:
                 self.publish(new_version=False)
             return None
         except (ReplayUnavailable, ReplayError) as error:
+            if getattr(error, "reason", "") == "non_finite":  # a batch refused on decoding
+                self.metrics.skipped.labels(reason="batch").inc()
             log.warning("replay: %s", error)
             return None
         finally:
@@ -231,6 +298,13 @@ class Learner:
 
     def learn(self, batch: Any) -> None:
         out = self.dqn.update(batch)
+        if "skipped" in out:  # non-finite batch, loss or gradient: nothing was applied
+            self.metrics.skipped.labels(reason=out["skipped"]).inc()
+            self._skips += 1
+            if self._skips in (1, 10, 100) or self._skips % 1000 == 0:
+                log.warning("skipped update (non-finite %s): %d skipped so far",
+                            out["skipped"], self._skips)
+            return
         self.sampler.update_priorities(batch.ids, out["td_errors"])
         self.metrics.updates.inc()
         self.metrics.samples.inc(len(batch))

@@ -50,3 +50,20 @@ class ReplayMetrics:
         self.snapshot_seconds = Gauge(
             p + "snapshot_seconds", "duration of the last snapshot", registry=r
         )
+        self.snapshot_errors = Counter(
+            p + "snapshot_errors",
+            "snapshot files that failed: op=write (e.g. a full disk), op=restore (damaged "
+            "file set aside)",
+            ["op"],
+            registry=r,
+        )
+        for op in ("write", "restore"):
+            self.snapshot_errors.labels(op=op)
+        self.evicted = Counter(
+            p + "evicted_entries",
+            "entries dropped from a full per-client table (oldest first)",
+            ["table"],
+            registry=r,
+        )
+        for table in ("heartbeats", "pending_samples", "actors", "learners"):
+            self.evicted.labels(table=table)

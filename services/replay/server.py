@@ -3,7 +3,10 @@
 Requests that the rate limiter holds back wait in queues and are answered later (the
 delayed insert acknowledgement is the actors' credit); the loop itself never blocks on them.
 Malformed frames are counted by reason and dropped, answered with an error when they carry a
-request id; they never reach the buffer.
+request id; they never reach the buffer. Every per-client table is capped: the heartbeat
+senders and the clients heard from drop their oldest entry when full, held-back sample
+requests their oldest (answered queue_full), and held-back inserts beyond their count or
+bytes are refused (queue_full); drops are counted in colloidnav_replay_evicted_entries_total.
 """
 
 from __future__ import annotations
@@ -48,6 +51,14 @@ class ServerConfig:
     max_frame_bytes: int = 16 * 1024 * 1024
     max_pending_bytes: int = 256 * 1024 * 1024
     """Held-back inserts beyond this are refused with reason queue_full."""
+    max_pending_inserts: int = 65_536
+    """Most held-back inserts (each actor holds at most a few in flight); then queue_full."""
+    max_pending_samples: int = 1024
+    """Most held-back sample requests; the oldest is answered queue_full to make room."""
+    max_heartbeats: int = 4096
+    """Most heartbeat senders remembered; the one heard from longest ago is dropped first."""
+    max_clients: int = 4096
+    """Most actor (and learner) connections tracked for the connected-clients gauges."""
     seed: int | None = None
 
 
@@ -84,7 +95,10 @@ class ReplayServer:
     def restore(self) -> int:
         if self.config.snapshot_dir is None:
             return 0
-        n = load_snapshot(self.config.snapshot_dir, self.buffer, self.limiter)
+        skipped: list = []
+        n = load_snapshot(self.config.snapshot_dir, self.buffer, self.limiter, skipped)
+        if skipped:
+            self.metrics.snapshot_errors.labels(op="restore").inc(len(skipped))
         if n:
             log.info("restored transitions=%d from %s", n, self.config.snapshot_dir)
             self.last_snapshot_inserted = self.buffer.inserted
@@ -174,7 +188,7 @@ class ReplayServer:
             return
         now = time.monotonic()
         if isinstance(msg, p.InsertRequest):
-            self._actors[identity] = now
+            self._seen(self._actors, identity, now, "actors")
             planes = msg.chunk.planes
             if planes != self.buffer.planes and (
                 self._pending_inserts or not self.buffer.adopt_planes(planes)
@@ -184,7 +198,10 @@ class ReplayServer:
                 )
                 error.rid = msg.rid
                 self._reject(identity, error)
-            elif self._pending_bytes + len(frame) > self.config.max_pending_bytes:
+            elif (
+                self._pending_bytes + len(frame) > self.config.max_pending_bytes
+                or len(self._pending_inserts) >= self.config.max_pending_inserts
+            ):
                 error = p.ProtocolError("queue_full", "too many held-back inserts")
                 error.rid = msg.rid
                 self._reject(identity, error)
@@ -194,10 +211,16 @@ class ReplayServer:
                 self._pending_inserts.append((identity, msg, now, len(frame)))
                 self._pending_bytes += len(frame)
         elif isinstance(msg, p.SampleRequest):
-            self._learners[identity] = now
+            self._seen(self._learners, identity, now, "learners")
             if not self._pending_samples and self.limiter.can_sample(self.buffer.size):
                 self._sample(identity, msg)
             else:
+                if len(self._pending_samples) >= self.config.max_pending_samples:
+                    old_identity, old, _ = self._pending_samples.popleft()
+                    self.metrics.evicted.labels(table="pending_samples").inc()
+                    self._send(old_identity, p.encode_error(
+                        old.rid, "queue_full", "too many held-back sample requests"
+                    ))
                 self._pending_samples.append((identity, msg, now))
         elif isinstance(msg, p.PriorityUpdate):
             applied = self.buffer.update_priorities(msg.ids, msg.priorities)
@@ -211,7 +234,7 @@ class ReplayServer:
                     msg.sender,
                     msg.metrics_address or "-",
                 )
-            self._heartbeats[msg.sender] = (now, msg)
+            self._seen(self._heartbeats, msg.sender, (now, msg), "heartbeats")
         elif isinstance(msg, p.InfoRequest):
             self._send(identity, p.encode_info(msg.rid, self.info()))
         elif isinstance(msg, p.Ping):
@@ -224,6 +247,16 @@ class ReplayServer:
                 self._send(identity, p.encode_info(msg.rid, self.info()))
         else:  # a reply or broadcast type sent to the server
             self._reject(identity, p.ProtocolError("unknown_type", type(msg).__name__))
+
+    def _seen(self, table: dict, key: object, value: object, name: str) -> None:
+        """table[key] = value, the key moved to the newest end; the oldest dropped past the
+        table's cap (dicts keep insertion order)."""
+        table.pop(key, None)
+        table[key] = value
+        cap = self.config.max_heartbeats if name == "heartbeats" else self.config.max_clients
+        while len(table) > cap:
+            del table[next(iter(table))]
+            self.metrics.evicted.labels(table=name).inc()
 
     def _send(self, identity: bytes, payload: bytes) -> None:
         # ROUTER drops unroutable replies; a full peer queue must not stop the loop.
@@ -295,7 +328,9 @@ class ReplayServer:
         try:
             path = save_snapshot(self.config.snapshot_dir, self.buffer, self.limiter)
         except OSError as exc:  # a full disk must not take the buffer down with it
-            log.error("snapshot failed error=%s", exc)
+            self.metrics.snapshot_errors.labels(op="write").inc()
+            log.error("snapshot failed (next try in %.0f s) error=%s",
+                      self.config.snapshot_interval_s, exc)
             self.last_snapshot_time = time.monotonic()
             return
         seconds = time.monotonic() - t0

@@ -1,51 +1,145 @@
-"""Atomic snapshots of the replay buffer: write a temporary file, fsync, rename."""
+"""Atomic snapshots of the replay buffer: write a temporary file, fsync, rename.
+
+The snapshot before the newest stays as `replay-snapshot.prev.npz`. Restoring tries the
+newest, then the previous one: a file that does not read back whole (truncated, its zip CRC
+wrong, fields missing or of unequal length) is renamed to `<name>.bad`, set aside with a log
+line, so it is neither tried again nor rotated over the good previous file. A failed write (a
+full disk) removes its temporary file and raises OSError; the files already there stay.
+"""
 
 from __future__ import annotations
 
+import logging
 import os
 from pathlib import Path
 
 import numpy as np
 
+from common.protocol import OPTIONAL_FIELDS
 from services.replay.buffer import ReplayBuffer
 from services.replay.rate_limiter import SampleToInsertRatio
 
+log = logging.getLogger("colloidnav.replay")
+
 SNAPSHOT_NAME = "replay-snapshot.npz"
+PREVIOUS_NAME = "replay-snapshot.prev.npz"
+BAD_SUFFIX = ".bad"
+_REQUIRED = ("meta", "limiter", "id", "priority", "max_priority")
+
+
+class SnapshotError(ValueError):
+    """A snapshot file that does not read back as a whole replay snapshot."""
 
 
 def save_snapshot(directory: Path, buffer: ReplayBuffer, limiter: SampleToInsertRatio) -> Path:
-    """Write the buffer and rate-limiter counters; a crash mid-write leaves the old file."""
+    """Write the buffer and rate-limiter counters; a crash mid-write leaves the old files, a
+    failed write leaves no temporary file."""
     directory.mkdir(parents=True, exist_ok=True)
     path = directory / SNAPSHOT_NAME
     tmp = directory / (SNAPSHOT_NAME + ".tmp")
     state = buffer.state()
     state["limiter"] = np.array([limiter.inserts, limiter.samples], dtype=np.int64)
-    with open(tmp, "wb") as f:
-        np.savez(f, **state)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
+    try:
+        with open(tmp, "wb") as f:
+            np.savez(f, **state)
+            f.flush()
+            os.fsync(f.fileno())
+        if path.exists():  # the newest becomes the fallback; a crash here leaves that one
+            os.replace(path, directory / PREVIOUS_NAME)
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
     dir_fd = os.open(directory, os.O_RDONLY)
     try:
-        os.fsync(dir_fd)  # make the rename itself durable
+        os.fsync(dir_fd)  # make the renames themselves durable
     finally:
         os.close(dir_fd)
     return path
 
 
-def load_snapshot(directory: Path, buffer: ReplayBuffer, limiter: SampleToInsertRatio) -> int:
-    """Restore from the directory's snapshot if there is one; return transitions restored."""
-    path = directory / SNAPSHOT_NAME
-    if not path.exists():
-        return 0
-    with np.load(path, allow_pickle=False) as f:
-        state = {k: f[k] for k in f.files}
-    width = int(state["meta"][1])
-    if width != buffer.width:
-        raise ValueError(f"snapshot has sensor width {width}, server {buffer.width}")
-    planes = int(state["meta"][2]) if len(state["meta"]) > 2 else 1  # older snapshots: 1
-    if not buffer.adopt_planes(planes):
-        raise ValueError(f"snapshot has {planes} image planes, server {buffer.planes}")
-    buffer.restore(state)
-    limiter.inserts, limiter.samples = (int(v) for v in state["limiter"])
-    return buffer.size
+def read_snapshot(path: Path) -> dict[str, np.ndarray]:
+    """Every array of a snapshot file; SnapshotError unless it reads back whole."""
+    try:
+        with np.load(path, allow_pickle=False) as f:
+            state = {k: f[k] for k in f.files}  # reads each member, checking its CRC
+    except Exception as exc:  # zipfile, numpy and OS errors of a damaged file
+        detail = f"{path.name}: unreadable ({type(exc).__name__}: {exc})"
+        raise SnapshotError(detail[:300]) from None
+    missing = [k for k in _REQUIRED if k not in state]
+    if missing:
+        raise SnapshotError(f"{path.name}: lacks {missing}")
+    if len(state["meta"]) < 2 or len(state["limiter"]) != 2 or len(state["max_priority"]) < 1:
+        raise SnapshotError(f"{path.name}: bad counters")
+    rows = len(state["id"])
+    for name, a in state.items():
+        if name not in ("meta", "limiter", "max_priority") and (a.ndim == 0 or len(a) != rows):
+            raise SnapshotError(f"{path.name}: {name} has {a.shape[:1]} rows, id {rows}")
+    return state
+
+
+def _check_fits(path: Path, state: dict[str, np.ndarray], buffer: ReplayBuffer) -> None:
+    """SnapshotError unless `buffer.restore(state)` can copy every field (checked before it
+    writes anything, so a refused file leaves the buffer empty)."""
+    optional = {*OPTIONAL_FIELDS, "teacher_action"}  # newer fields read as unknown
+    missing = sorted(set(buffer.data) - set(state) - optional)
+    if missing:
+        raise SnapshotError(f"{path.name}: lacks fields {missing}")
+    for name, a in buffer.data.items():
+        if name in state and state[name].shape[1:] != a.shape[1:]:
+            got, want = state[name].shape[1:], a.shape[1:]
+            raise SnapshotError(f"{path.name}: {name} rows {got} != {want}")
+
+
+def set_aside(path: Path) -> Path | None:
+    """Rename a damaged snapshot to `<name>.bad`; None when even that fails."""
+    bad = path.with_name(path.name + BAD_SUFFIX)
+    try:
+        os.replace(path, bad)
+    except OSError as exc:
+        log.error("could not set aside %s: %s", path, exc)
+        return None
+    return bad
+
+
+def _skip(path: Path, exc: SnapshotError, skipped: list | None) -> None:
+    bad = set_aside(path)
+    log.error("skipped damaged snapshot %s (%s); set aside as %s", path.name, exc,
+              bad.name if bad else "-")
+    if skipped is not None:
+        skipped.append((path, str(exc)))
+
+
+def load_snapshot(
+    directory: Path,
+    buffer: ReplayBuffer,
+    limiter: SampleToInsertRatio,
+    skipped: list[tuple[Path, str]] | None = None,
+) -> int:
+    """Restore from the newest snapshot of the directory that reads back whole, else the
+    previous one; return transitions restored (0: none). Damaged files are set aside and, when
+    `skipped` is given, appended to it as (path, reason). A snapshot of another sensor width
+    or image depth raises ValueError (a configuration error, not damage)."""
+    for path in (directory / SNAPSHOT_NAME, directory / PREVIOUS_NAME):
+        if not path.exists():
+            continue
+        try:
+            state = read_snapshot(path)
+        except SnapshotError as exc:
+            _skip(path, exc, skipped)
+            continue
+        width = int(state["meta"][1])
+        if width != buffer.width:
+            raise ValueError(f"snapshot has sensor width {width}, server {buffer.width}")
+        planes = int(state["meta"][2]) if len(state["meta"]) > 2 else 1  # older snapshots: 1
+        if not buffer.adopt_planes(planes):
+            raise ValueError(f"snapshot has {planes} image planes, server {buffer.planes}")
+        try:
+            _check_fits(path, state, buffer)
+        except SnapshotError as exc:
+            _skip(path, exc, skipped)
+            continue
+        buffer.restore(state)
+        limiter.inserts, limiter.samples = (int(v) for v in state["limiter"])
+        return buffer.size
+    return 0

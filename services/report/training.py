@@ -3,24 +3,16 @@ eval.jsonl (one JSON object a line, written by the evaluator)."""
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 from typing import Any
 
+from services import runfolder
 from services.report.context import Context, new_figure, save_figure
 
 
 def read_eval_log(path: Path) -> list[dict[str, Any]]:
     """The records of an eval.jsonl; damaged lines (a run killed mid-write) are skipped."""
-    records = []
-    for line in path.read_text().splitlines():
-        try:
-            rec = json.loads(line)
-        except json.JSONDecodeError:
-            continue
-        if isinstance(rec, dict) and isinstance(rec.get("results"), dict):
-            records.append(rec)
-    return records
+    return runfolder.read_eval_log(path)
 
 
 def _num(value: Any) -> float:

@@ -1,8 +1,42 @@
-"""Prometheus helpers: every service serves its own /metrics on its own port."""
+"""Prometheus helpers: every service serves its own /metrics on its own port.
+
+Every service's registry also carries `colloidnav_build_info{version, protocol} 1` and the
+standard `process_*` metrics (`process_start_time_seconds` tells restarts apart):
+`register_service_metrics` adds both.
+"""
 
 from __future__ import annotations
 
-from prometheus_client import CollectorRegistry, start_http_server
+from prometheus_client import CollectorRegistry, Gauge, ProcessCollector, start_http_server
+
+BUILD_INFO = "colloidnav_build_info"
+
+
+def package_version() -> str:
+    """The installed colloidnav version ("unknown" in a source tree never installed)."""
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version("colloidnav")
+    except PackageNotFoundError:
+        return "unknown"
+
+
+def register_service_metrics(registry: CollectorRegistry) -> Gauge:
+    """Add `colloidnav_build_info` (value 1; labels: the package version and the wire
+    protocol version) and the process collector (CPU, memory, file descriptors, start time)
+    to a service's registry; return the build_info gauge."""
+    from common.protocol import PROTOCOL_VERSION
+
+    info = Gauge(
+        BUILD_INFO,
+        "Always 1; the labels name the colloidnav version and the wire protocol version",
+        ["version", "protocol"],
+        registry=registry,
+    )
+    info.labels(version=package_version(), protocol=str(PROTOCOL_VERSION)).set(1)
+    ProcessCollector(registry=registry)
+    return info
 
 
 def serve_metrics(

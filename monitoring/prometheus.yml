@@ -9,15 +9,21 @@ scrape_configs:
   - job_name: replay
     static_configs:
       - targets: ["replay:9100"]
+    relabel_configs: &run  # the dashboard's `run` variable
+      - target_label: run
+        replacement: colloidnav
   - job_name: learner
     static_configs:
       - targets: ["learner:9100"]
+    relabel_configs: *run
   - job_name: evaluator
     static_configs:
       - targets: ["evaluator:9100"]
+    relabel_configs: *run
   - job_name: actor
     dns_sd_configs:
       - names: ["actor"]
         type: A
         port: 9100
         refresh_interval: 10s
+    relabel_configs: *run

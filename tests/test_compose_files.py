@@ -1,4 +1,4 @@
-"""The deployment files a user runs: compose, GPU override, Swarm stack, Kubernetes, dashboard.
+"""The deployment files a user runs: compose, GPU override, Swarm stack, Kubernetes.
 
 These parse the real files and check what `docker compose up`, `docker stack deploy` and
 `kubectl apply -k` rely on; the smoke test (scripts/compose-smoke.sh) runs them for real.
@@ -6,8 +6,6 @@ These parse the real files and check what `docker compose up`, `docker stack dep
 
 from __future__ import annotations
 
-import importlib.util
-import json
 import os
 import re
 import shutil
@@ -232,6 +230,8 @@ def test_prometheus_discovers_actor_replicas_by_dns(path: str, actor_name: str) 
     assert sd["names"] == [actor_name] and sd["type"] == "A" and sd["port"] == 9100
     for name in ("replay", "learner", "evaluator"):
         assert jobs[name]["static_configs"][0]["targets"] == [f"{name}:9100"]
+    for job in jobs.values():  # the dashboard's `run` variable reads this label
+        assert job["relabel_configs"] == [{"target_label": "run", "replacement": "colloidnav"}]
 
 
 def test_gpu_override_gives_the_learner_a_gpu_and_cuda_torch() -> None:
@@ -504,49 +504,6 @@ def test_kustomize_renders_and_validates_offline(k8s: dict) -> None:
         assert config_map_refs(d["spec"]["template"]["spec"]) <= generated, name
     assert {d["spec"]["template"]["spec"]["containers"][0]["image"]
             for n, d in kinds["Deployment"].items() if n in COLLOIDNAV} == {"colloidnav:latest"}
-
-
-PROMQL_WORDS = {"sum", "rate", "irate", "increase", "max", "min", "avg", "count", "by",
-                "without", "on", "ignoring", "histogram_quantile", "clamp_min", "topk", "scalar"}
-
-
-def metric_names(expr: str) -> list[str]:
-    """Metric names in a PromQL expression: identifiers outside label lists and ranges."""
-    expr = re.sub(r"\b(by|without|on|ignoring)\s*\([^)]*\)", " ", expr)
-    expr = re.sub(r"\{[^}]*\}|\[[^\]]*\]", " ", expr)
-    return [n for n in re.findall(r"[a-zA-Z_:][a-zA-Z0-9_:]*", expr) if n not in PROMQL_WORDS]
-
-
-def test_metric_names_of_a_query() -> None:
-    expr = 'sum by (actor_id) (rate(colloidnav_a_total{map="x"}[1m])) / max(up)'
-    assert metric_names(expr) == ["colloidnav_a_total", "up"]
-
-
-def dashboard_queries() -> list[str]:
-    dash = json.loads(DASHBOARD.read_text())
-    return [t["expr"] for p in dash["panels"] for t in p["targets"]]
-
-
-def test_dashboard_panels_query_colloidnav_metrics() -> None:
-    dash = json.loads(DASHBOARD.read_text())
-    titles = " ".join(p["title"].lower() for p in dash["panels"])
-    for topic in ("steps", "updates", "loss", "success", "lag", "replay size", "insert",
-                  "rejected"):
-        assert topic in titles, topic
-    queries = dashboard_queries()
-    assert queries
-    for expr in queries:
-        metrics = metric_names(expr)
-        assert metrics and all(m.startswith("colloidnav_") for m in metrics), (expr, metrics)
-    datasource = {p["datasource"]["uid"] for p in dash["panels"]}
-    assert datasource == {"prometheus"}
-
-
-def test_dashboard_json_matches_its_generator() -> None:
-    spec = importlib.util.spec_from_file_location("dashboard", ROOT / "monitoring" / "dashboard.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    assert DASHBOARD.read_text() == module.render(), "run: python monitoring/dashboard.py"
 
 
 # --- Build: the CPU torch wheel, a bare clone, no package host named -----------------------

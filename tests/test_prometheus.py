@@ -4,8 +4,8 @@ returns data. Needs the `prometheus` binary (scripts/install-prometheus.sh); ski
 
 from __future__ import annotations
 
+import importlib.util
 import json
-import re
 import shutil
 import signal
 import socket
@@ -14,13 +14,14 @@ import sys
 import time
 import urllib.parse
 import urllib.request
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
 from pathlib import Path
 
 import pytest
 
 PROMETHEUS = shutil.which("prometheus")
 DASHBOARD = Path(__file__).parents[1] / "monitoring/grafana/dashboards/colloidnav.json"
+GENERATOR = Path(__file__).parents[1] / "monitoring/dashboard.py"
 HAND_ACTOR_ID = 7
 
 pytestmark = [
@@ -49,17 +50,14 @@ def free_port() -> int:
         return int(s.getsockname()[1])
 
 
-def dashboard_queries(node: object) -> Iterator[str]:
-    """Every PromQL `expr` in the dashboard JSON, Grafana's range variables filled in."""
-    if isinstance(node, dict):
-        for key, value in node.items():
-            if key == "expr" and isinstance(value, str):
-                yield re.sub(r"\$__(rate_)?interval|\$__range", "30s", value)
-            else:
-                yield from dashboard_queries(value)
-    elif isinstance(node, list):
-        for item in node:
-            yield from dashboard_queries(item)
+def dashboard_queries(dash: dict) -> list[str]:
+    """Every panel's PromQL as Grafana sends it with both variables at "All" (`.*`) and its
+    interval variables at 30 s (monitoring/dashboard.py's own substitution)."""
+    spec = importlib.util.spec_from_file_location("dashboard", GENERATOR)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    interval = {name: "30s" for name in module.INTERVALS}
+    return [expr for _title, expr in module.panel_queries(dash, interval)]
 
 
 def api(port: int, path: str, **params: str) -> dict:
@@ -184,6 +182,13 @@ def test_prometheus_scrapes_every_target_and_answers_every_dashboard_query(tmp_p
 
         # rate() needs two scrapes; success rates come with the evaluator's first evaluation.
         wait_until(all_answer, 60, lambda: f"no data for {sorted(empty)}")
+
+        # The variables' own queries: every run label and every instance of the run.
+        runs = api(port, "/api/v1/label/run/values", **{"match[]": "colloidnav_build_info"})
+        assert runs == [run_dir.name], runs
+        instances = api(port, "/api/v1/label/instance/values",
+                        **{"match[]": f'colloidnav_build_info{{run=~"{run_dir.name}"}}'})
+        assert len(instances) >= len(expected), instances
 
         def actor_ids() -> set[str]:
             query = "sum by (actor_id) (rate(colloidnav_actor_env_steps_total[1m]))"

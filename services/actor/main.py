@@ -26,7 +26,7 @@ from common.geodesic import EpisodeDistances
 from common.logsetup import add_logging_arguments, setup_logging
 from common.mapgen import check_training_maps
 from common.memory import reads_memory
-from common.metrics import serve_metrics
+from common.metrics import register_service_metrics, serve_metrics
 from common.network import build_network, greedy_actions, load_numpy_state_dict
 from common.protocol import NO_LABEL, make_chunk
 from common.replay_client import ReplayClient, ReplayUnavailable
@@ -75,6 +75,7 @@ class ActorMetrics:
     def __init__(self, actor_id: int, registry: CollectorRegistry) -> None:
         labels = {"actor_id": str(actor_id)}
         r = registry
+        register_service_metrics(r)
         self.env_steps = Counter(
             "colloidnav_actor_env_steps", "Particle control steps simulated", ["actor_id"],
             registry=r,

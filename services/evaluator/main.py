@@ -28,7 +28,7 @@ from common.config import Config, add_config_arguments, load_config
 from common.envs import resolve_map, resolve_physics, sample_tasks
 from common.logsetup import add_logging_arguments, setup_logging
 from common.maps import ObstacleMap
-from common.metrics import serve_metrics
+from common.metrics import register_service_metrics, serve_metrics
 from common.params import PhysicsParams
 from common.policies import Policy, run_episodes
 from common.weights import WeightsSubscriber
@@ -83,12 +83,17 @@ def evaluate(
 
 class EvaluatorMetrics:
     def __init__(self, registry: CollectorRegistry) -> None:
+        register_service_metrics(registry)
         self.success = Gauge(
-            "colloidnav_evaluator_success_rate", "Greedy success rate", ["map"], registry=registry
+            "colloidnav_evaluator_success_ratio",
+            "Share of the greedy policy's evaluation episodes that reached the target",
+            ["map"], registry=registry,
         )
+        # Simulation time, not wall time: no `_seconds` suffix (Prometheus' base unit of
+        # time is the wall-clock second); the unit is in the help text.
         self.arrival = Gauge(
-            "colloidnav_evaluator_mean_arrival_time_tau",
-            "Mean first-arrival time of successful episodes, in tau",
+            "colloidnav_evaluator_mean_arrival_time",
+            "Mean first-arrival time of successful episodes, in tau (simulation time units)",
             ["map"], registry=registry,
         )
         self.path = Gauge(

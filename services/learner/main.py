@@ -32,7 +32,7 @@ from prometheus_client import CollectorRegistry, Counter, Gauge
 from common.cliutil import apply_env_defaults
 from common.config import Config, LearnerConfig, add_config_arguments, load_config
 from common.logsetup import add_logging_arguments, setup_logging
-from common.metrics import serve_metrics
+from common.metrics import register_service_metrics, serve_metrics
 from common.network import state_dict_to_numpy
 from common.params import SENSOR_WIDTH
 from common.replay_client import PrefetchingSampler, ReplayClient, ReplayError, ReplayUnavailable
@@ -95,8 +95,9 @@ def dqn_config(
 class LearnerMetrics:
     def __init__(self, registry: CollectorRegistry) -> None:
         r = registry
+        register_service_metrics(r)
         self.updates = Counter("colloidnav_learner_updates", "Gradient updates", registry=r)
-        self.samples = Counter(
+        self.samples = Counter(  # rate() of it is the learner's throughput
             "colloidnav_learner_samples", "Transitions consumed by updates", registry=r
         )
         self.loss = Gauge("colloidnav_learner_loss", "Loss of the latest update", registry=r)
@@ -105,10 +106,6 @@ class LearnerMetrics:
         )
         self.weights_version = Gauge(
             "colloidnav_learner_weights_version", "Version of the weights last published",
-            registry=r,
-        )
-        self.samples_per_second = Gauge(
-            "colloidnav_learner_samples_per_second", "Transitions per second through updates",
             registry=r,
         )
         self.wait = Counter(
@@ -266,16 +263,11 @@ class Learner:
 
     def run(self, max_updates: int | None = None) -> None:
         self.publish()  # actors act on the current weights right away
-        window_start, window_samples = time.monotonic(), 0
         while not self.stop and (max_updates is None or self.dqn.updates < max_updates):
             batch = self._next_batch()
             if batch is not None:
                 self.learn(batch)
-                window_samples += len(batch)
             now = time.monotonic()
-            if now - window_start >= 2.0:
-                self.metrics.samples_per_second.set(window_samples / (now - window_start))
-                window_start, window_samples = now, 0
             if now - self._last_checkpoint >= self.config.learner.checkpoint_interval_s:
                 self.checkpoint()
         self.publish()

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from prometheus_client import CollectorRegistry, Counter, Gauge, Histogram
 
+from common.metrics import register_service_metrics
 from common.protocol import REASONS
 
 _LATENCY_BUCKETS = (1e-4, 2.5e-4, 5e-4, 1e-3, 2.5e-3, 5e-3, 1e-2, 2.5e-2, 5e-2, 0.1, 0.5, 1.0)
@@ -13,6 +14,7 @@ class ReplayMetrics:
     def __init__(self) -> None:
         self.registry = CollectorRegistry()
         r, p = self.registry, "colloidnav_replay_"
+        register_service_metrics(r)
         self.size = Gauge(p + "size", "transitions stored", registry=r)
         self.capacity = Gauge(p + "capacity", "transitions the buffer can hold", registry=r)
         self.inserts = Counter(p + "inserts", "transitions inserted", registry=r)

@@ -10,7 +10,9 @@ compose, Swarm and Kubernetes) and `instance` (one scrape target); "All" is the 
 
 `python monitoring/dashboard.py --queries` prints every panel's queries as Prometheus gets
 them (variables set to "All", Grafana's interval variables to fixed durations), one
-`title<TAB>query` a line: scripts/compose-smoke.sh runs each against the real Prometheus.
+`title<TAB>query` a line; `--check URL` runs each against the Prometheus at URL (and the
+variables' own queries), prints its result count and exits 1 when any returns no data
+within `--wait` seconds (scripts/compose-smoke.sh and scripts/swarm-smoke.sh do this).
 It needs only the standard library.
 """
 
@@ -20,6 +22,9 @@ import argparse
 import json
 import re
 import sys
+import time
+import urllib.parse
+import urllib.request
 from pathlib import Path
 
 OUTPUT = Path(__file__).parent / "grafana" / "dashboards" / "colloidnav.json"
@@ -269,13 +274,72 @@ def panel_queries(dash: dict, values: dict[str, str] | None = None) -> list[tupl
             for p in dash.get("panels", []) for t in p.get("targets", [])]
 
 
+def prometheus_api(url: str, path: str, **params: str) -> object:
+    """The `data` of a Prometheus HTTP API answer (raises on an error status)."""
+    query = f"{url.rstrip('/')}{path}?{urllib.parse.urlencode(params)}"
+    with urllib.request.urlopen(query, timeout=10) as resp:
+        body = json.loads(resp.read())
+    if body.get("status") != "success":
+        raise RuntimeError(f"{path}: {body}")
+    return body["data"]
+
+
+def check(url: str, dash: dict, wait_s: float = 0.0, out=sys.stderr) -> list[str]:
+    """Run every panel's query (variables at "All") and each variable's values query against
+    the Prometheus at `url`, retrying those without data for up to `wait_s` seconds; print one
+    line each with its result count; return what returned nothing."""
+    queries = panel_queries(dash)
+    results: dict[str, list] = {}
+    end = time.monotonic() + wait_s
+    while True:
+        for _title, expr in queries:
+            if not results.get(expr):
+                results[expr] = prometheus_api(url, "/api/v1/query", query=expr)["result"]
+        if all(results.values()) or time.monotonic() >= end:
+            break
+        time.sleep(min(5.0, max(0.0, end - time.monotonic())))
+    empty = []
+    for title, expr in queries:
+        res = results[expr]
+        first = res[0]["value"][1] if res else "-"
+        print(f"dashboard-check: {len(res):3d} result(s), first {first}: {title}: {expr}",
+              file=out)
+        if not res:
+            empty.append(f"{title}: {expr}")
+    for v in dash.get("templating", {}).get("list", []):
+        # label_values(METRIC, LABEL): the label API's values of LABEL among METRIC's series
+        found = re.fullmatch(r"label_values\((.+),\s*(\w+)\)", v["definition"])
+        if not found:
+            continue
+        selector = substitute(found.group(1), {x["name"]: ALL_VALUE
+                                               for x in dash["templating"]["list"]})
+        values = prometheus_api(url, f"/api/v1/label/{found.group(2)}/values",
+                                **{"match[]": selector})
+        print(f"dashboard-check: {len(values):3d} value(s) of ${v['name']}: {values}", file=out)
+        if not values:
+            empty.append(f"variable {v['name']}: {v['definition']}")
+    for line in empty:
+        print(f"dashboard-check: NO DATA: {line}", file=out)
+    checked = len(queries) + len(dash.get("templating", {}).get("list", []))
+    print(f"dashboard-check: {checked - len(empty)} of {checked} queries returned data "
+          f"({len(queries)} panel queries, the variables' values)", file=out)
+    return empty
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--queries", action="store_true",
                         help="print every panel's queries (title<TAB>query) of the JSON file")
     parser.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
                         help="with --queries: a variable's value (default: All, i.e. .*)")
+    parser.add_argument("--check", metavar="URL",
+                        help="run every query against the Prometheus at URL; exit 1 if one "
+                             "returns no data")
+    parser.add_argument("--wait", type=float, default=0.0, metavar="S",
+                        help="with --check: retry queries without data for up to S seconds")
     args = parser.parse_args(argv)
+    if args.check:
+        return 1 if check(args.check, json.loads(OUTPUT.read_text()), args.wait) else 0
     if args.queries:
         values = dict(item.split("=", 1) for item in args.set)
         for title, expr in panel_queries(json.loads(OUTPUT.read_text()), values):

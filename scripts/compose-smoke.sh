@@ -4,7 +4,9 @@
 #   `docker compose up -d --scale actor=2`, wait until the learner's updates rise and
 #   Prometheus reports every target up (both actor replicas included), stop one actor and see
 #   training continue, run the `report` service (`colloidnav evaluate --quick`) on the run's
-#   volumes, then `docker compose down -v`. It needs no .venv: any python3 will do.
+#   volumes, run every Grafana dashboard panel's query against the stack's Prometheus (its
+#   variables at "All"; each must return data, and its result count is printed), then
+#   `docker compose down -v`. It needs no .venv: any python3 will do.
 # Exit: 0 all of that held; 77 "SKIP": no engine can run here; 1 anything failed.
 # Every wait is bounded; the whole run stays within SMOKE_TIMEOUT_S (default 900 s).
 set -uo pipefail
@@ -185,6 +187,13 @@ assert "training" in summary["section_seconds"], sorted(summary["section_seconds
 print(f"compose-smoke: report of {summary['checkpoint']} with its training curve", file=sys.stderr)
 EOF
 rm -rf "$report_dir"
+
+# Every dashboard query, as Grafana sends it with both variables at "All", against the real
+# Prometheus: each must return data (rate() needs two scrapes, success the first evaluation).
+# Each query's result count is printed.
+log "running every dashboard panel's query against Prometheus"
+timeout "$(left)" "$PY" monitoring/dashboard.py --check "http://127.0.0.1:$PROMETHEUS_PORT" \
+    --wait "$(( $(left) < 120 ? $(left) : 120 ))" || fail "a dashboard query returned no data"
 
 ok=1
 log "PASS in $(( $(date +%s) - T0 ))s"

@@ -216,3 +216,69 @@ def test_queries_with_variables_filled_in(dash: dict) -> None:
                          capture_output=True, text=True, check=True, timeout=60).stdout
     lines = [line.split("\t") for line in out.splitlines()]
     assert [tuple(p) for p in lines] == filled
+
+
+class FakePrometheus:
+    """The two HTTP API calls the check makes, answered from a table; "" answers nothing."""
+
+    def __init__(self, empty: str = "") -> None:
+        import http.server
+        import threading
+        import urllib.parse
+
+        fake = self
+        self.asked: list[str] = []
+
+        class Handler(http.server.BaseHTTPRequestHandler):
+            def log_message(self, *args) -> None:
+                pass
+
+            def do_GET(self) -> None:
+                url = urllib.parse.urlparse(self.path)
+                params = urllib.parse.parse_qs(url.query)
+                if url.path == "/api/v1/query":
+                    expr = params["query"][0]
+                    fake.asked.append(expr)
+                    hit = not (empty and empty in expr)
+                    data = {"resultType": "vector",
+                            "result": [{"metric": {}, "value": [0, "1"]}] if hit else []}
+                else:
+                    fake.asked.append(f"{url.path} {params['match[]'][0]}")
+                    data = ["colloidnav"] if "/run/" in url.path else ["learner:9100"]
+                body = json.dumps({"status": "success", "data": data}).encode()
+                self.send_response(200)
+                self.end_headers()
+                self.wfile.write(body)
+
+        self.server = http.server.HTTPServer(("127.0.0.1", 0), Handler)
+        threading.Thread(target=self.server.serve_forever, daemon=True).start()
+        self.url = f"http://127.0.0.1:{self.server.server_port}"
+
+    def close(self) -> None:
+        self.server.shutdown()
+        self.server.server_close()
+
+
+def test_check_runs_every_query_and_reports_what_has_no_data(dash: dict) -> None:
+    import io
+
+    generator = load_generator()
+    fake = FakePrometheus()
+    try:
+        out = io.StringIO()
+        assert generator.check(fake.url, dash, out=out) == []
+        asked = set(fake.asked)
+        assert {e for _t, e in generator.panel_queries(dash)} <= asked
+        assert "/api/v1/label/run/values colloidnav_build_info" in asked
+        assert '/api/v1/label/instance/values colloidnav_build_info{run=~".*"}' in asked
+        assert out.getvalue().count("result(s)") == len(queries(dash))
+    finally:
+        fake.close()
+    fake = FakePrometheus(empty="colloidnav_learner_margin_loss")
+    try:
+        out = io.StringIO()
+        empty = generator.check(fake.url, dash, wait_s=0.5, out=out)
+        assert len(empty) == 1 and "margin loss" in empty[0].lower(), empty
+        assert "NO DATA" in out.getvalue()
+    finally:
+        fake.close()

@@ -115,14 +115,16 @@ def descent(
 ) -> np.ndarray:
     """float64 (n, 2): unit vectors of steepest descent of the interpolated distance at `xy`
     (central differences half a cell wide, one-sided beside obstacles); NaN where unknown."""
-    h = 0.5 * cell
-    d0 = interpolate(fields, which, cell, xy)
-    grad = np.zeros((len(which), 2))
+    n = len(which)
+    h = np.broadcast_to(0.5 * np.asarray(cell, dtype=np.float64), (n,))
+    # the position and its four neighbours, read in one call
+    offsets = np.array([[0, 0], [1, 0], [-1, 0], [0, 1], [0, -1]], dtype=np.float64)
+    points = (xy[None, :, :] + offsets[:, None, :] * h[None, :, None]).reshape(-1, 2)
+    d = interpolate(fields, np.tile(which, 5), np.tile(h * 2, 5), points).reshape(5, n)
+    d0 = d[0]
+    grad = np.zeros((n, 2))
     for axis in (0, 1):
-        step = np.zeros_like(xy)
-        step[:, axis] = h
-        plus = interpolate(fields, which, cell, xy + step)
-        minus = interpolate(fields, which, cell, xy - step)
+        plus, minus = d[1 + 2 * axis], d[2 + 2 * axis]
         central = (plus - minus) / (2 * h)
         forward = (plus - d0) / h
         backward = (d0 - minus) / h
@@ -130,7 +132,7 @@ def descent(
                      np.where(np.isfinite(forward), forward, backward))
         grad[:, axis] = np.where(np.isfinite(g), g, 0.0)
     norm = np.hypot(grad[:, 0], grad[:, 1])
-    out = np.full((len(which), 2), np.nan)
+    out = np.full((n, 2), np.nan)
     good = np.isfinite(d0) & (norm > 1e-9)
     out[good] = -grad[good] / norm[good, None]
     return out

@@ -263,6 +263,38 @@ def test_dockerfile_contract() -> None:
     assert {".venv", "runs", ".git"} <= set(ignored)
 
 
+def test_swarm_smoke_uses_the_compose_smoke_settings_and_always_tears_down() -> None:
+    """scripts/swarm-smoke.sh: the stack has one environment for all services, so the smoke
+    settings travel in COLLOIDNAV_SET; they must be those of scripts/compose.smoke.toml (and
+    the replay's minimum size of scripts/compose.smoke.yml). The teardown trap is set before
+    the swarm or the stack exists, and removes both."""
+    import tomllib
+
+    text = (ROOT / "scripts" / "swarm-smoke.sh").read_text()
+    parts = re.findall(r'^SMALL\+?="([^"]*)"', text, re.M)
+    assigned = dict(a.split("=", 1) for a in "".join(parts).split(";"))
+    toml = tomllib.loads((ROOT / "scripts" / "compose.smoke.toml").read_text())
+    want = {f"{section}.{key}": value for section, keys in toml.items()
+            for key, value in keys.items()}
+    want["replay.min_size"] = int(
+        load("scripts/compose.smoke.yml")["services"]["replay"]["environment"]["COLLOIDNAV_MIN_SIZE"])
+    assert set(assigned) == set(want)
+    for key, value in want.items():
+        got = assigned[key]
+        if isinstance(value, list):
+            assert got.split(",") == value, key
+        else:
+            assert type(value)(got) == value, key
+    text = "\n".join(line for line in text.splitlines() if not line.lstrip().startswith("#"))
+    trap = text.index("trap cleanup EXIT")
+    assert trap < text.index("docker swarm init") and trap < text.index("docker stack deploy")
+    remove_stack = text[text.index("remove_stack() {"):text.index("cleanup() {")]
+    assert "docker stack rm" in remove_stack and "docker volume rm" in remove_stack
+    cleanup = text[text.index("cleanup() {"):trap]
+    assert "remove_stack" in cleanup and "docker swarm leave --force" in cleanup
+    assert "GRAFANA_REPLICAS=0" in text and "STOP_GRACE_PERIOD=" in text
+
+
 def test_swarm_stack_runs_the_same_services() -> None:
     stack = load("deploy/swarm/stack.yml")
     svc = stack["services"]

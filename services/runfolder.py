@@ -6,6 +6,8 @@
 - progress.csv: one row per progress interval (Stable-Baselines3's convention), the columns
   of PROGRESS_FIELDS then `success_<map>`, the latest greedy success rate of each evaluation
   map (empty until the first evaluation); an unknown value is an empty cell;
+- tensorboard/: with `train --tensorboard`, TensorBoard event files of the same scalars as
+  progress.csv at each row, env_steps as the step (see TensorBoardWriter);
 - eval.jsonl: one JSON object per evaluation (written by the evaluator);
 - summary.json: written when the run stops.
 """
@@ -69,6 +71,56 @@ class ProgressWriter:
     def write(self, row: dict[str, Any]) -> None:
         with open(self.path, "a", newline="") as f:
             csv.writer(f).writerow([_cell(row.get(c)) for c in self.columns])
+
+
+TENSORBOARD_DIR = "tensorboard"
+# progress.csv's columns written as TensorBoard scalars (the success_<map> columns too).
+TENSORBOARD_FIELDS = ("loss", "mean_q", "epsilon", "updates_per_s", "env_steps_per_s",
+                      "replay_size")
+
+
+class TensorBoardWriter:
+    """Writes each progress row's scalars as TensorBoard events into RUN_DIR/tensorboard/,
+    at step env_steps: `loss`, `mean_q`, ..., and `success/<map>` for each evaluation map.
+    Unknown (empty) values are skipped. Needs the `tensorboard` package (the optional extra
+    `pip install colloidnav[tensorboard]`), imported only here."""
+
+    def __init__(self, run_dir: Path) -> None:
+        try:
+            from torch.utils.tensorboard import SummaryWriter
+        except ImportError as e:  # torch's module imports tensorboard
+            from common.cliutil import UsageError
+
+            raise UsageError(
+                "--tensorboard needs the tensorboard package: pip install tensorboard "
+                f"(or colloidnav[tensorboard]) ({e})"
+            ) from None
+        self.log_dir = Path(run_dir) / TENSORBOARD_DIR
+        self.writer = SummaryWriter(log_dir=str(self.log_dir))
+
+    @staticmethod
+    def scalars(row: dict[str, Any]) -> dict[str, float]:
+        """The row's finite scalars under their TensorBoard tags."""
+        out: dict[str, float] = {}
+        for key, value in row.items():
+            if key in TENSORBOARD_FIELDS:
+                tag = key
+            elif key.startswith(SUCCESS_PREFIX):
+                tag = "success/" + key[len(SUCCESS_PREFIX):]
+            else:
+                continue
+            if isinstance(value, int | float) and math.isfinite(value):
+                out[tag] = float(value)
+        return out
+
+    def write(self, row: dict[str, Any]) -> None:
+        step = int(row.get("env_steps") or 0)
+        for tag, value in self.scalars(row).items():
+            self.writer.add_scalar(tag, value, global_step=step)
+        self.writer.flush()
+
+    def close(self) -> None:
+        self.writer.close()
 
 
 def read_progress(path: Path) -> list[dict[str, float | None]]:

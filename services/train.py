@@ -3,10 +3,11 @@
 Starts replay, learner, N actors and the evaluator as child processes running the very same
 commands that docker compose runs (`colloidnav replay|learner|actor|evaluator`), supervises
 them (a crashed child is restarted, at most --max-restarts times; then the run stops and
-`train` exits 1), shows one live progress line, appends it to progress.csv, writes the
-Prometheus file-SD targets, and on Ctrl-C / SIGTERM / --duration stops them in data-flow order
-so that the learner writes a final checkpoint and the replay server a final snapshot. The run
-folder's files are described in services.runfolder.
+`train` exits 1), shows one live progress line, appends it to progress.csv (and, with
+--tensorboard, to TensorBoard event files), writes the Prometheus file-SD targets, and on
+Ctrl-C / SIGTERM / --duration stops them in data-flow order so that the learner writes a
+final checkpoint and the replay server a final snapshot. The run folder's files are described
+in services.runfolder.
 """
 
 from __future__ import annotations
@@ -31,6 +32,7 @@ from common.metrics import scrape, total
 from common.replay_client import ReplayClient
 from services.runfolder import (
     ProgressWriter,
+    TensorBoardWriter,
     latest_eval,
     progress_columns,
     read_json,
@@ -63,6 +65,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--progress-interval", type=float, default=2.0,
         help="seconds between progress updates (one row of progress.csv each)",
+    )
+    parser.add_argument(
+        "--tensorboard", action="store_true",
+        help="also write progress.csv's scalars as TensorBoard events to RUN/tensorboard "
+        "(needs the tensorboard package)",
     )
     parser.add_argument(
         "--max-restarts", type=int, default=10,
@@ -144,6 +151,10 @@ class Launcher:
         if args.seed is not None:
             sets.append(f"learner.seed={args.seed}")
         self.config = load_config(base_config, sets)  # before any folder is made
+        # Imported only with --tensorboard; without the package, a user error before any folder.
+        self.tensorboard: TensorBoardWriter | None = None
+        if getattr(args, "tensorboard", False):
+            self.tensorboard = TensorBoardWriter(self.run_dir)
         for sub in ("checkpoints", "replay", "logs", "prometheus"):
             (self.run_dir / sub).mkdir(parents=True, exist_ok=True)
         self.config_path = self.run_dir / "config.toml"
@@ -369,6 +380,12 @@ class Launcher:
                 row[f"success_{name}"] = res.get("success_rate")
         return row
 
+    def write_progress(self, row: dict) -> None:
+        """One progress row: to progress.csv, and as TensorBoard events with --tensorboard."""
+        self.progress.write(row)
+        if self.tensorboard is not None:
+            self.tensorboard.write(row)
+
     def latest_eval(self) -> dict | None:
         """The newest whole evaluation record (a torn last line is passed over)."""
         return latest_eval(self.run_dir / "eval.jsonl")
@@ -455,7 +472,7 @@ class Launcher:
                 self.supervise_once()
                 if time.monotonic() >= next_progress:
                     last = self.snapshot()
-                    self.progress.write(self.progress_row(prev, last))
+                    self.write_progress(self.progress_row(prev, last))
                     line = self.progress_line(prev, last)
                     if tty:
                         sys.stdout.write("\r\033[K" + line)
@@ -469,13 +486,15 @@ class Launcher:
                 time.sleep(0.2)
         finally:
             final = self.snapshot()
-            self.progress.write(self.progress_row(prev, final))
+            self.write_progress(self.progress_row(prev, final))
             self.log("stopping: final checkpoint and replay snapshot ...")
             if self._replay is not None:
                 self._replay.close()
             self.stop()
             self.write_targets()  # every pid now null
             self.write_summary(final)
+            if self.tensorboard is not None:
+                self.tensorboard.close()
             code = 1 if self.failed else 0
             self.write_run_json("failed" if self.failed else "finished", code)
             self.log(f"summary written to {self.run_dir / 'summary.json'}")

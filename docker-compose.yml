@@ -95,10 +95,12 @@ services:
   actor:
     <<: *colloidnav-service
     # Scalable: `--scale actor=N`. No host ports, so replicas never clash; Prometheus finds
-    # each replica through DNS. The actor id comes from the container's hostname.
+    # each replica through DNS. Replica N (container <project>-actor-N) gets actor id N and
+    # seed COLLOIDNAV_RUN_SEED * 10007 + N, so runs with the same run seed are reproducible.
     command: ["actor", "--replay", "tcp://replay:5555", "--learner", "tcp://learner:5556"]
     environment:
       <<: *colloidnav-env
+      COLLOIDNAV_RUN_SEED: ${COLLOIDNAV_RUN_SEED:-0}
     deploy:
       replicas: ${ACTORS:-2}
       resources:

@@ -34,6 +34,7 @@ from common.teacher import TEACHERS, cone_actions
 from common.weights import WeightsSubscriber
 from services.actor.exploration import curriculum_range, epsilon_greedy, ladder_epsilons
 from services.actor.nstep import NStepAccumulator
+from services.actor.seeding import compose_identity
 
 log = logging.getLogger("colloidnav.actor")
 
@@ -402,11 +403,15 @@ def run(args: argparse.Namespace) -> int:
     setup_logging("actor", args.log_level, args.log_format)
     torch.set_num_threads(1)
     config = load_config(args.config, args.set)
-    actor_id = default_actor_id() if args.actor_id is None else args.actor_id
+    replica = compose_identity() if args.actor_id is None and args.seed is None else None
+    if replica is not None:  # a compose replica: id and seed from its index and the run seed
+        actor_id, seed = replica
+    else:
+        actor_id = default_actor_id() if args.actor_id is None else args.actor_id
+        seed = actor_id * 7919 + 1 if args.seed is None else args.seed
     registry = CollectorRegistry()
     metrics = ActorMetrics(actor_id, registry)
     port = serve_metrics(args.metrics_port, registry)
-    seed = actor_id * 7919 + 1 if args.seed is None else args.seed
     actor = Actor(config=config, actor_id=actor_id, replay=args.replay, learner=args.learner,
                   metrics=metrics, seed=seed)
     actor.metrics_address = f"{advertised_host(args.replay)}:{port}"

@@ -25,3 +25,6 @@ LOSSES = ("mse", "huber")
 
 DEVICE_PATTERN = re.compile(r"cpu|auto|cuda(:\d+)?|mps")
 """learner.device: cpu, cuda, cuda:N, auto (cuda when available), mps."""
+
+TEACHERS = ("geodesic", "none")
+"""actor.teacher: the geodesic teacher (common.teacher), or none (the paper's method)."""

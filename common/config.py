@@ -205,7 +205,8 @@ def parse_assignments(items: list[str]) -> dict[str, dict[str, Any]]:
 
 def validate_choices(config: Config) -> None:
     """Settings that name one of a fixed set of choices must name a known one."""
-    from common.choices import DEVICE_PATTERN, LOSSES, NETWORK_NAMES
+    from common.choices import DEVICE_PATTERN, LOSSES, NETWORK_NAMES, TEACHERS
+    from common.mapgen import MAP_FAMILIES, MAP_NAMES, check_training_maps
     from common.params import PRESETS
 
     def check(name: str, value: str, choices: tuple[str, ...] | list[str]) -> None:
@@ -215,6 +216,17 @@ def validate_choices(config: Config) -> None:
     check("learner.network", config.learner.network, NETWORK_NAMES)
     check("learner.loss", config.learner.loss, LOSSES)
     check("env.physics", config.env.physics, sorted(PRESETS))
+    check("actor.teacher", config.actor.teacher, TEACHERS)
+    for section, names, known in (("actor", config.actor.maps, (*MAP_NAMES, *MAP_FAMILIES)),
+                                  ("evaluator", config.evaluator.maps, MAP_NAMES)):
+        for name in names:
+            if name not in known and not Path(name).is_file():
+                raise ConfigError(f"{section}.maps: {name!r} is neither a map file nor one of: "
+                                  f"{', '.join(known)}")
+    try:
+        check_training_maps(list(config.actor.maps))
+    except ValueError as e:
+        raise ConfigError(f"actor.maps: {e}") from None
     if not DEVICE_PATTERN.fullmatch(config.learner.device):
         raise ConfigError(f"learner.device={config.learner.device!r} is not one of: cpu, "
                           "cuda, cuda:N, auto, mps")

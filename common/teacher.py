@@ -25,16 +25,15 @@ from pathlib import Path
 
 import numpy as np
 
+from common.choices import TEACHERS  # noqa: F401  (actor.teacher's choices, re-exported)
+from common.config import ActorConfig
 from common.geodesic import GoalDistance, descent
 from common.maps import ObstacleMap
 from common.params import PhysicsParams
 from common.protocol import NO_LABEL
 
-DEFAULT_ANGLE_DEG = 50.0
-"""Half-angle of the ON cone around the geodesic descent (the rule is good for 45-60)."""
-
-TEACHERS = ("geodesic", "none")
-"""`actor.teacher` choices: the geodesic rule, or no teacher (the paper's method)."""
+DEFAULT_ANGLE_DEG = ActorConfig().teacher_angle
+"""Half-angle of the ON cone around the geodesic descent: actor.teacher_angle's default."""
 
 
 def cone_actions(heading: np.ndarray, direction: np.ndarray, angle: float) -> np.ndarray:

@@ -17,6 +17,7 @@ def test_network_names_match_the_network_registry():
 
 @pytest.mark.parametrize("setting", [
     "learner.network=bogus", "learner.loss=l1", "learner.device=gpu", "env.physics=bogus",
+    "actor.teacher=oracle", "actor.maps=FreeSpace,Nowhere", "evaluator.maps=Moon,Nowhere",
 ])
 def test_an_unknown_choice_is_refused(setting):
     with pytest.raises(ConfigError, match=setting.split("=")[0]):
@@ -25,7 +26,8 @@ def test_an_unknown_choice_is_refused(setting):
 
 @pytest.mark.parametrize("setting", [
     "learner.network=fast-ray-dueling", "learner.loss=huber", "learner.device=cuda:1",
-    "learner.device=auto", "env.physics=low-noise",
+    "learner.device=auto", "env.physics=low-noise", "actor.teacher=none",
+    "actor.maps=Procedural,TrainTraps", "evaluator.maps=LargeTest,PeriodicDense",
 ])
 def test_known_choices_are_accepted(setting):
     load_config(sets=[setting])
@@ -37,3 +39,16 @@ def test_loading_the_config_does_not_import_torch():
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                          check=True).stdout
     assert out.strip() == "False"
+
+
+@pytest.mark.parametrize("test_map", ["Rectangles", "Reentrant", "Moon", "LargeTest"])
+def test_a_held_out_map_is_refused_for_training(test_map):
+    with pytest.raises(ConfigError, match="held-out"):
+        load_config(sets=[f"actor.maps=FreeSpace,{test_map}", "actor.map_weights=0.5,0.5"])
+
+
+def test_the_teacher_choices_match_the_teacher_module():
+    from common.choices import TEACHERS
+    from common.teacher import TEACHERS as used
+
+    assert TEACHERS == used == ("geodesic", "none")

@@ -28,7 +28,7 @@ from common.shortest_path import shortest_path_length
 __all__ = ["ColloidNavEnv", "ColloidNavVectorEnv", "compute_reward", "sample_tasks"]
 
 DEFAULT_DISTANCE_RANGE = (20.0, 40.0)
-"""Start-target distance of random tasks, in a (the evaluation range of the issue)."""
+"""Start-target distance of random tasks, in a (the evaluation range)."""
 
 
 

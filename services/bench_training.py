@@ -3,7 +3,7 @@
 Runs `colloidnav train` once per seed (sequentially: the machine's cores are the budget),
 reads each run's eval.jsonl and prints, per seed and map, the first time greedy success
 reached the bar and whether it held from then on. Writes curves to OUT/curves.png and
-OUT/curves.json. This is the issue's "must show" measurement; it takes seeds x duration.
+OUT/curves.json. It takes seeds x duration.
 """
 
 from __future__ import annotations

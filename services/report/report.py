@@ -86,7 +86,7 @@ def _pct(v: Any) -> str:
 
 
 def shortfalls(summary: dict[str, Any]) -> list[str]:
-    """Plain statements of where our numbers miss the paper's or the issue's targets."""
+    """Plain statements of where our numbers miss the paper's or the project's targets."""
     out: list[str] = []
     sections = summary["sections"]
     if summary["policy"] != "drl":

@@ -40,20 +40,9 @@ free_port() {
 PROMETHEUS_PORT=$(free_port); REPLAY_PORT=$(free_port); LEARNER_PORT=$(free_port)
 export PROMETHEUS_PORT REPLAY_PORT LEARNER_PORT
 
-# The image build's pip uses the index that this machine's pip is configured with (PIP_* in
-# the environment, else `pip config`), passed on as build arguments: only http(s) indexes,
-# which a container can reach, and none with credentials (build arguments are kept in the
-# image's history). Unset, pip's default index.
-pip_config_value() {  # KEY (index-url | extra-index-url): http(s) URLs from pip's configuration
-    "$PY" -m pip config list 2>/dev/null \
-        | sed -n "s/^[^=]*\.$1='\(.*\)'\$/\1/p" | tr ' ' '\n' \
-        | grep -E '^https?://' | grep -v '@' | tr '\n' ' ' | sed 's/ $//'
-}
-if "$PY" -m pip --version >/dev/null 2>&1; then
-    PIP_INDEX_URL=${PIP_INDEX_URL:-$(pip_config_value index-url | cut -d' ' -f1)}
-    PIP_EXTRA_INDEX_URL=${PIP_EXTRA_INDEX_URL:-$(pip_config_value extra-index-url)}
-fi
-export PIP_INDEX_URL=${PIP_INDEX_URL:-} PIP_EXTRA_INDEX_URL=${PIP_EXTRA_INDEX_URL:-}
+# The image build uses this machine's pip index (scripts/smoke-lib.sh).
+source scripts/smoke-lib.sh
+export_pip_index
 
 DC=(docker compose --ansi never -p "$PROJECT" -f docker-compose.yml -f scripts/compose.smoke.yml)
 dc() { "${DC[@]}" "$@"; }
@@ -121,31 +110,10 @@ u1=$(wait_above "$learner" "$UPDATES_METRIC" 300 0) || fail "learner never updat
 u2=$(wait_above "$learner" "$UPDATES_METRIC" 60 "$u1") || fail "learner updates did not rise"
 log "learner updates rising: $u1 -> $u2"
 
-# Every target up in Prometheus: replay, learner, evaluator and exactly N actor replicas.
-targets_up() {
-    "$PY" - "$PROMETHEUS_PORT" "$1" <<'EOF'
-import json, sys, urllib.request as u
-port, actors = sys.argv[1], int(sys.argv[2])
-try:
-    data = json.load(u.urlopen(f"http://127.0.0.1:{port}/api/v1/targets?state=active", timeout=5))
-except OSError as e:
-    print(f"prometheus unreachable: {e}")
-    sys.exit(1)
-targets = data["data"]["activeTargets"]
-jobs = {}
-for t in targets:
-    jobs.setdefault(t["labels"]["job"], []).append(t["health"])
-print(" ".join(f"{j}={','.join(h)}" for j, h in sorted(jobs.items())))
-want = {"replay": 1, "learner": 1, "evaluator": 1, "actor": actors}
-good = all(len(jobs.get(j, [])) == n and set(jobs[j]) == {"up"} for j, n in want.items())
-sys.exit(0 if good and len(targets) == sum(want.values()) else 1)
-EOF
-}
-
 wait_targets() {
     local n=$1 budget=$2 state="" end=$(( $(date +%s) + $2 ))
     while [ "$(date +%s)" -lt "$end" ] && [ "$(left)" -gt 0 ]; do
-        if state=$(targets_up "$n"); then log "Prometheus targets: $state"; return 0; fi
+        if state=$(targets_up "$PROMETHEUS_PORT" "$n"); then log "Prometheus targets: $state"; return 0; fi
         sleep 3
     done
     log "Prometheus targets after ${budget}s: $state (wanted every target up, $n actors)"

@@ -50,18 +50,9 @@ REPLAY_PORT=$(free_port); LEARNER_PORT=$(free_port)
 PROMETHEUS_PORT=$(free_port); GRAFANA_PORT=$(free_port)
 export REPLAY_PORT LEARNER_PORT PROMETHEUS_PORT GRAFANA_PORT
 
-# The image build's pip index, as in scripts/compose-smoke.sh: this machine's pip
-# configuration (http(s) URLs without credentials), else pip's default.
-pip_config_value() {
-    "$PY" -m pip config list 2>/dev/null \
-        | sed -n "s/^[^=]*\.$1='\(.*\)'\$/\1/p" | tr ' ' '\n' \
-        | grep -E '^https?://' | grep -v '@' | tr '\n' ' ' | sed 's/ $//'
-}
-if "$PY" -m pip --version >/dev/null 2>&1; then
-    PIP_INDEX_URL=${PIP_INDEX_URL:-$(pip_config_value index-url | cut -d' ' -f1)}
-    PIP_EXTRA_INDEX_URL=${PIP_EXTRA_INDEX_URL:-$(pip_config_value extra-index-url)}
-fi
-export PIP_INDEX_URL=${PIP_INDEX_URL:-} PIP_EXTRA_INDEX_URL=${PIP_EXTRA_INDEX_URL:-}
+# The image build uses this machine's pip index (scripts/smoke-lib.sh).
+source scripts/smoke-lib.sh
+export_pip_index
 
 timeout "$(left)" scripts/docker-setup.sh
 rc=$?
@@ -225,29 +216,9 @@ wait_updates_above "$u1" 60 || fail "learner updates did not rise"
 u2=$UPDATES
 log "training proceeds: learner updates $u1 -> $u2"
 
-# Every service scraped: replay, learner, evaluator and exactly ACTORS actor tasks, all up.
-targets_up() {
-    "$PY" - "$PROMETHEUS_PORT" "$ACTORS" <<'EOF'
-import json, sys, urllib.request as u
-port, actors = sys.argv[1], int(sys.argv[2])
-try:
-    data = json.load(u.urlopen(f"http://127.0.0.1:{port}/api/v1/targets?state=active", timeout=5))
-except OSError as e:
-    print(f"prometheus unreachable: {e}")
-    sys.exit(1)
-targets = data["data"]["activeTargets"]
-jobs = {}
-for t in targets:
-    jobs.setdefault(t["labels"]["job"], []).append(t["health"])
-print(" ".join(f"{j}={','.join(h)}" for j, h in sorted(jobs.items())))
-want = {"replay": 1, "learner": 1, "evaluator": 1, "actor": actors}
-good = all(len(jobs.get(j, [])) == n and set(jobs[j]) == {"up"} for j, n in want.items())
-sys.exit(0 if good and len(targets) == sum(want.values()) else 1)
-EOF
-}
 log "waiting for Prometheus to scrape every service ($ACTORS actors as tasks.actor)"
 state="" end=$(( $(date +%s) + 120 ))
-until state=$(targets_up); do
+until state=$(targets_up "$PROMETHEUS_PORT" "$ACTORS"); do
     if [ "$(date +%s)" -ge "$end" ] || [ "$(date +%s)" -ge "$DEADLINE" ]; then
         fail "Prometheus targets: $state (wanted every target up, $ACTORS actors)"
     fi

@@ -23,14 +23,13 @@ from typing import Any
 
 import torch
 
+from common.files import BAD_SUFFIX, set_aside  # noqa: F401  (re-exported)
 from services.learner.dqn import DoubleDQN
 
 log = logging.getLogger("colloidnav.learner")
 
 FORMAT_VERSION = 1
 _NAME = re.compile(r"^ckpt-(\d{10})\.pt$")
-BAD_SUFFIX = ".bad"
-"""Suffix of a checkpoint set aside as damaged (no longer listed, kept for inspection)."""
 
 
 class CheckpointError(ValueError):
@@ -134,18 +133,6 @@ def load_checkpoint(path: str | Path, *, learner: DoubleDQN | None = None) -> Ch
         counters={k: int(v) for k, v in payload["counters"].items()},
         config=payload.get("config") or {},
     )
-
-
-def set_aside(path: str | Path) -> Path | None:
-    """Rename a damaged checkpoint to `<name>.bad`; None when even that fails."""
-    path = Path(path)
-    bad = path.with_name(path.name + BAD_SUFFIX)
-    try:
-        os.replace(path, bad)
-    except OSError as exc:
-        log.error("could not set aside %s: %s", path, exc)
-        return None
-    return bad
 
 
 def load_newest_checkpoint(

@@ -15,6 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
+from common.files import BAD_SUFFIX, set_aside  # noqa: F401  (re-exported)
 from common.protocol import OPTIONAL_FIELDS
 from services.replay.buffer import ReplayBuffer
 from services.replay.rate_limiter import SampleToInsertRatio
@@ -23,7 +24,6 @@ log = logging.getLogger("colloidnav.replay")
 
 SNAPSHOT_NAME = "replay-snapshot.npz"
 PREVIOUS_NAME = "replay-snapshot.prev.npz"
-BAD_SUFFIX = ".bad"
 _REQUIRED = ("meta", "limiter", "id", "priority", "max_priority")
 
 
@@ -89,17 +89,6 @@ def _check_fits(path: Path, state: dict[str, np.ndarray], buffer: ReplayBuffer) 
         if name in state and state[name].shape[1:] != a.shape[1:]:
             got, want = state[name].shape[1:], a.shape[1:]
             raise SnapshotError(f"{path.name}: {name} rows {got} != {want}")
-
-
-def set_aside(path: Path) -> Path | None:
-    """Rename a damaged snapshot to `<name>.bad`; None when even that fails."""
-    bad = path.with_name(path.name + BAD_SUFFIX)
-    try:
-        os.replace(path, bad)
-    except OSError as exc:
-        log.error("could not set aside %s: %s", path, exc)
-        return None
-    return bad
 
 
 def _skip(path: Path, exc: SnapshotError, skipped: list | None) -> None:

@@ -25,6 +25,7 @@ import numpy as np
 import zmq
 
 from common import protocol as p
+from common.keys import ClientKeys, secure_client
 from common.protocol import SampleBatch, TransitionChunk
 
 log = logging.getLogger("colloidnav.replay_client")
@@ -53,8 +54,11 @@ class ReplayClient:
         timeout_s: float = 10.0,
         max_in_flight: int = 4,
         prefetch: int = 2,
+        keys: ClientKeys | None = None,
     ) -> None:
         self.address = address
+        self.keys = keys
+        """CURVE keys of this client's role (common.keys); None: plain."""
         self.timeout_s = timeout_s
         self.max_in_flight = max(1, max_in_flight)
         self.prefetch = max(1, prefetch)
@@ -80,6 +84,7 @@ class ReplayClient:
         sock = self._ctx.socket(zmq.DEALER)
         sock.setsockopt(zmq.LINGER, 0)
         sock.setsockopt(zmq.SNDTIMEO, int(self.timeout_s * 1000))
+        secure_client(sock, self.keys, self.address)
         sock.connect(self.address)
         self._sock = sock
 
@@ -264,7 +269,9 @@ class PrefetchingSampler:
         depth: int = 4,
         timeout_s: float = 10.0,
         prefetch: int = 2,
+        keys: ClientKeys | None = None,
     ) -> None:
+        self._keys = keys
         self._batches: queue.Queue[SampleBatch | Exception] = queue.Queue(depth)
         self._updates: queue.SimpleQueue[tuple[np.ndarray, np.ndarray]] = queue.SimpleQueue()
         self._stop = threading.Event()
@@ -277,7 +284,8 @@ class PrefetchingSampler:
         self._thread.start()
 
     def _run(self, address: str, batch_size: int, timeout_s: float, prefetch: int) -> None:
-        with ReplayClient(address, timeout_s=timeout_s, prefetch=prefetch) as client:
+        with ReplayClient(address, timeout_s=timeout_s, prefetch=prefetch,
+                          keys=self._keys) as client:
             while not self._stop.is_set():
                 try:
                     while not self._updates.empty():

@@ -9,21 +9,30 @@ checked.
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 
 import numpy as np
 import zmq
 
+from common.keys import ClientKeys, ServerKeys, secure_client, secure_server
 from common.protocol import ProtocolError, Weights, decode_weights, encode_weights
 
 STALE_AFTER_S = 60.0
 
 
 class WeightsPublisher:
-    def __init__(self, bind: str, context: zmq.Context | None = None) -> None:
+    """With keys (common.keys), a CURVE server that only known subscribers may join; each
+    refused one is reported to on_refused(reason)."""
+
+    def __init__(
+        self, bind: str, context: zmq.Context | None = None, keys: ServerKeys | None = None,
+        on_refused: Callable[[str], None] | None = None,
+    ) -> None:
         self._ctx = context or zmq.Context.instance()
         self._socket = self._ctx.socket(zmq.PUB)
         self._socket.setsockopt(zmq.LINGER, 0)
         self._socket.setsockopt(zmq.SNDHWM, 2)  # newer weights supersede older ones anyway
+        secure_server(self._socket, keys, on_refused)
         self._socket.bind(bind)
         self.published = 0
 
@@ -41,15 +50,19 @@ class WeightsPublisher:
 
 
 class WeightsSubscriber:
-    """Non-blocking reader of the newest weights; malformed frames are counted, not fatal."""
+    """Non-blocking reader of the newest weights; malformed frames are counted, not fatal.
+    With keys it hears only the publisher holding the secret of `keys.server`."""
 
-    def __init__(self, address: str, context: zmq.Context | None = None) -> None:
+    def __init__(
+        self, address: str, context: zmq.Context | None = None, keys: ClientKeys | None = None
+    ) -> None:
         self._ctx = context or zmq.Context.instance()
         self._socket = self._ctx.socket(zmq.SUB)
         self._socket.setsockopt(zmq.LINGER, 0)
         self._socket.setsockopt(zmq.CONFLATE, 1)
         self._socket.setsockopt(zmq.MAXMSGSIZE, 64 * 1024 * 1024)
         self._socket.setsockopt(zmq.SUBSCRIBE, b"")
+        secure_client(self._socket, keys, address)
         self._socket.connect(address)
         self.version = -1
         self.received_at = time.monotonic()

@@ -35,6 +35,8 @@ register("replay", "services.replay.main", "replay server: stores transitions, s
 register("learner", "services.learner.main", "Double-DQN learner: pulls batches, publishes weights")
 register("evaluate", "services.report.main",
          "regenerate the paper's figures and report from a run or checkpoint")
+register("keys", "services.keys_cmd",
+         "make a key set (CURVE keys of the servers and of each client role)")
 register("config", "services.config_cmd", "print the config as commented TOML (defaults)")
 register("prometheus-config", "services.prometheus_config", "print a Prometheus scrape config")
 register("bench", "services.bench",

@@ -27,6 +27,7 @@ from pathlib import Path
 
 from common.cliutil import UsageError, free_port
 from common.config import add_config_arguments, load_config, save_config
+from common.keys import check_key_set, key_files, load_client, make_key_set
 from common.logsetup import add_logging_arguments, setup_logging
 from common.metrics import scrape, total
 from common.replay_client import ReplayClient
@@ -75,7 +76,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--max-restarts", type=int, default=10,
         help="restarts allowed to each child; its next exit stops the run (exit status 1)",
     )
+    parser.add_argument(
+        "--keys", type=Path, default=None, metavar="DIR",
+        help="key set (`colloidnav keys`) every process uses (default: RUN/keys, made for a "
+        "new run and reused by --resume) [env COLLOIDNAV_KEYS]",
+    )
     add_logging_arguments(parser)
+    if os.environ.get("COLLOIDNAV_KEYS"):
+        parser.set_defaults(keys=Path(os.environ["COLLOIDNAV_KEYS"]))
 
 
 class MonotoneSum:
@@ -157,6 +165,12 @@ class Launcher:
             self.tensorboard = TensorBoardWriter(self.run_dir)
         for sub in ("checkpoints", "replay", "logs", "prometheus"):
             (self.run_dir / sub).mkdir(parents=True, exist_ok=True)
+        # Every child talks CURVE with the run's keys; a resumed run keeps its own.
+        self.keys_dir = Path(args.keys).resolve() if args.keys else self.run_dir / "keys"
+        if args.keys or any(f.exists() for f in key_files(self.keys_dir)):
+            check_key_set(self.keys_dir)
+        else:
+            make_key_set(self.keys_dir)
         self.config_path = self.run_dir / "config.toml"
         save_config(self.config, self.config_path)
         self.replay_address = f"tcp://{HOST}:{free_port()}"
@@ -182,6 +196,7 @@ class Launcher:
     def _child(self, name: str, role: str, extra: list[str]) -> Child:
         port = free_port()
         common_args = ["--metrics-port", str(port), "--config", str(self.config_path),
+                       "--keys", str(self.keys_dir),
                        "--log-level", self.args.log_level, "--log-format", self.args.log_format]
         log_path = self.run_dir / "logs" / f"{name}.log"
         return Child(name, role, [*common_args, *extra], port, log_path)
@@ -256,8 +271,10 @@ class Launcher:
         """Actors the user started by hand announce their metrics address to the replay."""
         known = {f"{HOST}:{c.metrics_port}" for c in self.children}
         try:
-            if self._replay is None:
-                self._replay = ReplayClient(self.replay_address, timeout_s=1.0)
+            if self._replay is None:  # the evaluator's role: info only
+                self._replay = ReplayClient(self.replay_address, timeout_s=1.0,
+                                            keys=load_client(self.keys_dir, "evaluator",
+                                                             "replay"))
             actors = self._replay.info(max_wait_s=1.0).get("actors", [])
         except Exception:  # replay down or restarting: list the known processes only
             return []
@@ -422,8 +439,7 @@ class Launcher:
         info.update({
             "replay": self.replay_address, "learner": self.weights_address,
             "config": str(self.config_path),
-            "join": f"colloidnav actor --replay {self.replay_address} "
-                    f"--learner {self.weights_address} --config {self.config_path}",
+            "join": self.join_command(), "keys": str(self.keys_dir),
             "launcher_pid": os.getpid(), "actors": self.args.actors, "state": state,
         })
         if state == "running":
@@ -432,6 +448,11 @@ class Launcher:
             info.update(exit_code=exit_code, error=self.failed,
                         finished=time.strftime("%Y-%m-%dT%H:%M:%S%z"))
         write_json(self.run_dir / "run.json", info)
+
+    def join_command(self) -> str:
+        """How to add an actor by hand (elsewhere: with a copy of the actor's key files)."""
+        return (f"colloidnav actor --replay {self.replay_address} --learner "
+                f"{self.weights_address} --config {self.config_path} --keys {self.keys_dir}")
 
     def write_summary(self, last: dict) -> None:
         checkpoints = sorted((self.run_dir / "checkpoints").glob("*.pt"))
@@ -455,8 +476,7 @@ class Launcher:
         signal.signal(signal.SIGINT, request_stop)
         signal.signal(signal.SIGTERM, request_stop)
         self.log(f"run folder {self.run_dir}  (logs in {self.run_dir / 'logs'})")
-        self.log(f"more actors: colloidnav actor --replay {self.replay_address} "
-                 f"--learner {self.weights_address} --config {self.config_path}")
+        self.log(f"more actors: {self.join_command()}")
         self.write_run_json("running")
         for child in self.children:
             child.start(self.run_start)

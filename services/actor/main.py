@@ -23,6 +23,7 @@ from common.cliutil import apply_env_defaults
 from common.config import Config, ConfigError, add_config_arguments, load_config
 from common.envs import ColloidNavVectorEnv
 from common.geodesic import EpisodeDistances
+from common.keys import ClientKeys, add_key_arguments, check_bind, load_client
 from common.logsetup import add_logging_arguments, setup_logging
 from common.mapgen import check_training_maps
 from common.memory import reads_memory
@@ -56,6 +57,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--max-steps", type=int, default=None, help="stop after this many vector steps"
     )
+    add_key_arguments(parser)
     add_logging_arguments(parser)
     apply_env_defaults(parser)
 
@@ -155,7 +157,8 @@ class ChunkBuffer:
 
 class Actor:
     def __init__(self, *, config: Config, actor_id: int, replay: str, learner: str,
-                 metrics: ActorMetrics, seed: int) -> None:
+                 metrics: ActorMetrics, seed: int, replay_keys: ClientKeys | None = None,
+                 weights_keys: ClientKeys | None = None) -> None:
         cfg = config.actor
         try:
             check_training_maps(list(cfg.maps))
@@ -190,8 +193,8 @@ class Actor:
         )
         self.version = -1
         self.learner_updates = 0
-        self.replay = ReplayClient(replay, timeout_s=10.0)
-        self.weights = WeightsSubscriber(learner)
+        self.replay = ReplayClient(replay, timeout_s=10.0, keys=replay_keys)
+        self.weights = WeightsSubscriber(learner, keys=weights_keys)
         self.metrics = metrics
         # Ids stay unique across restarts of the same actor id: a random incarnation prefix.
         self.incarnation = int.from_bytes(os.urandom(4), "little")
@@ -409,11 +412,18 @@ def run(args: argparse.Namespace) -> int:
     else:
         actor_id = default_actor_id() if args.actor_id is None else args.actor_id
         seed = actor_id * 7919 + 1 if args.seed is None else args.seed
+    check_bind(args.metrics_addr, keys=args.keys is not None, insecure=args.insecure,
+               what="the metrics endpoint")
+    replay_keys = weights_keys = None
+    if args.keys is not None:
+        replay_keys = load_client(args.keys, "actor", "replay")
+        weights_keys = load_client(args.keys, "actor", "weights")
     registry = CollectorRegistry()
     metrics = ActorMetrics(actor_id, registry)
-    port = serve_metrics(args.metrics_port, registry)
+    port = serve_metrics(args.metrics_port, registry, args.metrics_addr)
     actor = Actor(config=config, actor_id=actor_id, replay=args.replay, learner=args.learner,
-                  metrics=metrics, seed=seed)
+                  metrics=metrics, seed=seed, replay_keys=replay_keys,
+                  weights_keys=weights_keys)
     actor.metrics_address = f"{advertised_host(args.replay)}:{port}"
 
     def stop(signum: int, _frame: object) -> None:

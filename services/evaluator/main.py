@@ -26,6 +26,7 @@ from common.agent import QNetworkPolicy, load_policy
 from common.cliutil import UsageError, apply_env_defaults
 from common.config import Config, add_config_arguments, load_config
 from common.envs import resolve_map, resolve_physics, sample_tasks
+from common.keys import add_key_arguments, check_bind, load_client
 from common.logsetup import add_logging_arguments, setup_logging
 from common.maps import ObstacleMap
 from common.metrics import register_service_metrics, serve_metrics
@@ -48,6 +49,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--episodes", type=int, default=None, help="episodes per map")
     parser.add_argument("--seed", type=int, default=None, help="seed of the fixed tasks")
     parser.add_argument("--json", action="store_true", help="print a JSON object last")
+    add_key_arguments(parser)
     add_logging_arguments(parser)
     apply_env_defaults(parser)
 
@@ -140,16 +142,19 @@ def run_service(args: argparse.Namespace, config: Config) -> int:
     if args.learner is None or args.run_dir is None:
         raise UsageError("give --learner and --run-dir (service), or --checkpoint")
     cfg = config.evaluator
+    keys = load_client(args.keys, "evaluator", "weights") if args.keys is not None else None
+    check_bind(args.metrics_addr, keys=keys is not None, insecure=args.insecure,
+               what="the metrics endpoint")
     registry = CollectorRegistry()
     metrics = EvaluatorMetrics(registry)
-    port = serve_metrics(args.metrics_port, registry)
+    port = serve_metrics(args.metrics_port, registry, args.metrics_addr)
     maps = {name: resolve_map(name) for name in cfg.maps}
     episodes = args.episodes or cfg.episodes
     seed = cfg.seed if args.seed is None else args.seed
     out_path = Path(args.run_dir) / "eval.jsonl"
     out_path.parent.mkdir(parents=True, exist_ok=True)
     run_start = float(os.environ.get("COLLOIDNAV_RUN_START", time.time()))
-    subscriber = WeightsSubscriber(args.learner)
+    subscriber = WeightsSubscriber(args.learner, keys=keys)
     policy = QNetworkPolicy.untrained(config.learner.network, width=config.env.sensor_width)
     stop = False
 

@@ -31,6 +31,15 @@ from prometheus_client import CollectorRegistry, Counter, Gauge
 
 from common.cliutil import apply_env_defaults
 from common.config import Config, LearnerConfig, add_config_arguments, load_config
+from common.keys import (
+    REFUSAL_REASONS,
+    ClientKeys,
+    ServerKeys,
+    add_key_arguments,
+    check_bind,
+    load_client,
+    load_server,
+)
 from common.logsetup import add_logging_arguments, setup_logging
 from common.metrics import register_service_metrics, serve_metrics
 from common.network import state_dict_to_numpy
@@ -64,6 +73,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     a("--device", default=None, help="override learner.device: cpu, cuda, cuda:N, auto")
     a("--metrics-port", type=int, default=0, help="Prometheus port (0 = any free; -1 = off)")
     a("--max-updates", type=int, default=None, help="stop after this many updates in total")
+    add_key_arguments(parser)
     add_logging_arguments(parser)
     a("--torch-threads", type=int, default=1,
       help="torch intra-op CPU threads (1: the actors keep the other cores)")
@@ -145,6 +155,14 @@ class LearnerMetrics:
         )
         for op in ("write", "restore"):
             self.checkpoint_errors.labels(op=op)
+        self.auth_refused = Counter(
+            "colloidnav_learner_weights_auth_refused",
+            "subscribers refused at the CURVE handshake of the weight broadcast: "
+            "reason=unknown_key or handshake (no keys, or another server's key)", ["reason"],
+            registry=r,
+        )
+        for reason in REFUSAL_REASONS:
+            self.auth_refused.labels(reason=reason)
 
 
 class Learner:
@@ -153,9 +171,11 @@ class Learner:
     def __init__(
         self, *, config: Config, replay: str, bind: str, metrics: LearnerMetrics,
         checkpoint_dir: Path | None = None, resume: bool = False, device: str | None = None,
+        replay_keys: ClientKeys | None = None, weights_keys: ServerKeys | None = None,
     ) -> None:
         self.config = config
         self.replay_address = replay
+        self.replay_keys = replay_keys
         self.metrics = metrics
         self.checkpoint_dir = checkpoint_dir
         self.dqn = DoubleDQN(config=dqn_config(config.learner, device, config.env.sensor_width))
@@ -171,9 +191,12 @@ class Learner:
                 self.weights_version, recorded_weights_version(checkpoint_dir)
             )
             log.info("weights versions continue after %d", self.weights_version)
-        self.publisher = WeightsPublisher(bind)
+        self.publisher = WeightsPublisher(
+            bind, keys=weights_keys,
+            on_refused=lambda reason: metrics.auth_refused.labels(reason=reason).inc(),
+        )
         self.sampler = PrefetchingSampler(
-            replay, config.learner.batch_size, depth=config.learner.prefetch
+            replay, config.learner.batch_size, depth=config.learner.prefetch, keys=replay_keys
         )
         self.stop = False
         self._skips = 0
@@ -256,7 +279,7 @@ class Learner:
 
     def _replay_inserted(self) -> int:
         try:
-            with ReplayClient(self.replay_address, timeout_s=1.0) as client:
+            with ReplayClient(self.replay_address, timeout_s=1.0, keys=self.replay_keys) as client:
                 return int(client.info(max_wait_s=1.0).get("inserted", 0))
         except Exception:  # the count is informative only; never fail a checkpoint for it
             return 0
@@ -317,11 +340,21 @@ def run(args: argparse.Namespace) -> int:
     setup_logging("learner", args.log_level, args.log_format)
     torch.set_num_threads(max(1, args.torch_threads))
     config = load_config(args.config, args.set)
+    replay_keys = weights_keys = None
+    if args.keys is not None:
+        replay_keys = load_client(args.keys, "learner", "replay")
+        weights_keys = load_server(args.keys, "weights")
+    secured = args.keys is not None
+    check_bind(args.bind, keys=secured, insecure=args.insecure, what="the weight broadcast")
+    if args.metrics_port >= 0:
+        check_bind(args.metrics_addr, keys=secured, insecure=args.insecure,
+                   what="the metrics endpoint")
     registry = CollectorRegistry()
     metrics = LearnerMetrics(registry)
     learner = Learner(
         config=config, replay=args.replay, bind=args.bind, metrics=metrics,
         checkpoint_dir=args.checkpoint_dir, resume=args.resume, device=args.device,
+        replay_keys=replay_keys, weights_keys=weights_keys,
     )
 
     def stop(signum: int, _frame: object) -> None:
@@ -329,7 +362,8 @@ def run(args: argparse.Namespace) -> int:
 
     signal.signal(signal.SIGTERM, stop)
     signal.signal(signal.SIGINT, stop)
-    port = serve_metrics(args.metrics_port, registry) if args.metrics_port >= 0 else -1
+    port = (serve_metrics(args.metrics_port, registry, args.metrics_addr)
+            if args.metrics_port >= 0 else -1)
     log.info("network=%s device=%s replay=%s weights=%s metrics :%d", config.learner.network,
              learner.dqn.device, args.replay, args.bind, port)
     try:

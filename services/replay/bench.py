@@ -3,21 +3,27 @@
 Starts `colloidnav replay` as a subprocess (prioritised sampling, HER k = 4, no rate limit),
 then measures transitions inserted per second (chunks of `--chunk` transitions, as an actor
 sends them) and transitions served per second (batches of 256 with prefetch, sending
-priority updates back as a learner does).
+priority updates back as a learner does). With `--keys DIR` it measures twice, plain and
+with CURVE (the actor's key inserting, the learner's sampling), in rounds that take the two
+in turn, and prints the medians side by side.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import os
+import statistics
 import subprocess
 import sys
 import threading
 import time
+from pathlib import Path
 
 import numpy as np
 
+from common.keys import check_key_set, load_client
 from common.params import SENSOR_WIDTH
 from common.protocol import TransitionChunk, make_chunk
 from common.replay_client import ReplayClient
@@ -113,48 +119,99 @@ def measure_samples(client: ReplayClient, seconds: float) -> float:
     return served / (time.perf_counter() - t0)
 
 
+SERVER_ARGS = ["--capacity", "500000", "--samples-per-insert", "0", "--min-size", "1",
+               "--her-k", "4", "--n-step", "3", "--sampling", "prioritized"]
+ROUNDS = 3
+"""With --keys: rounds of plain and CURVE measurements in turn; the medians are reported."""
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--keys", type=Path, default=None, metavar="DIR",
+        help="also measure with CURVE and this key set (`colloidnav keys`), beside plain, "
+        f"in {ROUNDS} rounds taken in turn (medians reported)",
+    )
+
+
+class Target(contextlib.AbstractContextManager):
+    """A fresh server and two clients: one inserting (the actor's role), one sampling (the
+    learner's); with keys, all of it CURVE-encrypted."""
+
+    def __init__(self, keys: Path | None = None) -> None:
+        self.proc, endpoint, _ = start_server(
+            SERVER_ARGS + (["--keys", str(keys)] if keys else []))
+        actor = load_client(keys, "actor", "replay") if keys else None
+        learner = load_client(keys, "learner", "replay") if keys else None
+        self.inserter = ReplayClient(endpoint, max_in_flight=8, prefetch=4, keys=actor)
+        self.sampler = ReplayClient(endpoint, max_in_flight=8, prefetch=4, keys=learner)
+        self.chunk = synthetic_chunk(np.random.default_rng(0), CHUNK)
+        try:
+            self.inserter.insert(self.chunk)  # warm-up: the server compiles its sum tree
+            self.inserter.flush()
+            self.sampler.sample(BATCH)
+        except BaseException:
+            self.__exit__()
+            raise
+
+    def inserts(self, seconds: float) -> float:
+        return measure_inserts(self.inserter, self.chunk, seconds)
+
+    def samples(self, seconds: float) -> float:
+        return measure_samples(self.sampler, seconds)
+
+    def fill(self, size: int) -> None:
+        """Insert until the buffer holds `size` transitions (so that both sample alike)."""
+        while self.sampler.info()["size"] < size:
+            for _ in range(64):
+                self.inserter.insert(self.chunk)
+            self.inserter.flush()
+
+    def __exit__(self, *exc: object) -> None:
+        self.inserter.close()
+        self.sampler.close()
+        self.proc.terminate()
+        self.proc.wait(timeout=30)
+
+
+ROWS = (("inserts_per_s", f"(chunks of {CHUNK})"),
+        ("samples_per_s", f"(batches of {BATCH}, prioritised, HER k=4, 3-step)"))
+
+
 def run(args: argparse.Namespace) -> int:
     seconds = max(1.0, float(args.seconds))
-    proc, endpoint, _ = start_server(
-        [
-            "--capacity",
-            "500000",
-            "--samples-per-insert",
-            "0",
-            "--min-size",
-            "1",
-            "--her-k",
-            "4",
-            "--n-step",
-            "3",
-            "--sampling",
-            "prioritized",
-        ]
-    )
-    try:
-        chunk = synthetic_chunk(np.random.default_rng(0), CHUNK)
-        with ReplayClient(endpoint, max_in_flight=8, prefetch=4) as client:
-            client.insert(chunk)  # warm-up: the server compiles its sum tree on first use
-            client.flush()
-            client.sample(BATCH)
-            inserts = measure_inserts(client, chunk, seconds)
-            print(f"inserts_per_s {inserts:,.0f} (chunks of {CHUNK})", flush=True)
-            samples = measure_samples(client, seconds)
-            print(
-                f"samples_per_s {samples:,.0f} (batches of {BATCH}, prioritised, HER k=4, 3-step)",
-                flush=True,
-            )
-            size = client.info()["size"]
-    finally:
-        proc.terminate()
-        proc.wait(timeout=30)
-    result = {
-        "inserts_per_s": round(inserts),
-        "samples_per_s": round(samples),
-        "chunk": CHUNK,
-        "batch": BATCH,
-        "final_size": size,
-    }
+    keys = getattr(args, "keys", None)
+    if keys is None:
+        with Target() as plain:
+            result = {"inserts_per_s": round(plain.inserts(seconds))}
+            print(f"inserts_per_s {result['inserts_per_s']:,} {ROWS[0][1]}", flush=True)
+            result["samples_per_s"] = round(plain.samples(seconds))
+            print(f"samples_per_s {result['samples_per_s']:,} {ROWS[1][1]}", flush=True)
+            result["final_size"] = plain.sampler.info()["size"]
+    else:
+        check_key_set(keys)
+        with Target() as plain, Target(keys) as curve:
+            figures: dict[str, dict[str, list[float]]] = {"plain": {}, "curve": {}}
+            targets = (("plain", plain), ("curve", curve))
+            for name, _note in ROWS:
+                if name == "samples_per_s":  # sampling costs grow with the buffer's size
+                    size = max(t.sampler.info()["size"] for _, t in targets)
+                    for _, target in targets:
+                        target.fill(size)
+                for _ in range(ROUNDS):  # in turn, so that a busy spell hits both alike
+                    for label, target in targets:
+                        rate = target.inserts(seconds) if name == "inserts_per_s" else (
+                            target.samples(seconds))
+                        figures[label].setdefault(name, []).append(rate)
+            median = {label: {n: round(statistics.median(v)) for n, v in f.items()}
+                      for label, f in figures.items()}
+        result = {**median["plain"], "curve": median["curve"]}
+        print(f"{'':<14} {'plain':>10} {'CURVE':>10} {'ratio':>6}   (medians of {ROUNDS})")
+        for name, note in ROWS:
+            ratio = median["curve"][name] / max(median["plain"][name], 1)
+            result["curve"][name.replace("_per_s", "_ratio")] = round(ratio, 3)
+            print(f"{name:<14} {median['plain'][name]:>10,} {median['curve'][name]:>10,} "
+                  f"{ratio:>6.2f} {note}", flush=True)
+    result.update(chunk=CHUNK, batch=BATCH)
     if args.json:
         print(json.dumps(result))
     return 0

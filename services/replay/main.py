@@ -9,6 +9,7 @@ from pathlib import Path
 
 from common.cliutil import apply_env_defaults
 from common.config import add_config_arguments, load_config
+from common.keys import add_key_arguments, check_bind, load_server
 from common.logsetup import add_logging_arguments, setup_logging
 from common.metrics import serve_metrics
 from services.replay.buffer import SamplingConfig
@@ -68,6 +69,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="larger frames are rejected (reason oversized)",
     )
     a("--seed", type=int, default=None, help="seed of the sampler")
+    add_key_arguments(parser)
     add_logging_arguments(parser)
     apply_env_defaults(parser)
 
@@ -100,6 +102,11 @@ def resolve_from_config(args: argparse.Namespace) -> None:
 def run(args: argparse.Namespace) -> int:
     setup_logging("replay", args.log_level, args.log_format)
     resolve_from_config(args)
+    keys = load_server(args.keys, "replay") if args.keys is not None else None
+    check_bind(args.bind, keys=keys is not None, insecure=args.insecure, what="the replay server")
+    if args.metrics_port >= 0:
+        check_bind(args.metrics_addr, keys=keys is not None, insecure=args.insecure,
+                   what="the metrics endpoint")
     config = ServerConfig(
         bind=args.bind,
         capacity=args.capacity,
@@ -121,6 +128,7 @@ def run(args: argparse.Namespace) -> int:
         snapshot_interval_s=args.snapshot_interval,
         max_frame_bytes=args.max_frame_bytes,
         seed=args.seed,
+        keys=keys,
     )
     log.info("config %s", config)
     server = ReplayServer(config)
@@ -128,7 +136,7 @@ def run(args: argparse.Namespace) -> int:
     signal.signal(signal.SIGTERM, lambda *_: server.request_stop())
     signal.signal(signal.SIGINT, lambda *_: server.request_stop())
     if args.metrics_port >= 0:
-        port = serve_metrics(args.metrics_port, server.metrics.registry)
+        port = serve_metrics(args.metrics_port, server.metrics.registry, args.metrics_addr)
         log.info("metrics port=%d", port)
     server.bind()
     try:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from prometheus_client import CollectorRegistry, Counter, Gauge, Histogram
 
+from common.keys import REFUSAL_REASONS
 from common.metrics import register_service_metrics
 from common.protocol import REASONS
 
@@ -28,6 +29,18 @@ class ReplayMetrics:
         )
         for reason in REASONS:
             self.rejected.labels(reason=reason)
+        self.auth_refused = Counter(
+            p + "auth_refused",
+            "connections refused at the CURVE handshake: reason=unknown_key (a client key "
+            "not in the key set) or handshake (no keys, or another server's public key)",
+            ["reason"], registry=r,
+        )
+        for reason in REFUSAL_REASONS:
+            self.auth_refused.labels(reason=reason)
+        self.forbidden = Counter(
+            p + "forbidden_requests", "requests refused for the sender's role (answered "
+            "forbidden where they carry a request id)", ["role", "request"], registry=r,
+        )
         self.insert_latency = Histogram(
             p + "insert_latency_seconds",
             "time to store one chunk",

@@ -23,6 +23,7 @@ from pathlib import Path
 
 import zmq
 
+from common import keys as k
 from common import protocol as p
 from common.params import SENSOR_WIDTH
 from services.replay.buffer import ReplayBuffer, SamplingConfig
@@ -60,6 +61,9 @@ class ServerConfig:
     max_clients: int = 4096
     """Most actor (and learner) connections tracked for the connected-clients gauges."""
     seed: int | None = None
+    keys: k.ServerKeys | None = None
+    """CURVE keys (common.keys): only known clients connect, each limited to its role's
+    requests; None: plain, and every client may ask anything."""
 
 
 class ReplayServer:
@@ -83,6 +87,8 @@ class ReplayServer:
         self._learners: dict[bytes, float] = {}
         self._heartbeats: dict[str, tuple[float, p.Heartbeat]] = {}
         self._rejected_logged: set[str] = set()
+        self._forbidden_logged: set[tuple[str, str]] = set()
+        self._refusals = k.RateLimitedLog()
         self._stop = False
         self.last_snapshot_time = 0.0
         self.last_snapshot_inserted = 0
@@ -112,14 +118,16 @@ class ReplayServer:
         sock.setsockopt(zmq.MAXMSGSIZE, 4 * self.config.max_frame_bytes)
         sock.setsockopt(zmq.RCVHWM, 10_000)
         sock.setsockopt(zmq.SNDHWM, 10_000)
+        k.secure_server(sock, self.config.keys, self._refused)
         sock.bind(self.config.bind)
         self._sock = sock
         self.endpoint = sock.getsockopt_string(zmq.LAST_ENDPOINT)
         log.info(
-            "listening endpoint=%s capacity=%d storage_mb=%.0f",
+            "listening endpoint=%s capacity=%d storage_mb=%.0f keys=%s",
             self.endpoint,
             self.config.capacity,
             self.buffer.nbytes / 1e6,
+            "curve" if self.config.keys else "none",
         )
         return self.endpoint
 
@@ -155,12 +163,39 @@ class ReplayServer:
 
     def _receive_burst(self, limit: int = 256) -> None:
         sock = self._sock
+        secure = self.config.keys is not None
         for _ in range(limit):
             try:
-                frames = sock.recv_multipart(zmq.NOBLOCK)
+                if not secure:
+                    self._handle(sock.recv_multipart(zmq.NOBLOCK))
+                    continue
+                parts = sock.recv_multipart(zmq.NOBLOCK, copy=False)
             except zmq.Again:
                 return
-            self._handle(frames)
+            # The ZAP handler named the sender's role when its key was admitted.
+            self._handle([f.bytes for f in parts], k.role_of(parts[-1]) or "unknown")
+
+    def _refused(self, reason: str) -> None:
+        """A connection refused at the CURVE handshake (called from the monitor thread)."""
+        self.metrics.auth_refused.labels(reason=reason).inc()
+        self._refusals(lambda n: log.warning(
+            "refused a connection: %s (%d since the last line; further ones for a minute "
+            "only counted in colloidnav_replay_auth_refused_total)",
+            "unknown client key" if reason == "unknown_key"
+            else "no CURVE keys or another server's key", n))
+
+    def _forbid(self, identity: bytes, role: str, msg: p.Message) -> None:
+        """A request the sender's role may not make: counted, answered `forbidden`."""
+        request = type(msg).__name__
+        self.metrics.forbidden.labels(role=role, request=request).inc()
+        if (role, request) not in self._forbidden_logged:
+            self._forbidden_logged.add((role, request))
+            log.warning("forbidden role=%s request=%s (further ones only counted)",
+                        role, request)
+        rid = getattr(msg, "rid", None)
+        if isinstance(rid, int):
+            self._send(identity, p.encode_error(rid, "forbidden",
+                                                f"{request} is not for the {role} role"))
 
     def _reject(self, identity: bytes | None, error: p.ProtocolError) -> None:
         self.metrics.rejected.labels(reason=error.reason).inc()
@@ -174,7 +209,7 @@ class ReplayServer:
         if identity is not None and error.rid is not None:
             self._send(identity, p.encode_error(error.rid, error.reason, error.detail))
 
-    def _handle(self, frames: list[bytes]) -> None:
+    def _handle(self, frames: list[bytes], role: str | None = None) -> None:
         if len(frames) != 2:
             self._reject(None, p.ProtocolError("bad_frames", f"{len(frames)} frames"))
             return
@@ -185,6 +220,9 @@ class ReplayServer:
             )
         except p.ProtocolError as error:
             self._reject(identity, error)
+            return
+        if role is not None and not k.permitted(role, msg):
+            self._forbid(identity, role, msg)
             return
         now = time.monotonic()
         if isinstance(msg, p.InsertRequest):

@@ -1,6 +1,7 @@
 # colloidnav: distributed training in containers.
 #
 #   cp .env.example .env                      # then set GRAFANA_ADMIN_PASSWORD in .env
+#   docker compose run --rm keys              # the key set, into ./keys (once)
 #   docker compose up -d --scale actor=4     # replay, learner, 4 actors, evaluator, monitoring
 #   open http://127.0.0.1:3000                # Grafana (dashboard "colloidnav training")
 #   docker compose logs -f learner            # one line per event
@@ -13,6 +14,8 @@
 # BASE_IMAGE / TORCH, host ports through *_PORT, the address the ZeroMQ ports are published
 # on through PUBLISH_ADDR and that of Prometheus and Grafana through MONITOR_ADDR (both
 # loopback by default), CPU and memory limits through *_CPUS and *_MEMORY.
+# The services talk CURVE-encrypted with the key set in COLLOIDNAV_KEYS_DIR (./keys), each
+# given only its own files as secrets; `docker compose run --rm keys` makes the set.
 # A GPU learner: docker compose -f docker-compose.yml -f docker-compose.gpu.yml up -d
 
 name: colloidnav
@@ -36,6 +39,10 @@ x-colloidnav-env: &colloidnav-env
   COLLOIDNAV_LOG_FORMAT: plain
   COLLOIDNAV_LOG_LEVEL: ${COLLOIDNAV_LOG_LEVEL:-info}
   COLLOIDNAV_METRICS_PORT: "9100"
+  # Prometheus scrapes every container: the metrics bind every interface (allowed with keys).
+  COLLOIDNAV_METRICS_ADDR: 0.0.0.0
+  # Each service's key files (its secrets below) are mounted here.
+  COLLOIDNAV_KEYS: /run/secrets
   COLLOIDNAV_SET: ${COLLOIDNAV_SET:-}
   OMP_NUM_THREADS: ${OMP_NUM_THREADS:-1}
 
@@ -62,6 +69,7 @@ services:
     command: ["replay", "--bind", "tcp://0.0.0.0:5555", "--snapshot-dir", "/data/replay"]
     environment:
       <<: *colloidnav-env
+    secrets: [replay-server.key_secret, actor.key, learner.key, evaluator.key]
     volumes:
       - replay-snapshots:/data/replay
     ports:
@@ -81,6 +89,8 @@ services:
       # torch's intra-op threads: 1 on a CPU, where the actors need the other cores
       # (docker-compose.gpu.yml sets more).
       COLLOIDNAV_TORCH_THREADS: ${LEARNER_THREADS:-1}
+    secrets: [learner.key_secret, replay-server.key, weights-server.key_secret, actor.key,
+              evaluator.key]
     volumes:
       - checkpoints:/data/checkpoints
     ports:
@@ -101,6 +111,7 @@ services:
     environment:
       <<: *colloidnav-env
       COLLOIDNAV_RUN_SEED: ${COLLOIDNAV_RUN_SEED:-0}
+    secrets: [actor.key_secret, replay-server.key, weights-server.key]
     deploy:
       replicas: ${ACTORS:-2}
       resources:
@@ -116,6 +127,7 @@ services:
     command: ["evaluator", "--learner", "tcp://learner:5556", "--run-dir", "/data/run"]
     environment:
       <<: *colloidnav-env
+    secrets: [evaluator.key_secret, weights-server.key]
     volumes:
       - run:/data/run
     deploy:
@@ -161,6 +173,22 @@ services:
     deploy:
       resources:
         limits: {cpus: "${REPORT_CPUS:-2}", memory: "${REPORT_MEMORY:-4g}"}
+
+  # The key set (`colloidnav keys`) the services' secrets come from. Not started by `up`:
+  #   docker compose run --rm keys            # into COLLOIDNAV_KEYS_DIR (default ./keys)
+  #   docker compose run --rm keys --force    # a new set (then `up -d --force-recreate`)
+  # It runs as root only to give the files to the image's user (1000), who reads them.
+  keys:
+    <<: *colloidnav-image
+    profiles: ["keys"]
+    user: "0:0"
+    entrypoint: ["colloidnav", "keys", "--out", "/keys", "--owner", "1000:1000"]
+    command: []
+    volumes:
+      - ${COLLOIDNAV_KEYS_DIR:-./keys}:/keys
+    deploy:
+      resources:
+        limits: {cpus: "${KEYS_CPUS:-0.5}", memory: "${KEYS_MEMORY:-256m}"}
 
   prometheus:
     image: prom/prometheus:${PROMETHEUS_VERSION:-v2.53.0}
@@ -219,3 +247,16 @@ volumes:
   run:
   prometheus-data:
   grafana-data:
+
+# The key set's files (docker compose run --rm keys); each service gets only its own.
+secrets:
+  replay-server.key: {file: "${COLLOIDNAV_KEYS_DIR:-./keys}/replay-server.key"}
+  replay-server.key_secret: {file: "${COLLOIDNAV_KEYS_DIR:-./keys}/replay-server.key_secret"}
+  weights-server.key: {file: "${COLLOIDNAV_KEYS_DIR:-./keys}/weights-server.key"}
+  weights-server.key_secret: {file: "${COLLOIDNAV_KEYS_DIR:-./keys}/weights-server.key_secret"}
+  actor.key: {file: "${COLLOIDNAV_KEYS_DIR:-./keys}/actor.key"}
+  actor.key_secret: {file: "${COLLOIDNAV_KEYS_DIR:-./keys}/actor.key_secret"}
+  learner.key: {file: "${COLLOIDNAV_KEYS_DIR:-./keys}/learner.key"}
+  learner.key_secret: {file: "${COLLOIDNAV_KEYS_DIR:-./keys}/learner.key_secret"}
+  evaluator.key: {file: "${COLLOIDNAV_KEYS_DIR:-./keys}/evaluator.key"}
+  evaluator.key_secret: {file: "${COLLOIDNAV_KEYS_DIR:-./keys}/evaluator.key_secret"}

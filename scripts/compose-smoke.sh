@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # End-to-end check of docker-compose.yml on a real engine:
-#   set up the engine where missing (scripts/docker-setup.sh), build the images,
-#   `docker compose up -d --scale actor=2`, wait until the learner's updates rise and
+#   set up the engine where missing (scripts/docker-setup.sh), build the images, make a key
+#   set (`docker compose run --rm keys`, into a temporary COLLOIDNAV_KEYS_DIR),
+#   `docker compose up -d --scale actor=2` (every service CURVE with its own key files), wait until the learner's updates rise and
 #   Prometheus reports every target up (both actor replicas included), stop one actor and see
 #   training continue, run the `report` service (`colloidnav evaluate --quick`) on the run's
 #   volumes, run every Grafana dashboard panel's query against the stack's Prometheus (its
@@ -55,6 +56,10 @@ if [ "$rc" = 77 ]; then
 fi
 [ "$rc" = 0 ] || fail "scripts/docker-setup.sh exited $rc"
 
+# The services' key set: made below by the `keys` service, removed by the cleanup.
+COLLOIDNAV_KEYS_DIR=$(mktemp -d /tmp/compose-smoke-keys.XXXXXX)
+export COLLOIDNAV_KEYS_DIR
+
 ok=0
 cleanup() {
     if [ "$ok" != 1 ]; then
@@ -62,6 +67,7 @@ cleanup() {
         dc logs --no-color --tail 25 >&2 2>&1 || true
     fi
     timeout 120 "${DC[@]}" down -v --remove-orphans -t 5 >/dev/null 2>&1 || true
+    rm -rf "$COLLOIDNAV_KEYS_DIR"
 }
 trap cleanup EXIT
 trap 'fail "interrupted"' INT TERM
@@ -72,6 +78,10 @@ timeout 120 "${DC[@]}" down -v --remove-orphans -t 5 >/dev/null 2>&1
 log "building images (one colloidnav image for all four services, Prometheus from Debian)"
 timeout "$(left)" "${DC[@]}" build replay prometheus >/tmp/compose-smoke-build.log 2>&1 \
     || { tail -n 30 /tmp/compose-smoke-build.log >&2; fail "image build failed (log above)"; }
+
+log "docker compose run --rm keys (the key set, into $COLLOIDNAV_KEYS_DIR)"
+timeout 120 "${DC[@]}" run --rm --no-deps keys >/tmp/compose-smoke-keys.log 2>&1 \
+    || { tail -n 20 /tmp/compose-smoke-keys.log >&2; fail "the keys service failed"; }
 
 log "docker compose up -d --scale actor=$ACTORS (waits for health checks)"
 timeout "$(left)" "${DC[@]}" up -d --no-build --scale actor="$ACTORS" \
@@ -104,6 +114,7 @@ wait_above() {
 
 learner=$(dc ps -q learner)
 [ -n "$learner" ] || fail "no learner container"
+dc logs replay 2>&1 | grep -q "keys=curve" || fail "the replay server does not use the keys"
 
 log "waiting for the learner to start updating"
 u1=$(wait_above "$learner" "$UPDATES_METRIC" 300 0) || fail "learner never updated"

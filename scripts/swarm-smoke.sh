@@ -2,7 +2,9 @@
 # End-to-end check of deploy/swarm/stack.yml on a one-node Docker Swarm:
 #   set up the engine where missing (scripts/docker-setup.sh), build the images as
 #   scripts/compose-smoke.sh does (the colloidnav image, Prometheus from Debian's package),
-#   `docker swarm init`, `docker stack deploy` the stack with two actors and small settings,
+#   make a key set with the image (`colloidnav keys`, into a temporary COLLOIDNAV_KEYS_DIR,
+#   whose files the stack's secrets read), `docker swarm init`, `docker stack deploy` the
+#   stack with two actors and small settings,
 #   wait until the learner's updates rise and Prometheus reports every service's targets up
 #   (both actor tasks found as tasks.actor), run every dashboard query against that
 #   Prometheus, then tear it all down: `docker stack rm`, the stack's volumes, and
@@ -68,6 +70,17 @@ timeout "$(left)" docker compose --ansi never -p "$STACK-build" -f docker-compos
     -f scripts/compose.smoke.yml build replay prometheus >/tmp/swarm-smoke-build.log 2>&1 \
     || { tail -n 30 /tmp/swarm-smoke-build.log >&2; fail "image build failed (log above)"; }
 
+# The stack's key set, made with the image (its secrets read the files); the cleanup
+# removes it.
+COLLOIDNAV_KEYS_DIR=$(mktemp -d /tmp/swarm-smoke-keys.XXXXXX)
+export COLLOIDNAV_KEYS_DIR
+trap 'rm -rf "$COLLOIDNAV_KEYS_DIR"' EXIT  # until the full cleanup below takes over
+log "making the key set (colloidnav keys, in the image) in $COLLOIDNAV_KEYS_DIR"
+timeout 120 docker run --rm --user 0:0 -v "$COLLOIDNAV_KEYS_DIR:/keys" "$COLLOIDNAV_IMAGE" \
+    keys --out /keys --force >/tmp/swarm-smoke-keys.log 2>&1 || {
+    tail -n 20 /tmp/swarm-smoke-keys.log >&2; fail "could not make the key set"
+}
+
 swarm_state() { timeout 30 docker info --format '{{.Swarm.LocalNodeState}}' 2>/dev/null; }
 
 initialised=0   # 1: this script made the swarm, so it leaves it
@@ -125,6 +138,7 @@ cleanup() {
         log "teardown incomplete (above)"
         [ "$rc" != 0 ] || rc=1
     fi
+    rm -rf "$COLLOIDNAV_KEYS_DIR"
     [ "$rc" != 0 ] || log "PASS in $(( $(date +%s) - T0 ))s, teardown included"
     exit "$rc"
 }
@@ -155,6 +169,7 @@ case "$state" in
             tail -n 5 /tmp/swarm-smoke-init.log >&2
             [ "$(swarm_state)" = inactive ] || initialised=1  # half made: leave it again
             trap - EXIT
+            rm -rf "$COLLOIDNAV_KEYS_DIR"
             [ "$initialised" != 1 ] || timeout 60 docker swarm leave --force >/dev/null 2>&1
             echo "SKIP: swarm smoke test: swarm mode cannot start on this engine" >&2
             exit 77

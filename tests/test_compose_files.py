@@ -36,8 +36,8 @@ def compose() -> dict:
     return load("docker-compose.yml")
 
 
-def test_compose_has_the_six_services_and_the_report(compose: dict) -> None:
-    assert set(compose["services"]) == SERVICES | {"report"}
+def test_compose_has_the_six_services_the_report_and_the_keys(compose: dict) -> None:
+    assert set(compose["services"]) == SERVICES | {"report", "keys"}
 
 
 def test_colloidnav_services_run_the_cli_contract(compose: dict) -> None:
@@ -295,6 +295,39 @@ def test_swarm_smoke_uses_the_compose_smoke_settings_and_always_tears_down() -> 
     assert "GRAFANA_REPLICAS=0" in text and "STOP_GRACE_PERIOD=" in text
 
 
+def test_every_service_gets_its_own_key_files_as_secrets(compose: dict) -> None:
+    """Compose and Swarm: each colloidnav service mounts exactly the files of the key set
+    that it reads (common.keys.NEEDS) at COLLOIDNAV_KEYS, and binds its metrics for
+    Prometheus; the files come from COLLOIDNAV_KEYS_DIR, which the image never holds."""
+    from common.keys import NEEDS, key_files
+
+    stack = load("deploy/swarm/stack.yml")
+    for spec, where, keys_dir in ((compose, "compose", "./keys"), (stack, "swarm", "../../keys")):
+        files = {Path(f).name for f in key_files(Path("."))}
+        assert set(spec["secrets"]) == files, where
+        for name, secret in spec["secrets"].items():
+            assert secret["file"] == f"${{COLLOIDNAV_KEYS_DIR:-{keys_dir}}}/{name}", where
+        for role in COLLOIDNAV:
+            svc = spec["services"][role]
+            env = svc["environment"]
+            assert env["COLLOIDNAV_KEYS"] == "/run/secrets", (where, role)
+            assert env["COLLOIDNAV_METRICS_ADDR"] == "0.0.0.0", (where, role)
+            names = [m if isinstance(m, str) else m["source"] for m in svc["secrets"]]
+            assert sorted(names) == sorted(NEEDS[role]), (where, role)
+            if where == "swarm":  # the image's user reads them, nobody else
+                for m in svc["secrets"]:
+                    assert (m["uid"], m["gid"], m["mode"]) == ("1000", "1000", 0o400), role
+        for name in ("prometheus", "grafana"):
+            assert "secrets" not in spec["services"][name], (where, name)
+    keys = compose["services"]["keys"]
+    assert keys["profiles"] == ["keys"]  # `docker compose up` does not start it
+    assert keys["entrypoint"][:4] == ["colloidnav", "keys", "--out", "/keys"]
+    assert keys["entrypoint"][-2:] == ["--owner", "1000:1000"]  # the image's user
+    assert keys["volumes"] == ["${COLLOIDNAV_KEYS_DIR:-./keys}:/keys"]
+    assert "keys" in (ROOT / ".dockerignore").read_text().split()
+    assert "keys/" in (ROOT / ".gitignore").read_text().split()
+
+
 def test_swarm_stack_runs_the_same_services() -> None:
     stack = load("deploy/swarm/stack.yml")
     svc = stack["services"]
@@ -408,6 +441,29 @@ def test_kubernetes_config_maps_come_from_generators(k8s: dict) -> None:
     assert ds["datasources"][0]["uid"] == "prometheus"
 
 
+def test_kubernetes_pods_mount_only_their_own_key_files(k8s: dict) -> None:
+    from common.keys import NEEDS
+
+    env = k8s["ConfigMap"]["colloidnav-env"]["data"]
+    assert env["COLLOIDNAV_KEYS"] == "/etc/colloidnav/keys"
+    assert env["COLLOIDNAV_METRICS_ADDR"] == "0.0.0.0"
+    pods = pod_specs(k8s)
+    for role in COLLOIDNAV:
+        volumes = {v["name"]: v for v in pods[role]["volumes"]}
+        (container,) = pods[role]["containers"]
+        keys_dir = env["COLLOIDNAV_KEYS"]
+        (mount,) = [m for m in container["volumeMounts"] if m["mountPath"] == keys_dir]
+        secret = volumes[mount["name"]]["secret"]
+        assert secret["secretName"] == "colloidnav-keys" and not secret.get("optional"), role
+        assert sorted(i["key"] for i in secret["items"]) == sorted(NEEDS[role]), role
+        assert all(i["key"] == i["path"] for i in secret["items"]), role
+        assert secret["defaultMode"] == 0o440 and mount["readOnly"] is True, role
+        assert pods[role]["securityContext"]["fsGroup"] == 1000, role  # the group reads them
+    for name in ("prometheus", "grafana"):
+        mounts = [m["mountPath"] for m in pods[name]["containers"][0].get("volumeMounts", [])]
+        assert env["COLLOIDNAV_KEYS"] not in mounts, name
+
+
 def test_kubernetes_limits_and_security_context(k8s: dict) -> None:
     for name, pod in pod_specs(k8s).items():
         ctx = pod["securityContext"]
@@ -435,6 +491,7 @@ def test_kubernetes_monitoring(k8s: dict) -> None:
     env = {e["name"]: e for e in grafana["env"]}
     secret = env["GF_SECURITY_ADMIN_PASSWORD"]["valueFrom"]["secretKeyRef"]
     assert secret["name"] == "grafana-admin" and not secret.get("optional")
+    assert "Secret" not in k8s  # neither the password nor keys ship with a default
     assert env["GF_AUTH_ANONYMOUS_ENABLED"]["value"] == "false"
     volumes = {v["name"]: v for v in pods["grafana"]["volumes"]}
     mounted = {m["mountPath"]: volumes[m["name"]] for m in grafana["volumeMounts"]}

@@ -129,3 +129,13 @@ def test_a_short_training_run_writes_progress_status_and_plots(tmp_path):
     assert st["counters"]["env_steps"] == int(last["env_steps"])
     assert st["last_evaluation"] and not any(p["alive"] for p in st["processes"])
     assert len(plot_run(run_dir)) == 2
+    # Every process talked CURVE with the run's own keys, within its role.
+    keys = run_dir / "keys"
+    assert sorted(p.name for p in keys.glob("*.key_secret")) == [
+        "actor.key_secret", "evaluator.key_secret", "learner.key_secret",
+        "replay-server.key_secret", "weights-server.key_secret"]
+    assert all(p.stat().st_mode & 0o077 == 0 for p in keys.glob("*.key_secret"))
+    assert f"--keys {keys}" in json.loads((run_dir / "run.json").read_text())["join"]
+    replay_log = (run_dir / "logs" / "replay.log").read_text()
+    assert "keys=curve" in replay_log
+    assert "forbidden" not in replay_log and "refused" not in replay_log, replay_log

@@ -43,6 +43,18 @@ spec:
           securityContext:
             allowPrivilegeEscalation: false
             capabilities: {drop: [ALL]}
+          volumeMounts:
+            - {name: keys, mountPath: /etc/colloidnav/keys, readOnly: true}
+      volumes:
+        - name: keys
+          # Only this service's files of the key set (deploy/README.md: Keys).
+          secret:
+            secretName: colloidnav-keys
+            defaultMode: 0440
+            items:
+              - {key: actor.key_secret, path: actor.key_secret}
+              - {key: replay-server.key, path: replay-server.key}
+              - {key: weights-server.key, path: weights-server.key}
 ---
 apiVersion: v1
 kind: Service

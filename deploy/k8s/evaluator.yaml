@@ -39,8 +39,17 @@ spec:
             allowPrivilegeEscalation: false
             capabilities: {drop: [ALL]}
           volumeMounts:
+            - {name: keys, mountPath: /etc/colloidnav/keys, readOnly: true}
             - {name: run, mountPath: /data/run}
       volumes:
+        - name: keys
+          # Only this service's files of the key set (deploy/README.md: Keys).
+          secret:
+            secretName: colloidnav-keys
+            defaultMode: 0440
+            items:
+              - {key: evaluator.key_secret, path: evaluator.key_secret}
+              - {key: weights-server.key, path: weights-server.key}
         - name: run
           persistentVolumeClaim: {claimName: run}
 ---

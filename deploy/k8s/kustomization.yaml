@@ -1,8 +1,11 @@
 # kubectl apply -k deploy/k8s     (then: kubectl -n colloidnav scale deployment/actor --replicas=16)
-# Grafana's admin password is a Secret that you create (there is no default); Grafana starts
-# once it exists:
+# Two Secrets are yours to create (there is no default for either); the pods that need them
+# start once they exist. Grafana's admin password:
 #   kubectl -n colloidnav create secret generic grafana-admin \
 #       --from-literal=password="$(openssl rand -base64 24)"
+# The key set the services talk CURVE with (each pod mounts only its own files of it):
+#   colloidnav keys --out keys
+#   kubectl -n colloidnav create secret generic colloidnav-keys --from-file=keys/
 apiVersion: kustomize.config.k8s.io/v1beta1
 kind: Kustomization
 namespace: colloidnav

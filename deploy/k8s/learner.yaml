@@ -52,8 +52,20 @@ spec:
             allowPrivilegeEscalation: false
             capabilities: {drop: [ALL]}
           volumeMounts:
+            - {name: keys, mountPath: /etc/colloidnav/keys, readOnly: true}
             - {name: checkpoints, mountPath: /data/checkpoints}
       volumes:
+        - name: keys
+          # Only this service's files of the key set (deploy/README.md: Keys).
+          secret:
+            secretName: colloidnav-keys
+            defaultMode: 0440
+            items:
+              - {key: learner.key_secret, path: learner.key_secret}
+              - {key: replay-server.key, path: replay-server.key}
+              - {key: weights-server.key_secret, path: weights-server.key_secret}
+              - {key: actor.key, path: actor.key}
+              - {key: evaluator.key, path: evaluator.key}
         - name: checkpoints
           persistentVolumeClaim: {claimName: checkpoints}
 ---

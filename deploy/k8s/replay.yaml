@@ -48,8 +48,19 @@ spec:
             allowPrivilegeEscalation: false
             capabilities: {drop: [ALL]}
           volumeMounts:
+            - {name: keys, mountPath: /etc/colloidnav/keys, readOnly: true}
             - {name: snapshots, mountPath: /data/replay}
       volumes:
+        - name: keys
+          # Only this service's files of the key set (deploy/README.md: Keys).
+          secret:
+            secretName: colloidnav-keys
+            defaultMode: 0440
+            items:
+              - {key: replay-server.key_secret, path: replay-server.key_secret}
+              - {key: actor.key, path: actor.key}
+              - {key: learner.key, path: learner.key}
+              - {key: evaluator.key, path: evaluator.key}
         - name: snapshots
           persistentVolumeClaim: {claimName: replay-snapshots}
 ---

@@ -1,5 +1,6 @@
 # colloidnav on Docker Swarm: the same services as docker-compose.yml, across machines.
 #
+#   colloidnav keys --out keys                # the key set, once (or: docker compose run --rm keys)
 #   docker stack deploy -c deploy/swarm/stack.yml colloidnav
 #   docker service scale colloidnav_actor=16
 #   docker stack rm colloidnav
@@ -11,6 +12,8 @@
 # Services use DNS round robin (endpoint_mode: dnsrr) rather than a virtual IP: ZeroMQ keeps
 # long-lived connections, Prometheus needs each task's own address, and it works where the
 # kernel lacks IPVS. Ports are therefore published in host mode, on the node of the task.
+# The services talk CURVE-encrypted: the key set's files (COLLOIDNAV_KEYS_DIR, default ./keys
+# beside docker-compose.yml) become swarm secrets, each service given only its own.
 version: "3.8"
 
 x-env: &env
@@ -18,6 +21,9 @@ x-env: &env
   COLLOIDNAV_LOG_FORMAT: plain
   COLLOIDNAV_LOG_LEVEL: ${COLLOIDNAV_LOG_LEVEL:-info}
   COLLOIDNAV_METRICS_PORT: "9100"
+  # Prometheus scrapes every task: the metrics bind every interface (allowed with keys).
+  COLLOIDNAV_METRICS_ADDR: 0.0.0.0
+  COLLOIDNAV_KEYS: /run/secrets
   COLLOIDNAV_SET: ${COLLOIDNAV_SET:-}
   OMP_NUM_THREADS: ${OMP_NUM_THREADS:-1}
 
@@ -29,6 +35,9 @@ x-healthcheck: &healthcheck
   retries: 6
   start_period: 120s
 
+# A key file as the image's user (1000) reads it.
+x-secret: &secret {uid: "1000", gid: "1000", mode: 0400}
+
 x-restart: &restart
   condition: any
   delay: 5s
@@ -38,6 +47,11 @@ services:
     image: ${COLLOIDNAV_IMAGE:-colloidnav:latest}
     command: ["replay", "--bind", "tcp://0.0.0.0:5555", "--snapshot-dir", "/data/replay"]
     environment: *env
+    secrets:
+      - {<<: *secret, source: replay-server.key_secret}
+      - {<<: *secret, source: actor.key}
+      - {<<: *secret, source: learner.key}
+      - {<<: *secret, source: evaluator.key}
     healthcheck: *healthcheck
     volumes:
       - replay-snapshots:/data/replay
@@ -62,6 +76,12 @@ services:
     command: ["learner", "--replay", "tcp://replay:5555", "--bind", "tcp://0.0.0.0:5556",
               "--checkpoint-dir", "/data/checkpoints", "--resume"]
     environment: *env
+    secrets:
+      - {<<: *secret, source: learner.key_secret}
+      - {<<: *secret, source: replay-server.key}
+      - {<<: *secret, source: weights-server.key_secret}
+      - {<<: *secret, source: actor.key}
+      - {<<: *secret, source: evaluator.key}
     healthcheck: *healthcheck
     volumes:
       - checkpoints:/data/checkpoints
@@ -84,6 +104,10 @@ services:
     image: ${COLLOIDNAV_IMAGE:-colloidnav:latest}
     command: ["actor", "--replay", "tcp://replay:5555", "--learner", "tcp://learner:5556"]
     environment: *env
+    secrets:
+      - {<<: *secret, source: actor.key_secret}
+      - {<<: *secret, source: replay-server.key}
+      - {<<: *secret, source: weights-server.key}
     healthcheck: *healthcheck
     networks: [colloidnav]
     deploy:
@@ -95,6 +119,9 @@ services:
     image: ${COLLOIDNAV_IMAGE:-colloidnav:latest}
     command: ["evaluator", "--learner", "tcp://learner:5556", "--run-dir", "/data/run"]
     environment: *env
+    secrets:
+      - {<<: *secret, source: evaluator.key_secret}
+      - {<<: *secret, source: weights-server.key}
     healthcheck: *healthcheck
     volumes:
       - run:/data/run
@@ -170,3 +197,18 @@ configs:
     file: ../../monitoring/grafana/provisioning/dashboards/colloidnav.yml
   grafana-dashboard:
     file: ../../monitoring/grafana/dashboards/colloidnav.json
+
+# The key set (`colloidnav keys --out keys`), read by `docker stack deploy` from
+# COLLOIDNAV_KEYS_DIR (a path relative to this file, or absolute). A new key set needs a new
+# deployment (`docker stack rm` first): swarm secrets cannot change in place.
+secrets:
+  replay-server.key: {file: "${COLLOIDNAV_KEYS_DIR:-../../keys}/replay-server.key"}
+  replay-server.key_secret: {file: "${COLLOIDNAV_KEYS_DIR:-../../keys}/replay-server.key_secret"}
+  weights-server.key: {file: "${COLLOIDNAV_KEYS_DIR:-../../keys}/weights-server.key"}
+  weights-server.key_secret: {file: "${COLLOIDNAV_KEYS_DIR:-../../keys}/weights-server.key_secret"}
+  actor.key: {file: "${COLLOIDNAV_KEYS_DIR:-../../keys}/actor.key"}
+  actor.key_secret: {file: "${COLLOIDNAV_KEYS_DIR:-../../keys}/actor.key_secret"}
+  learner.key: {file: "${COLLOIDNAV_KEYS_DIR:-../../keys}/learner.key"}
+  learner.key_secret: {file: "${COLLOIDNAV_KEYS_DIR:-../../keys}/learner.key_secret"}
+  evaluator.key: {file: "${COLLOIDNAV_KEYS_DIR:-../../keys}/evaluator.key"}
+  evaluator.key_secret: {file: "${COLLOIDNAV_KEYS_DIR:-../../keys}/evaluator.key_secret"}

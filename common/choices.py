@@ -28,3 +28,6 @@ DEVICE_PATTERN = re.compile(r"cpu|auto|cuda(:\d+)?|mps")
 
 TEACHERS = ("geodesic", "none")
 """actor.teacher: the geodesic teacher (common.teacher), or none (the paper's method)."""
+
+TEACHER_CONES = ("free-space-mdp", "fixed")
+"""actor.teacher_cone: the keys of common.teacher.TEACHER_CONES."""

@@ -48,7 +48,13 @@ class ActorConfig:
         "map-aware teacher that labels transitions and acts in a share of episodes: 'geodesic' "
         "(ON within teacher_angle of the geodesic descent), or 'none' (the paper's method)",
     )
-    teacher_angle: float = opt(60.0, "half-angle (degrees) of the geodesic teacher's ON cone")
+    teacher_cone: str = opt(
+        "free-space-mdp",
+        "the geodesic teacher's ON cone: 'free-space-mdp' (the free-space MDP's half-angle at "
+        "the geodesic distance, 41 degrees near the target to 78 far; labels free space too) "
+        "or 'fixed' (teacher_angle everywhere; no label in free space)",
+    )
+    teacher_angle: float = opt(60.0, "half-angle (degrees) of the 'fixed' teacher cone")
     teacher_beta: float = opt(0.5, "share of episodes acted by the teacher at the start")
     teacher_beta_env_steps: int = opt(
         1_500_000, "env steps (this actor) over which teacher_beta anneals linearly to 0"
@@ -205,7 +211,13 @@ def parse_assignments(items: list[str]) -> dict[str, dict[str, Any]]:
 
 def validate_choices(config: Config) -> None:
     """Settings that name one of a fixed set of choices must name a known one."""
-    from common.choices import DEVICE_PATTERN, LOSSES, NETWORK_NAMES, TEACHERS
+    from common.choices import (
+        DEVICE_PATTERN,
+        LOSSES,
+        NETWORK_NAMES,
+        TEACHER_CONES,
+        TEACHERS,
+    )
     from common.mapgen import MAP_FAMILIES, MAP_NAMES, check_training_maps
     from common.params import PRESETS
 
@@ -217,6 +229,7 @@ def validate_choices(config: Config) -> None:
     check("learner.loss", config.learner.loss, LOSSES)
     check("env.physics", config.env.physics, sorted(PRESETS))
     check("actor.teacher", config.actor.teacher, TEACHERS)
+    check("actor.teacher_cone", config.actor.teacher_cone, TEACHER_CONES)
     for section, names, known in (("actor", config.actor.maps, (*MAP_NAMES, *MAP_FAMILIES)),
                                   ("evaluator", config.evaluator.maps, MAP_NAMES)):
         for name in names:

@@ -79,7 +79,9 @@ class GoalDistance:
         row, col, inside = self.map.cell_index(np.asarray(goal_xy, dtype=np.float64))
         if not inside or self.map.grid[row, col]:
             return None
-        d = dijkstra(self.graph, directed=False, indices=int(row) * self.map.cols + int(col))
+        # the graph is symmetric (grid_graph adds both directions), so the directed search
+        # gives the same distances without symmetrising the graph on every call
+        d = dijkstra(self.graph, directed=True, indices=int(row) * self.map.cols + int(col))
         return d.reshape(self.map.rows, self.map.cols)
 
 
@@ -89,22 +91,22 @@ def interpolate(
     """float64 (n,): distance of each position `xy` to its goal, read from `fields[which]`
     (a stack of (rows, cols) fields, inf = obstacle or off the map) by bilinear
     interpolation between the finite cell centres around it; NaN where none is finite."""
-    n = len(which)
     _, rows, cols = fields.shape
     u, v = xy[:, 0] / cell - 0.5, xy[:, 1] / cell - 0.5
     c0, r0 = np.floor(u).astype(np.int64), np.floor(v).astype(np.int64)
     fu, fv = u - c0, v - r0
-    total = np.zeros(n)
-    weight_sum = np.zeros(n)
-    for dr, dc, w in ((0, 0, (1 - fu) * (1 - fv)), (0, 1, fu * (1 - fv)),
-                      (1, 0, (1 - fu) * fv), (1, 1, fu * fv)):
-        r, c = r0 + dr, c0 + dc
-        inside = (r >= 0) & (r < rows) & (c >= 0) & (c < cols)
-        d = fields[which, np.clip(r, 0, rows - 1), np.clip(c, 0, cols - 1)]
-        ok = inside & np.isfinite(d)
-        total += w * np.where(ok, d, 0.0)
-        weight_sum += w * ok
-    out = np.full(n, np.nan)
+    # the four cell centres around each position, read in one gather: (4, n)
+    r = r0[None, :] + np.array([0, 0, 1, 1])[:, None]
+    c = c0[None, :] + np.array([0, 1, 0, 1])[:, None]
+    w = np.stack([(1 - fu) * (1 - fv), fu * (1 - fv), (1 - fu) * fv, fu * fv])
+    index = (which.astype(np.int64) * (rows * cols))[None, :] + (
+        np.clip(r, 0, rows - 1) * cols + np.clip(c, 0, cols - 1))
+    d = fields.reshape(-1).take(index)
+    ok = (r >= 0) & (r < rows) & (c >= 0) & (c < cols) & np.isfinite(d)
+    w = np.where(ok, w, 0.0)
+    total = (w * np.where(ok, d, 0.0)).sum(axis=0)
+    weight_sum = w.sum(axis=0)
+    out = np.full(len(which), np.nan)
     good = weight_sum > 1e-6
     out[good] = total[good] / weight_sum[good]
     return out
@@ -112,9 +114,10 @@ def interpolate(
 
 def descent(
     fields: np.ndarray, which: np.ndarray, cell: np.ndarray, xy: np.ndarray
-) -> np.ndarray:
-    """float64 (n, 2): unit vectors of steepest descent of the interpolated distance at `xy`
-    (central differences half a cell wide, one-sided beside obstacles); NaN where unknown."""
+) -> tuple[np.ndarray, np.ndarray]:
+    """float64 (n, 2) unit vectors of steepest descent of the interpolated distance at `xy`
+    (central differences half a cell wide, one-sided beside obstacles), and float64 (n,) the
+    distance there; NaN where unknown."""
     n = len(which)
     h = np.broadcast_to(0.5 * np.asarray(cell, dtype=np.float64), (n,))
     # the position and its four neighbours, read in one call
@@ -135,7 +138,7 @@ def descent(
     out = np.full((n, 2), np.nan)
     good = np.isfinite(d0) & (norm > 1e-9)
     out[good] = -grad[good] / norm[good, None]
-    return out
+    return out, d0
 
 
 class EpisodeDistances:
@@ -150,6 +153,7 @@ class EpisodeDistances:
         self._solvers: dict[int, tuple[ObstacleMap, GoalDistance]] = {}
         self.fields = np.full((num_envs, 1, 1), np.inf, dtype=np.float32)
         self.known = np.zeros(num_envs, dtype=bool)  # False: Euclidean
+        self.open = np.zeros(num_envs, dtype=bool)  # free space: the straight line is exact
         self.cell = np.ones(num_envs)
         self.episode = np.full(num_envs, -1, dtype=np.int64)
 
@@ -165,6 +169,7 @@ class EpisodeDistances:
         for i in np.flatnonzero(episode_ids.astype(np.int64) != self.episode):
             field = self._solver(int(map_index[i])).field(goals[i])
             self.known[i] = field is not None
+            self.open[i] = self.maps[int(map_index[i])].unbounded
             self.cell[i] = self.maps[int(map_index[i])].cell
             if field is not None:
                 rows = max(self.fields.shape[1], field.shape[0])
@@ -184,9 +189,16 @@ class EpisodeDistances:
         out[~self.known] = np.nan
         return out.astype(np.float32)
 
-    def descent(self, xy: np.ndarray) -> np.ndarray:
-        """(n, 2) unit vectors of steepest descent towards each particle's goal; NaN where
-        the map is unknown (free space, periodic maps) or no free cell is near."""
-        out = descent(self.fields, np.arange(len(self.fields)), self.cell, xy)
-        out[~self.known] = np.nan
-        return out
+    def descent(self, xy: np.ndarray, goals: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(n, 2) unit vectors of steepest descent towards each particle's goal and (n,) the
+        distance to it: geodesic on bounded maps, the straight line in free space; NaN on
+        periodic maps and where no free cell is near."""
+        direction, distance = descent(self.fields, np.arange(len(self.fields)), self.cell, xy)
+        direction[~self.known] = np.nan
+        distance[~self.known] = np.nan
+        if self.open.any():
+            offset = goals[self.open] - xy[self.open]
+            norm = np.maximum(np.hypot(offset[:, 0], offset[:, 1]), 1e-9)
+            direction[self.open] = offset / norm[:, None]
+            distance[self.open] = norm
+        return direction, distance

@@ -36,15 +36,36 @@ def _centres(shape: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
     return x, y
 
 
+def _window(
+    shape: tuple[int, int], cx: float, cy: float, reach: float
+) -> tuple[tuple[slice, slice], np.ndarray, np.ndarray]:
+    """The cells within `reach` of (cx, cy) along each axis (a box that holds the whole
+    shape), and their centres: shapes are rasterised there only, cell for cell the same as
+    over the whole map."""
+    rows, cols = shape
+    c0, c1 = max(math.floor(cx - reach) - 1, 0), min(math.ceil(cx + reach) + 1, cols)
+    r0, r1 = max(math.floor(cy - reach) - 1, 0), min(math.ceil(cy + reach) + 1, rows)
+    c1, r1 = max(c1, c0), max(r1, r0)
+    x, y = _centres(shape)
+    box = (slice(r0, r1), slice(c0, c1))
+    return box, x[box], y[box]
+
+
+def _paint(shape: tuple[int, int], box: tuple[slice, slice], window: np.ndarray) -> Shape:
+    mask = np.zeros(shape, dtype=bool)
+    mask[box] = window
+    return mask
+
+
 def ellipse(
     shape: tuple[int, int], cx: float, cy: float, a: float, b: float, angle: float = 0.0
 ) -> Shape:
     """Cells whose centre lies in the ellipse with semi-axes a (along `angle`) and b."""
-    x, y = _centres(shape)
+    box, x, y = _window(shape, cx, cy, max(a, b))
     c, s = math.cos(angle), math.sin(angle)
     u = (x - cx) * c + (y - cy) * s
     v = -(x - cx) * s + (y - cy) * c
-    return (u / a) ** 2 + (v / b) ** 2 <= 1.0
+    return _paint(shape, box, (u / a) ** 2 + (v / b) ** 2 <= 1.0)
 
 
 def rectangle(shape: tuple[int, int], x0: int, y0: int, w: int, h: int) -> Shape:
@@ -65,11 +86,11 @@ def crescent(
 ) -> Shape:
     """A moon: the disc of `radius` minus a disc of bite*radius shifted by shift*radius
     towards `angle`, leaving a concave trap that opens that way."""
-    x, y = _centres(shape)
+    box, x, y = _window(shape, cx, cy, radius)
     outer = np.hypot(x - cx, y - cy) <= radius
     bx = cx + shift * radius * math.cos(angle)
     by = cy + shift * radius * math.sin(angle)
-    return outer & ~(np.hypot(x - bx, y - by) <= bite * radius)
+    return _paint(shape, box, outer & ~(np.hypot(x - bx, y - by) <= bite * radius))
 
 
 def u_shape(
@@ -104,14 +125,14 @@ def wedge(
 ) -> Shape:
     """A V/L-shaped trap: two bars of width `thick` and lengths `arms` joined at the vertex
     (cx, cy), `opening` radians apart, the pocket between them facing `direction`."""
-    x, y = _centres(shape)
-    mask = np.zeros(shape, dtype=bool)
+    box, x, y = _window(shape, cx, cy, max(arms) + thick / 2)
+    window = np.zeros(x.shape, dtype=bool)
     for arm, side in zip(arms, (-1.0, 1.0), strict=True):
         a = direction + side * opening / 2  # each arm runs from the vertex towards the mouth
         ux, uy = math.cos(a), math.sin(a)
         t = np.clip((x - cx) * ux + (y - cy) * uy, 0.0, arm)
-        mask |= np.hypot(x - cx - t * ux, y - cy - t * uy) <= thick / 2
-    return mask
+        window |= np.hypot(x - cx - t * ux, y - cy - t * uy) <= thick / 2
+    return _paint(shape, box, window)
 
 
 def wall_band(
@@ -162,14 +183,16 @@ class _Canvas:
             self.forbid[:e, :] = self.forbid[-e:, :] = True
             self.forbid[:, :e] = self.forbid[:, -e:] = True
         self._disc = _disc(self.gap)
+        self._filled = int(self.grid.sum())
 
     @property
     def cover(self) -> float:
-        return float(self.grid.mean())
+        return self._filled / self.grid.size  # == grid.mean(), kept count by count
 
     def add(self, mask: Shape) -> None:
         """Paint a shape unconditionally (walls attached to the map edge)."""
         self.grid |= mask
+        self._filled = int(self.grid.sum())
         rows, cols = np.nonzero(mask.any(axis=1))[0], np.nonzero(mask.any(axis=0))[0]
         if len(rows) == 0:
             return
@@ -487,9 +510,14 @@ def procedural_map(
             canvas.add(wall_band(rng, shape, int(rng.integers(2, 4)), rng.uniform(0.3, 0.6)))
         mix = rng.dirichlet(np.ones(len(makers)))
         aim = rng.uniform(cover[0], cover[0] + 0.8 * (cover[1] - cover[0]))
-        _place_until(
-            canvas, rng, lambda r, s: makers[int(r.choice(len(makers), p=mix))](r, s), cover=aim
-        )
+        cdf = np.cumsum(mix)
+        cdf /= cdf[-1]
+
+        def pick(r: np.random.Generator, s: tuple[int, int]) -> Shape:
+            # r.choice(len(makers), p=mix), drawing the same uniform number, without its checks
+            return makers[int(cdf.searchsorted(r.random(), side="right"))](r, s)
+
+        _place_until(canvas, rng, pick, cover=aim)
         return _finish(canvas.grid, name, cover)
 
     return _retry(build, seed)

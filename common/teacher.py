@@ -33,16 +33,90 @@ from common.params import PhysicsParams
 from common.protocol import NO_LABEL
 
 DEFAULT_ANGLE_DEG = ActorConfig().teacher_angle
-"""Half-angle of the ON cone around the geodesic descent: actor.teacher_angle's default."""
+"""Half-angle of the fixed ON cone around the geodesic descent: actor.teacher_angle's default."""
+
+FREE_SPACE_CONE = (
+    (2.0, 41.2), (4.0, 42.2), (6.0, 47.0), (8.0, 50.9), (10.0, 54.2), (12.0, 59.1),
+    (14.0, 62.0), (16.0, 64.1), (18.0, 66.6), (20.0, 68.2), (22.0, 70.0), (25.0, 72.3),
+    (28.0, 74.3), (30.0, 75.3), (33.0, 76.4), (37.0, 77.5),
+)
+"""(distance a, half-angle degrees) of the free-space MDP's ON region: at each distance to the
+target, pi times the share of orientations the MDP switches ON (its ON set is a cone about the
+target direction). Planned by `common.mdp.solve_map` on an empty 81 x 81 a box, target at the
+centre, 16 orientation bins, default physics; `free_space_cone` re-derives it."""
 
 
-def cone_actions(heading: np.ndarray, direction: np.ndarray, angle: float) -> np.ndarray:
-    """uint8 (n,): 1 (ON) where the heading angle lies within `angle` (radians) of the unit
-    vector `direction`, 0 (OFF) elsewhere, NO_LABEL where the direction is NaN."""
+def free_space_cone(policy: np.ndarray, target: np.ndarray,
+                    distances: np.ndarray) -> list[tuple[float, float]]:
+    """(distance, half-angle degrees) at each of `distances` (1 a bands) from an MDP policy
+    (rows, cols, bins) planned on an empty box: how FREE_SPACE_CONE is made."""
+    rows, cols, _ = policy.shape
+    ys, xs = np.mgrid[0:rows, 0:cols] + 0.5
+    d = np.hypot(target[0] - xs, target[1] - ys)
+    out = []
+    for dist in distances:
+        band = (d >= dist - 0.5) & (d < dist + 0.5)
+        out.append((float(dist), round(math.degrees(math.pi * float(policy[band].mean())), 1)))
+    return out
+
+
+class FixedCone:
+    """ON within a fixed half-angle of the descent; no label in free space."""
+
+    labels_free_space = False
+
+    def __init__(self, angle_deg: float = DEFAULT_ANGLE_DEG) -> None:
+        self.angle_deg = angle_deg
+
+    def half_angle(self, distance: np.ndarray) -> np.ndarray:
+        return np.full(len(distance), math.radians(self.angle_deg))
+
+
+class FreeSpaceMDPCone:
+    """ON within the free-space MDP's half-angle at the (geodesic) distance to the goal
+    (FREE_SPACE_CONE, interpolated, held at its ends): narrow near the target, wide far from
+    it. In free space it is the MDP's own policy, so free space is labelled too."""
+
+    labels_free_space = True
+
+    def __init__(self, table: tuple[tuple[float, float], ...] = FREE_SPACE_CONE) -> None:
+        self.d = np.array([row[0] for row in table])
+        self.angle = np.radians([row[1] for row in table])
+
+    def half_angle(self, distance: np.ndarray) -> np.ndarray:
+        return np.interp(np.nan_to_num(distance, nan=0.0), self.d, self.angle)
+
+
+TEACHER_CONES = {"free-space-mdp": FreeSpaceMDPCone, "fixed": FixedCone}
+"""actor.teacher_cone's choices."""
+
+
+def make_cone(cfg: ActorConfig) -> FixedCone | FreeSpaceMDPCone:
+    if cfg.teacher_cone == "fixed":
+        return FixedCone(cfg.teacher_angle)
+    return FreeSpaceMDPCone()
+
+
+def cone_actions(heading: np.ndarray, direction: np.ndarray,
+                 angle: float | np.ndarray) -> np.ndarray:
+    """uint8 (n,): 1 (ON) where the heading angle lies within `angle` (radians, one or one
+    per row) of the unit vector `direction`, 0 (OFF) elsewhere, NO_LABEL where the direction
+    is NaN."""
     cos = np.cos(heading) * direction[:, 0] + np.sin(heading) * direction[:, 1]
-    out = np.where(cos >= math.cos(angle), 1, 0).astype(np.uint8)
+    out = np.where(cos >= np.cos(angle), 1, 0).astype(np.uint8)
     out[~np.isfinite(direction[:, 0])] = NO_LABEL
     return out
+
+
+def teacher_actions(cone: FixedCone | FreeSpaceMDPCone, heading: np.ndarray,
+                    direction: np.ndarray, distance: np.ndarray,
+                    free_space: np.ndarray) -> np.ndarray:
+    """The geodesic teacher's uint8 actions: `cone_actions` with the cone's half-angle at each
+    distance; NO_LABEL in free space (rows `free_space`) unless the cone labels it."""
+    if not cone.labels_free_space and free_space.any():
+        direction = direction.copy()
+        direction[free_space] = np.nan
+    return cone_actions(heading, direction, cone.half_angle(distance))
 
 
 class GeodesicPolicy:
@@ -54,9 +128,10 @@ class GeodesicPolicy:
 
     needs_image = False
 
-    def __init__(self, obstacle_map: ObstacleMap, angle_deg: float = DEFAULT_ANGLE_DEG) -> None:
+    def __init__(self, obstacle_map: ObstacleMap,
+                 cone: FixedCone | FreeSpaceMDPCone | float = DEFAULT_ANGLE_DEG) -> None:
         self.map = obstacle_map
-        self.angle = math.radians(angle_deg)
+        self.cone = FixedCone(cone) if isinstance(cone, int | float) else cone
         self.solver = GoalDistance(obstacle_map)
         self._index: dict[tuple[float, float], int] = {}
         self._fields: list[np.ndarray] = []
@@ -83,14 +158,20 @@ class GeodesicPolicy:
         goal = np.asarray(goal, dtype=np.float64)
         which = self._which(goal)
         direction = np.full((len(pose), 2), np.nan)
+        distance = np.full(len(pose), np.nan)
         known = which >= 0
         if known.any():
             cell = np.full(int(known.sum()), self.map.cell)
-            direction[known] = descent(self._stack, which[known], cell, pose[known, :2])
+            direction[known], distance[known] = descent(self._stack, which[known], cell,
+                                                        pose[known, :2])
         straight = goal - pose[:, :2]
-        straight /= np.maximum(np.hypot(straight[:, 0], straight[:, 1]), 1e-9)[:, None]
-        direction = np.where(np.isfinite(direction), direction, straight)
-        return cone_actions(pose[:, 2], direction, self.angle).astype(np.int64)
+        norm = np.maximum(np.hypot(straight[:, 0], straight[:, 1]), 1e-9)
+        unknown = ~np.isfinite(direction[:, 0])
+        direction[unknown] = straight[unknown] / norm[unknown, None]
+        distance[unknown] = norm[unknown]
+        # every position gets a direction here, so the cone acts everywhere
+        return cone_actions(pose[:, 2], direction,
+                            self.cone.half_angle(distance)).astype(np.int64)
 
 
 def mdp_cache_dir() -> Path:

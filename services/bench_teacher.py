@@ -22,7 +22,7 @@ from common.mapgen import TEST_MAPS, get_map, procedural_map
 from common.maps import ObstacleMap
 from common.params import physics_preset
 from common.policies import Policy, RulePolicy, censored_mean_time, run_episodes
-from common.teacher import GeodesicPolicy, MDPBankPolicy
+from common.teacher import TEACHER_CONES, GeodesicPolicy, MDPBankPolicy, make_cone
 
 PROCEDURAL_BENCH_SEED = 7_000_001
 """Seed of the procedural map scored here (actors draw theirs from their own generators)."""
@@ -37,7 +37,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     a("--episodes", type=int, default=300, help="tasks per map (the evaluator's, seed --seed)")
     a("--seed", type=int, default=5, help="seed of the tasks")
     a("--mdp-targets", type=int, default=4, help="targets planned per map for the MDP (0: none)")
-    a("--angle", type=float, default=None, help="geodesic cone half-angle (default: config's)")
+    a("--cone", choices=sorted(TEACHER_CONES), default=None,
+      help="the geodesic teacher's ON cone (default: actor.teacher_cone's)")
+    a("--angle", type=float, default=None,
+      help="half-angle of the 'fixed' cone in degrees (default: actor.teacher_angle's)")
 
 
 def _score(policy: Policy, m: ObstacleMap, starts: np.ndarray, goals: np.ndarray,
@@ -78,7 +81,11 @@ def bank_tasks(m: ObstacleMap, targets: int, per_target: int, rng: np.random.Gen
 
 def run(args: argparse.Namespace) -> int:
     config = Config()
-    angle = config.actor.teacher_angle if args.angle is None else args.angle
+    if args.cone is not None:
+        config.actor.teacher_cone = args.cone
+    if args.angle is not None:
+        config.actor.teacher_angle = args.angle
+    cone = make_cone(config.actor)
     max_steps = config.env.max_episode_steps
     distance = tuple(config.evaluator.distance_range)
     params = physics_preset(config.env.physics)
@@ -89,7 +96,7 @@ def run(args: argparse.Namespace) -> int:
         starts, goals = sample_tasks(m, args.episodes, np.random.default_rng(args.seed), distance)
         row: dict = {"split": "held-out (ceiling only)" if name in TEST_MAPS else "training"}
         row["rule"] = _score(RulePolicy(), m, starts, goals, args.seed, max_steps)
-        row["geodesic"] = _score(GeodesicPolicy(m, angle), m, starts, goals, args.seed,
+        row["geodesic"] = _score(GeodesicPolicy(m, cone), m, starts, goals, args.seed,
                                  max_steps)
         if args.mdp_targets > 0 and not m.unbounded and m.grid.size <= MDP_MAX_CELLS:
             bank_starts, bank_goals = bank_tasks(
@@ -98,7 +105,7 @@ def run(args: argparse.Namespace) -> int:
             )
             mdp = MDPBankPolicy(m, np.unique(bank_goals, axis=0), params)
             row["mdp_bank"] = _score(mdp, m, bank_starts, bank_goals, args.seed, max_steps)
-            row["geodesic_bank"] = _score(GeodesicPolicy(m, angle), m, bank_starts, bank_goals,
+            row["geodesic_bank"] = _score(GeodesicPolicy(m, cone), m, bank_starts, bank_goals,
                                           args.seed, max_steps)
             row["mdp_planned_now"] = mdp.planned
         row["seconds"] = round(time.perf_counter() - t0, 1)
@@ -107,6 +114,7 @@ def run(args: argparse.Namespace) -> int:
                  for k, v in row.items() if isinstance(v, dict)]
         print(f"{name:11s} ({row['split']}): " + "; ".join(cells), flush=True)
     if args.json:
-        print(json.dumps({"angle_deg": angle, "distance_range": distance,
+        print(json.dumps({"cone": config.actor.teacher_cone,
+                          "angle_deg": config.actor.teacher_angle, "distance_range": distance,
                           "episodes": args.episodes, "seed": args.seed, "maps": results}))
     return 0

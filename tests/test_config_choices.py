@@ -52,3 +52,12 @@ def test_the_teacher_choices_match_the_teacher_module():
     from common.teacher import TEACHERS as used
 
     assert TEACHERS == used == ("geodesic", "none")
+
+
+def test_the_teacher_cones_match_the_teacher_module():
+    from common.choices import TEACHER_CONES
+    from common.teacher import TEACHER_CONES as used
+
+    assert tuple(used) == TEACHER_CONES
+    with pytest.raises(ConfigError, match="teacher_cone"):
+        load_config(sets=["actor.teacher_cone=round"])

@@ -13,21 +13,32 @@ from common.envs import ColloidNavVectorEnv
 from common.geodesic import EpisodeDistances
 from common.mapgen import TEST_MAPS, check_training_maps, get_map, procedural_map
 from common.maps import ObstacleMap
-from common.teacher import GeodesicPolicy, cone_actions
+from common.teacher import (
+    FREE_SPACE_CONE,
+    FixedCone,
+    FreeSpaceMDPCone,
+    GeodesicPolicy,
+    teacher_actions,
+)
 from services.learner.dqn import LargeMarginLoss
 
-ANGLE = math.radians(60.0)
+CONES = (FixedCone(60.0), FreeSpaceMDPCone())
 
 
 def teacher(m: ObstacleMap, pose: tuple[float, float, float], goal: tuple[float, float]) -> int:
-    """The geodesic teacher's action, through both of its paths (policy and actor fields)."""
+    """The geodesic teacher's action with either cone, through both of its paths (policy and
+    actor fields): all four must agree."""
     pose_a, goal_a = np.array([pose]), np.array([goal])
-    by_policy = int(GeodesicPolicy(m, 60.0)(None, pose_a, goal_a)[0])
     fields = EpisodeDistances([m], 1)
     fields.refresh(np.array([0]), np.array([0]), goal_a)
-    by_actor = int(cone_actions(pose_a[:, 2], fields.descent(pose_a[:, :2]), ANGLE)[0])
-    assert by_policy == by_actor
-    return by_policy
+    direction, distance = fields.descent(pose_a[:, :2], goal_a)
+    actions = set()
+    for cone in CONES:
+        actions.add(int(GeodesicPolicy(m, cone)(None, pose_a, goal_a)[0]))
+        actions.add(int(teacher_actions(cone, pose_a[:, 2], direction, distance,
+                                        fields.open)[0]))
+    assert len(actions) == 1, actions
+    return actions.pop()
 
 
 def l_corridor() -> ObstacleMap:
@@ -43,11 +54,12 @@ def test_teacher_follows_a_corridor_round_its_bend() -> None:
     goal = (37.0, 50.0)  # up the second leg: the straight line cuts through the wall
     # In the first leg, heading along the corridor (+x) is the way: ON.
     assert teacher(m, (10.0, 8.0, 0.0), goal) == 1
-    # Heading straight at the goal (up into the wall) is not: OFF, although the straight
-    # line to the goal says ON.
+    # Heading up into the wall and a little back is not: OFF, although the goal lies within
+    # 60 degrees of that heading, so the straight line says ON.
     straight = math.atan2(goal[1] - 8.0, goal[0] - 10.0)
-    assert math.degrees(straight) < 60
-    assert teacher(m, (10.0, 8.0, math.pi / 2), goal) == 0
+    heading = math.radians(105.0)
+    assert math.degrees(heading - straight) < 60
+    assert teacher(m, (10.0, 8.0, heading), goal) == 0
     assert teacher(m, (10.0, 8.0, math.pi), goal) == 0  # back the way it came: OFF
     # Round the bend, heading up the second leg: ON.
     assert teacher(m, (37.0, 20.0, math.pi / 2), goal) == 1
@@ -77,12 +89,40 @@ def test_teacher_backs_out_of_a_u_trap_mouth() -> None:
     assert teacher(m, (50.0, 10.0, math.atan2(20.0, 10.0)), goal) == 1
 
 
-def test_teacher_gives_no_label_where_it_does_not_know_the_map() -> None:
+def test_fixed_cone_gives_no_label_in_free_space_and_the_mdp_cone_its_own_policy() -> None:
     free = get_map("FreeSpace")
-    fields = EpisodeDistances([free], 2)
-    fields.refresh(np.array([0, 1]), np.array([0, 0]), np.array([[10.0, 10.0], [20.0, 5.0]]))
-    labels = cone_actions(np.zeros(2), fields.descent(np.array([[0.0, 0.0], [1.0, 1.0]])), ANGLE)
-    assert (labels == p.NO_LABEL).all()
+    fields = EpisodeDistances([free], 3)
+    goals = np.array([[0.0, 3.0], [0.0, 30.0], [0.0, 30.0]])
+    fields.refresh(np.arange(3), np.zeros(3, dtype=int), goals)
+    xy = np.zeros((3, 2))
+    direction, distance = fields.descent(xy, goals)
+    np.testing.assert_allclose(distance, [3.0, 30.0, 30.0])
+    # the target straight ahead (+y) at 3 a and 30 a, seen 60 degrees off the heading
+    heading = np.radians([90.0 - 60.0, 90.0 - 60.0, 90.0 - 80.0])
+    fixed = teacher_actions(FixedCone(60.0), heading, direction, distance, fields.open)
+    assert (fixed == p.NO_LABEL).all()
+    mdp = teacher_actions(FreeSpaceMDPCone(), heading, direction, distance, fields.open)
+    # near the target the MDP's cone is narrow (OFF at 60 degrees), far from it wide (ON at
+    # 60), and never as wide as 80 degrees
+    assert mdp.tolist() == [0, 1, 0]
+
+
+def test_free_space_cone_is_what_its_derivation_gives_from_an_mdp_policy() -> None:
+    from common.teacher import free_space_cone
+
+    # a policy that is ON within 45 degrees of the target direction everywhere: 16 bins of
+    # 22.5 degrees, the two on each side of the target direction ON
+    rows = cols = 41
+    target = np.array([20.5, 20.5])
+    ys, xs = np.mgrid[0:rows, 0:cols] + 0.5
+    phi = np.arctan2(target[1] - ys, target[0] - xs)
+    theta = (np.arange(16) + 0.5) * 2 * np.pi / 16
+    alpha = np.abs((theta[None, None, :] - phi[:, :, None] + np.pi) % (2 * np.pi) - np.pi)
+    policy = (alpha <= np.radians(45.0)).astype(np.uint8)
+    got = dict(free_space_cone(policy, target, np.array([10.0, 15.0])))
+    assert got[10.0] == pytest.approx(45.0, abs=4.0) and got[15.0] == pytest.approx(45, abs=4)
+    widths = [angle for _, angle in FREE_SPACE_CONE]
+    assert widths == sorted(widths) and 35 < widths[0] < 50 and 70 < widths[-1] < 85
 
 
 def test_margin_loss_is_zero_once_q_ranks_the_teacher_first_by_the_margin() -> None:

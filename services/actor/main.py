@@ -30,7 +30,7 @@ from common.metrics import register_service_metrics, serve_metrics
 from common.network import build_network, greedy_actions, load_numpy_state_dict
 from common.protocol import NO_LABEL, make_chunk
 from common.replay_client import ReplayClient, ReplayUnavailable
-from common.teacher import TEACHERS, cone_actions
+from common.teacher import TEACHERS, make_cone, teacher_actions
 from common.weights import WeightsSubscriber
 from services.actor.exploration import curriculum_range, epsilon_greedy, ladder_epsilons
 from services.actor.nstep import NStepAccumulator
@@ -209,6 +209,7 @@ class Actor:
         # replay when it shapes rewards with them; goal distances are sent only then (NaN
         # otherwise, which the replay reads as the straight line).
         self.teacher = cfg.teacher != "none"
+        self.cone = make_cone(cfg)
         self.send_distances = config.replay.shaping > 0 and config.replay.shaping_geodesic
         self.distances = (
             EpisodeDistances(self.env.maps, cfg.num_envs)
@@ -247,9 +248,9 @@ class Actor:
         env = self.env
         if not self.teacher or self.distances is None:
             return np.full(env.num_envs, NO_LABEL, dtype=np.uint8)
-        direction = self.distances.descent(env.pose[:, :2])
-        angle = np.radians(self.config.actor.teacher_angle)
-        return cone_actions(env.pose[:, 2], direction, angle)
+        direction, distance = self.distances.descent(env.pose[:, :2], env.goal)
+        return teacher_actions(self.cone, env.pose[:, 2], direction, distance,
+                               self.distances.open)
 
     def poll_weights(self) -> None:
         weights = self.weights.poll()

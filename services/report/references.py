@@ -5,9 +5,9 @@ Two references run on the same tasks as the policy under test:
 - the straight-line rule, the paper's Eq. 3 (`RulePolicy`): it reads only the true offset to
   the target, no image and no map, so an agent that does not beat it has learned nothing
   from its view;
-- the geodesic teacher (`GeodesicPolicy`, cone of `TEACHER_ANGLE_DEG`): it reads the whole
-  map and follows the steepest descent of the geodesic distance, a ceiling for a policy that
-  sees only 30 a around itself.
+- the geodesic teacher (`GeodesicPolicy`, with actor.teacher_cone's default cone): it reads
+  the whole map and follows the steepest descent of the geodesic distance, a ceiling for a
+  policy that sees only 30 a around itself.
 
 A run is named by its method, read from its checkpoint's config: trained with the geodesic
 teacher, or the paper's method (no teacher, no large-margin loss). Keys missing from an older
@@ -20,7 +20,6 @@ from typing import Any
 
 from common.policies import Policy, RulePolicy
 
-TEACHER_ANGLE_DEG = 60.0
 REFERENCES = ("rule", "geodesic")
 REFERENCE_LABELS = {
     "rule": "rule (Eq. 3, no map)",
@@ -34,9 +33,10 @@ def reference_policy(who: str, obstacle_map: Any) -> Policy:
     if who == "rule":
         return RulePolicy()
     if who == "geodesic":
-        from common.teacher import GeodesicPolicy
+        from common.config import ActorConfig
+        from common.teacher import GeodesicPolicy, make_cone
 
-        return GeodesicPolicy(obstacle_map, TEACHER_ANGLE_DEG)
+        return GeodesicPolicy(obstacle_map, make_cone(ActorConfig()))
     raise ValueError(f"unknown reference {who!r}; choose from {', '.join(REFERENCES)}")
 
 
@@ -57,6 +57,8 @@ def training_setup(config: Any) -> dict[str, Any]:
         "maps": list(maps) if isinstance(maps, list | tuple) else None,
         "map_weights": list(weights) if isinstance(weights, list | tuple) else None,
         "teacher": teacher,
+        # runs from before actor.teacher_cone had the fixed cone
+        "teacher_cone": str(actor.get("teacher_cone", "fixed")) if teacher != "none" else None,
         "teacher_angle": actor.get("teacher_angle") if teacher != "none" else None,
         "teacher_beta": actor.get("teacher_beta") if teacher != "none" else None,
         "margin_weight": margin_weight,

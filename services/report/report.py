@@ -206,7 +206,9 @@ def _setup_table(setup: dict[str, Any], who: str) -> list[str]:
     note = "" if setup.get("recorded") else (" (the checkpoint's config names no teacher or "
                                              "margin: an older run, the paper's method)")
     teacher = setup["teacher"]
-    if teacher != "none" and setup.get("teacher_angle") is not None:
+    if teacher != "none" and setup.get("teacher_cone") not in (None, "fixed"):
+        teacher += f" (cone {setup['teacher_cone']})"
+    elif teacher != "none" and setup.get("teacher_angle") is not None:
         teacher += f" (cone {_fmt(setup['teacher_angle'], 0)} degrees)"
     lines = [f"**{who}**: {setup['method']}{note}", ""]
     return lines + _table(["actor.maps (map_weights)", "teacher", "teacher_beta",

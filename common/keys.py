@@ -238,6 +238,7 @@ class _ZapHandler:
 _zap_lock = threading.Lock()
 _zap_handlers: dict[int, _ZapHandler] = {}
 _domains = itertools.count(1)
+_monitors = itertools.count(1)
 
 
 def _zap(context: zmq.Context) -> _ZapHandler:
@@ -255,7 +256,12 @@ _FAILURES = (zmq.EVENT_HANDSHAKE_FAILED_AUTH | zmq.EVENT_HANDSHAKE_FAILED_PROTOC
 def _watch_handshakes(sock: zmq.Socket, on_failure: Callable[[str], None]) -> None:
     """Call on_failure(reason) from a thread for each failed handshake on `sock`; the thread
     ends when the socket is closed."""
-    monitor = sock.get_monitor_socket(_FAILURES | zmq.EVENT_MONITOR_STOPPED)
+    # A fresh address each time (pyzmq's own helper names it after the socket's descriptor,
+    # which a new socket may reuse while the closed one's monitor still holds the address).
+    address = f"inproc://colloidnav-handshakes-{next(_monitors)}"
+    sock.monitor(address, _FAILURES | zmq.EVENT_MONITOR_STOPPED)
+    monitor = sock.context.socket(zmq.PAIR)
+    monitor.connect(address)
 
     def run() -> None:
         try:

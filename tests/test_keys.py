@@ -257,3 +257,31 @@ def test_loopback_addresses_are_told_apart():
             k.check_bind(address, keys=False, insecure=False, what="x")
         k.check_bind(address, keys=True, insecure=False, what="x")
         k.check_bind(address, keys=False, insecure=True, what="x")
+
+
+# ---------------------------------------------------------------- train
+
+
+def test_train_makes_the_runs_keys_hands_them_to_every_child_and_resume_reuses_them(tmp_path):
+    from services.cli import build_parser
+    from services.train import Launcher
+
+    def launcher(*extra: str) -> Launcher:
+        args = build_parser("train").parse_args(["train", "--run-dir", str(tmp_path), *extra])
+        return Launcher(args)
+
+    first = launcher()
+    keys = tmp_path / "keys"
+    k.check_key_set(keys)
+    for child in first.children:
+        assert child.args[child.args.index("--keys") + 1] == str(keys), child.name
+    assert first.join_command().endswith(f"--keys {keys}")
+    secrets = {p.name: p.read_bytes() for p in keys.glob("*.key_secret")}
+    (tmp_path / "progress.csv").write_text("time_s\n1\n")  # a run that was stopped
+    second = launcher("--resume")
+    assert {p.name: p.read_bytes() for p in keys.glob("*.key_secret")} == secrets
+    assert second.keys_dir == keys
+
+    (keys / "learner.key").unlink()  # a damaged set is a user error, never silently replaced
+    done = cli("train", "--resume", "--run-dir", str(tmp_path), "--duration", "1")
+    one_line_error(done, "learner.key", "missing")

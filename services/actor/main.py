@@ -23,7 +23,7 @@ from common.cliutil import apply_env_defaults
 from common.config import Config, ConfigError, add_config_arguments, load_config
 from common.envs import ColloidNavVectorEnv
 from common.geodesic import EpisodeDistances
-from common.keys import ClientKeys, add_key_arguments, check_bind, load_client
+from common.keys import ClientKeys, add_key_arguments, check_bind, is_loopback, load_client
 from common.logsetup import add_logging_arguments, setup_logging
 from common.mapgen import check_training_maps
 from common.memory import reads_memory
@@ -426,6 +426,10 @@ def run(args: argparse.Namespace) -> int:
                   metrics=metrics, seed=seed, replay_keys=replay_keys,
                   weights_keys=weights_keys)
     actor.metrics_address = f"{advertised_host(args.replay)}:{port}"
+    if not actor.metrics_address.startswith("127.0.0.1:") and is_loopback(args.metrics_addr):
+        log.warning("metrics bind %s only, so %s cannot be scraped from elsewhere "
+                    "(--metrics-addr 0.0.0.0 with --keys)", args.metrics_addr,
+                    actor.metrics_address)
 
     def stop(signum: int, _frame: object) -> None:
         actor.stop = True

@@ -207,6 +207,7 @@ class _ZapHandler:
     """The ZAP handler of one context: admits the client keys registered per domain."""
 
     def __init__(self, context: zmq.Context) -> None:
+        self.context = context
         self.domains: dict[bytes, dict[bytes, str]] = {}
         self.socket = context.socket(zmq.REP)
         self.socket.setsockopt(zmq.LINGER, 0)
@@ -220,6 +221,8 @@ class _ZapHandler:
             except zmq.ContextTerminated:
                 self.socket.close(0)
                 return
+            except zmq.ZMQError as exc:  # never leave handshakes waiting for an answer
+                log.error("ZAP handler: %s", exc)
 
     def reply(self, msg: list[bytes]) -> list[bytes]:
         if len(msg) < 6:
@@ -244,7 +247,7 @@ _monitors = itertools.count(1)
 def _zap(context: zmq.Context) -> _ZapHandler:
     with _zap_lock:
         handler = _zap_handlers.get(id(context))
-        if handler is None:
+        if handler is None or handler.context is not context:
             handler = _zap_handlers[id(context)] = _ZapHandler(context)
         return handler
 

@@ -130,7 +130,7 @@ def test_prometheus_scrapes_every_target_and_answers_every_dashboard_query(tmp_p
         actor = start(
             [sys.executable, "-m", "services.cli", "actor", "--replay", replay,
              "--learner", learner, "--actor-id", str(HAND_ACTOR_ID),
-             "--config", str(run_dir / "config.toml")],
+             "--config", str(run_dir / "config.toml"), "--keys", str(run_dir / "keys")],
             logs["actor"],
         )
 

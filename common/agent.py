@@ -15,7 +15,13 @@ from typing import Any
 import numpy as np
 import torch
 
-from common.network import build_network, greedy_actions, load_numpy_state_dict, q_values
+from common.network import (
+    WeightsMismatch,
+    build_network,
+    greedy_actions,
+    load_numpy_state_dict,
+    q_values,
+)
 from common.params import SENSOR_WIDTH
 
 _CKPT = re.compile(r"^ckpt-(\d+)\.pt$")
@@ -42,10 +48,15 @@ class QNetworkPolicy:
         return int(self.net.width)
 
     def load_weights(self, version: int, arch: str, tensors: dict[str, np.ndarray]) -> None:
+        """Act on these weights; WeightsMismatch (the policy unchanged) if they do not fit."""
+        net = self.net
         if arch != self.arch:
-            self.net, self.arch = build_network(arch, self.sensor_width), arch
-        load_numpy_state_dict(self.net, tensors)
-        self.net.eval()
+            try:
+                net = build_network(arch, self.sensor_width)
+            except ValueError as e:  # a network this version does not know
+                raise WeightsMismatch(str(e)) from None
+        load_numpy_state_dict(net, tensors)
+        self.net, self.arch = net.eval(), arch
         self.version = version
 
     def __call__(self, observation: dict[str, np.ndarray], pose=None, goal=None) -> np.ndarray:

@@ -112,6 +112,10 @@ class LearnerConfig:
         0.001, "Polyak factor per update of the published (acting) weights; 0 = the online net"
     )
     publish_period: int = opt(20, "updates between weight broadcasts")
+    weights_heartbeat_s: float = opt(
+        2.0, "seconds without a broadcast after which the learner sends a heartbeat; actors "
+        "and the evaluator reconnect after 3 such periods of silence"
+    )
     checkpoint_interval_s: float = opt(60.0, "seconds between checkpoints")
     keep_checkpoints: int = opt(3, "newest checkpoints kept")
     prefetch: int = opt(4, "sample requests kept in flight")
@@ -250,6 +254,8 @@ def load_config(path: str | Path | None = None, sets: list[str] | None = None) -
         # shaped returns leave [0, 1], the support of that network's value histograms
         raise ConfigError("learner.network=fast-ray-hl learns values in [0, 1]; it cannot "
                           "be combined with replay.shaping (shaped returns go below 0)")
+    if not config.learner.weights_heartbeat_s > 0:
+        raise ConfigError("learner.weights_heartbeat_s must be > 0 seconds")
     return config
 
 

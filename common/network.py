@@ -333,7 +333,30 @@ def state_dict_to_numpy(net: nn.Module) -> dict[str, np.ndarray]:
     return {k: v.detach().cpu().numpy().copy() for k, v in net.state_dict().items()}
 
 
+class WeightsMismatch(RuntimeError):
+    """Well-formed weights that do not fit a network: other tensor names or shapes (another
+    network or sensor width), or a network this process cannot act with."""
+
+
+def check_fits(net: nn.Module, arrays: dict[str, Any]) -> None:
+    """Raise WeightsMismatch unless `arrays` has exactly `net`'s tensor names and shapes."""
+    expected = {k: tuple(v.shape) for k, v in net.state_dict().items()}
+    given = {k: tuple(np.shape(v)) for k, v in arrays.items()}
+    if given == expected:
+        return
+    missing, extra = sorted(expected.keys() - given.keys()), sorted(given.keys() - expected.keys())
+    if missing or extra:
+        raise WeightsMismatch(f"tensor names differ ({len(missing)} missing, e.g. "
+                              f"{(missing or ['-'])[0]}; {len(extra)} unknown, e.g. "
+                              f"{(extra or ['-'])[0]})")
+    name = next(k for k in expected if expected[k] != given[k])
+    raise WeightsMismatch(f"{name} has shape {list(given[name])}, this network's is "
+                          f"{list(expected[name])}")
+
+
 def load_numpy_state_dict(net: nn.Module, arrays: dict[str, Any]) -> None:
-    """Inverse of `state_dict_to_numpy`; strict, so a wrong architecture fails loudly."""
+    """Inverse of `state_dict_to_numpy`. Weights that do not fit raise WeightsMismatch and
+    leave `net` as it was (torch alone would copy the tensors that fit, then raise)."""
+    check_fits(net, arrays)
     # torch.tensor copies: arrays decoded from a message are read-only views of its buffer.
     net.load_state_dict({k: torch.tensor(np.asarray(v)) for k, v in arrays.items()}, strict=True)

@@ -2,8 +2,9 @@
 
 Starts replay, learner, N actors and the evaluator as child processes running the very same
 commands that docker compose runs (`colloidnav replay|learner|actor|evaluator`), supervises
-them (a crashed child is restarted, at most --max-restarts times; then the run stops and
-`train` exits 1), shows one live progress line, appends it to progress.csv (and, with
+them (a crashed child is restarted with a growing delay, at most --max-restarts times in a
+row; then the run stops and `train` exits 1; see services.supervision), holds the run
+folder's lock, shows one live progress line, appends it to progress.csv (and, with
 --tensorboard, to TensorBoard event files), writes the Prometheus file-SD targets, and on
 Ctrl-C / SIGTERM / --duration stops them in data-flow order so that the learner writes a
 final checkpoint and the replay server a final snapshot. The run folder's files are described
@@ -22,7 +23,6 @@ import signal
 import subprocess
 import sys
 import time
-from dataclasses import dataclass, field
 from pathlib import Path
 
 from common.cliutil import UsageError, free_port
@@ -39,6 +39,7 @@ from services.runfolder import (
     read_progress,
     write_json,
 )
+from services.supervision import STABLE_AFTER_S, Backoff, Child, RunLock, exit_description
 
 HOST = "127.0.0.1"
 log = logging.getLogger("colloidnav.train")
@@ -73,7 +74,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument(
         "--max-restarts", type=int, default=10,
-        help="restarts allowed to each child; its next exit stops the run (exit status 1)",
+        help="restarts allowed to a child in a row (each within --stable-after seconds of its "
+        "start); its next exit stops the run (exit status 1)",
+    )
+    parser.add_argument(
+        "--stable-after", type=float, default=STABLE_AFTER_S,
+        help="seconds a child must stay up to count as stable: its restart delay (1 s, "
+        "doubling to 30 s) and its --max-restarts budget start afresh",
     )
     add_logging_arguments(parser)
 
@@ -95,45 +102,15 @@ class MonotoneSum:
         return self.base + sum(self.last.values())
 
 
-@dataclass
-class Child:
-    """One supervised service process."""
-
-    name: str
-    role: str
-    args: list[str]
-    metrics_port: int
-    log_path: Path
-    process: subprocess.Popen | None = None
-    restarts: int = 0
-    started_at: float = 0.0
-    next_start: float = 0.0
-    stopping: bool = False
-    exit_codes: list[int] = field(default_factory=list)
-
-    def start(self, run_start: float) -> None:
-        out = open(self.log_path, "ab")  # noqa: SIM115 — the child owns it for its life
-        env = dict(os.environ, PYTHONUNBUFFERED="1", COLLOIDNAV_RUN_START=str(run_start))
-        self.process = subprocess.Popen(
-            [sys.executable, "-m", "services.cli", self.role, *self.args],
-            stdout=out,
-            stderr=subprocess.STDOUT,
-            env=env,
-            start_new_session=True,  # Ctrl-C reaches the launcher only; it stops children
-        )
-        out.close()
-        self.started_at = time.monotonic()
-
-    def alive(self) -> bool:
-        return self.process is not None and self.process.poll() is None
-
-
 class Launcher:
     def __init__(self, args: argparse.Namespace) -> None:
         self.args = args
         stamp = time.strftime("%Y%m%d-%H%M%S")
         self.run_dir = Path(args.run_dir or Path("runs") / stamp).resolve()
         base_config = args.config
+        self.lock = RunLock(self.run_dir)
+        if self.run_dir.is_dir():  # before anything reads or writes it: one launcher a folder
+            self.lock.acquire()
         if args.resume:
             if args.run_dir is None:
                 raise UsageError("--resume needs --run-dir RUN, the run folder to continue")
@@ -157,6 +134,8 @@ class Launcher:
             self.tensorboard = TensorBoardWriter(self.run_dir)
         for sub in ("checkpoints", "replay", "logs", "prometheus"):
             (self.run_dir / sub).mkdir(parents=True, exist_ok=True)
+        if self.lock.fd is None:
+            self.lock.acquire()
         self.config_path = self.run_dir / "config.toml"
         save_config(self.config, self.config_path)
         self.replay_address = f"tcp://{HOST}:{free_port()}"
@@ -184,7 +163,10 @@ class Launcher:
         common_args = ["--metrics-port", str(port), "--config", str(self.config_path),
                        "--log-level", self.args.log_level, "--log-format", self.args.log_format]
         log_path = self.run_dir / "logs" / f"{name}.log"
-        return Child(name, role, [*common_args, *extra], port, log_path)
+        backoff = Backoff(self.args.max_restarts, getattr(self.args, "stable_after",
+                                                          STABLE_AFTER_S))
+        return Child(name, role, [*common_args, *extra], port, log_path, backoff=backoff,
+                     keep_fds=(self.lock.fd,))
 
     def _build_children(self) -> None:
         run = self.run_dir
@@ -278,20 +260,21 @@ class Launcher:
             if child.process is not None and child.next_start == 0.0:
                 code = child.process.returncode
                 child.exit_codes.append(code)
-                if child.restarts >= self.args.max_restarts:
-                    self.failed = (f"{child.name} exited with code {code} after "
-                                   f"{child.restarts} restarts (--max-restarts "
-                                   f"{self.args.max_restarts}); log: {child.log_path}")
+                delay = child.backoff.after_exit(now - child.started_at)
+                if delay is None:  # the crash budget is spent
+                    b = child.backoff
+                    tries = f"{b.streak} restart{'' if b.streak == 1 else 's'}"
+                    self.failed = (f"{child.name} keeps failing: {exit_description(code)} "
+                                   f"after {tries} in a row, none up for {b.stable_s:g} s "
+                                   f"(--max-restarts {b.budget}); log: {child.log_path}")
                     self.log(self.failed, logging.ERROR)
                     self.stop_requested = True
                     child.next_start = math.inf
                     continue
-                # Back off when a child keeps crashing right after its start.
-                quick = now - child.started_at < 10.0
-                delay = min(30.0, 2.0 ** min(child.restarts, 5)) if quick else 1.0
                 child.next_start = now + delay
-                self.log(f"{child.name} exited with code {code}; restarting in {delay:.0f} s "
-                         f"(log: {child.log_path})", logging.WARNING)
+                self.log(f"{child.name}: {exit_description(code)}; restarting in {delay:g} s "
+                         f"(restart {child.backoff.streak} of {child.backoff.budget} in a row; "
+                         f"log: {child.log_path})", logging.WARNING)
                 continue
             if now >= child.next_start:
                 if child.process is not None:
@@ -454,6 +437,7 @@ class Launcher:
 
         signal.signal(signal.SIGINT, request_stop)
         signal.signal(signal.SIGTERM, request_stop)
+        signal.signal(signal.SIGHUP, request_stop)  # a closed terminal stops the run cleanly
         self.log(f"run folder {self.run_dir}  (logs in {self.run_dir / 'logs'})")
         self.log(f"more actors: colloidnav actor --replay {self.replay_address} "
                  f"--learner {self.weights_address} --config {self.config_path}")
@@ -498,6 +482,9 @@ class Launcher:
             code = 1 if self.failed else 0
             self.write_run_json("failed" if self.failed else "finished", code)
             self.log(f"summary written to {self.run_dir / 'summary.json'}")
+            self.lock.release()
+        if self.failed:
+            print(f"colloidnav train: error: {self.failed}", file=sys.stderr)
         return code
 
 

@@ -9,6 +9,7 @@ import sys
 import time
 
 from services.runfolder import ProgressWriter, progress_columns, read_progress
+from services.supervision import Backoff
 from services.train import Child, Launcher, MonotoneSum
 
 
@@ -47,7 +48,7 @@ def test_a_bad_setting_stops_train_before_any_process_starts(tmp_path):
 
 
 def test_resume_uses_the_runs_config(tmp_path):
-    Launcher(train_args(tmp_path, "--set", "learner.lr=0.0005"))  # writes config.toml
+    Launcher(train_args(tmp_path, "--set", "learner.lr=0.0005")).lock.release()  # config.toml
     resumed = Launcher(train_args(tmp_path, "--resume", "--set", "learner.batch_size=64"))
     assert resumed.config.learner.lr == 0.0005 and resumed.config.learner.batch_size == 64
 
@@ -56,7 +57,8 @@ def test_a_child_that_exhausts_its_restarts_stops_the_run_with_exit_1(tmp_path):
     launcher = Launcher(train_args(tmp_path, "--max-restarts", "1", "--duration", "120",
                                    "--progress-interval", "0.5"))
     # a child that fails at once: `colloidnav config` with a malformed override exits 2
-    bad = Child("bad", "config", ["--set", "malformed"], 0, tmp_path / "logs" / "bad.log")
+    bad = Child("bad", "config", ["--set", "malformed"], 0, tmp_path / "logs" / "bad.log",
+                backoff=Backoff(budget=1))
     launcher.children = [bad]
     t0 = time.monotonic()
     assert launcher.run() == 1

@@ -27,11 +27,11 @@ from common.logsetup import add_logging_arguments, setup_logging
 from common.mapgen import check_training_maps
 from common.memory import reads_memory
 from common.metrics import register_service_metrics, serve_metrics
-from common.network import build_network, greedy_actions, load_numpy_state_dict
-from common.protocol import NO_LABEL, make_chunk
+from common.network import WeightsMismatch, build_network, greedy_actions, load_numpy_state_dict
+from common.protocol import NO_LABEL, Weights, make_chunk
 from common.replay_client import ReplayClient, ReplayUnavailable
 from common.teacher import TEACHERS, cone_actions
-from common.weights import WeightsSubscriber
+from common.weights import WeightsLinkMetrics, WeightsSubscriber
 from services.actor.exploration import curriculum_range, epsilon_greedy, ladder_epsilons
 from services.actor.nstep import NStepAccumulator
 from services.actor.seeding import compose_identity
@@ -122,6 +122,7 @@ class ActorMetrics:
             "colloidnav_actor_curriculum_distance_max", "Upper start-target distance (a)",
             ["actor_id"], registry=r,
         ).labels(**labels)
+        self.weights_link = WeightsLinkMetrics("actor", r, labels)
         self.actor_id = str(actor_id)
 
     def episodes_done(self, map_name: str, n: int, successes: int) -> None:
@@ -191,8 +192,9 @@ class Actor:
         self.version = -1
         self.learner_updates = 0
         self.replay = ReplayClient(replay, timeout_s=10.0)
-        self.weights = WeightsSubscriber(learner)
+        self.weights = WeightsSubscriber(learner, heartbeat_s=config.learner.weights_heartbeat_s)
         self.metrics = metrics
+        metrics.weights_link.follow(self.weights)
         # Ids stay unique across restarts of the same actor id: a random incarnation prefix.
         self.incarnation = int.from_bytes(os.urandom(4), "little")
         self.next_id = 0
@@ -253,21 +255,31 @@ class Actor:
 
     def poll_weights(self) -> None:
         weights = self.weights.poll()
-        if weights is None:
-            return
+        if weights is not None:
+            try:
+                self._load(weights)
+            except WeightsMismatch as e:  # keep acting on the weights we have
+                self.weights.refuse(str(e))
+        self.metrics.weights_link.update()
+
+    def _load(self, weights: Weights) -> None:
+        """Act on `weights`; WeightsMismatch (nothing changed) if they do not fit."""
+        net = self.net
         if weights.arch != self.arch:
-            net = build_network(weights.arch, self.config.env.sensor_width).eval()
+            try:
+                net = build_network(weights.arch, self.config.env.sensor_width).eval()
+            except ValueError as e:  # a network this version does not know
+                raise WeightsMismatch(str(e)) from None
             if reads_memory(net) != reads_memory(self.net):
                 # the env draws this actor's memories and replay stores their bit planes
-                raise RuntimeError(
-                    f"learner switched network to {weights.arch}, which reads other memories "
-                    f"than {self.arch}; start the actors with --set learner.network="
-                    f"{weights.arch}"
+                raise WeightsMismatch(
+                    f"network {weights.arch} reads other memories than {self.arch}; start "
+                    f"the actors with --set learner.network={weights.arch}"
                 )
+        load_numpy_state_dict(net, weights.tensors)
+        if net is not self.net:
             log.info("learner switched network to %s", weights.arch)
-            self.arch, self.net = weights.arch, net
-        load_numpy_state_dict(self.net, weights.tensors)
-        self.net.eval()
+            self.arch, self.net = weights.arch, net.eval()
         self.version = weights.version
         self.metrics.weights_version.set(self.version)
 

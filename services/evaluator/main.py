@@ -29,9 +29,10 @@ from common.envs import resolve_map, resolve_physics, sample_tasks
 from common.logsetup import add_logging_arguments, setup_logging
 from common.maps import ObstacleMap
 from common.metrics import register_service_metrics, serve_metrics
+from common.network import WeightsMismatch
 from common.params import PhysicsParams
 from common.policies import Policy, run_episodes
-from common.weights import WeightsSubscriber
+from common.weights import WeightsLinkMetrics, WeightsSubscriber
 from services.runfolder import append_jsonl
 
 log = logging.getLogger("colloidnav.evaluator")
@@ -112,6 +113,7 @@ class EvaluatorMetrics:
             "colloidnav_evaluator_duration_seconds", "Wall time of the last evaluation",
             registry=registry,
         )
+        self.weights_link = WeightsLinkMetrics("evaluator", registry)
 
     def record(self, results: dict[str, dict]) -> None:
         for name, res in results.items():
@@ -149,7 +151,8 @@ def run_service(args: argparse.Namespace, config: Config) -> int:
     out_path = Path(args.run_dir) / "eval.jsonl"
     out_path.parent.mkdir(parents=True, exist_ok=True)
     run_start = float(os.environ.get("COLLOIDNAV_RUN_START", time.time()))
-    subscriber = WeightsSubscriber(args.learner)
+    subscriber = WeightsSubscriber(args.learner, heartbeat_s=config.learner.weights_heartbeat_s)
+    metrics.weights_link.follow(subscriber)
     policy = QNetworkPolicy.untrained(config.learner.network, width=config.env.sensor_width)
     stop = False
 
@@ -167,8 +170,12 @@ def run_service(args: argparse.Namespace, config: Config) -> int:
     while not stop:
         weights = subscriber.poll(timeout_ms=200)
         if weights is not None:
-            policy.load_weights(weights.version, weights.arch, weights.tensors)
-            meta = weights.meta
+            try:
+                policy.load_weights(weights.version, weights.arch, weights.tensors)
+                meta = weights.meta
+            except WeightsMismatch as e:  # evaluate the weights we have
+                subscriber.refuse(str(e))
+        metrics.weights_link.update()
         if time.monotonic() < next_eval or policy.version in (evaluated_version, -1):
             continue
         t0 = time.monotonic()

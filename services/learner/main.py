@@ -3,7 +3,8 @@
 The loop: a background thread keeps batches ready (`PrefetchingSampler`), so an update never
 waits on the network while replay can serve; each update's |TD errors| go back as the new
 priorities of the sampled ids; every `publish_period` updates the online weights go out on a
-PUB socket with a growing version number. Checkpoints are written every
+PUB socket with a growing version number, with a small heartbeat in between when no weights
+went out for `weights_heartbeat_s`. Checkpoints are written every
 `checkpoint_interval_s` and on SIGTERM / SIGINT; `--resume` continues from the newest one
 that reads back whole (updates, weights version, optimiser state and all), setting damaged
 ones aside.
@@ -171,7 +172,7 @@ class Learner:
                 self.weights_version, recorded_weights_version(checkpoint_dir)
             )
             log.info("weights versions continue after %d", self.weights_version)
-        self.publisher = WeightsPublisher(bind)
+        self.publisher = WeightsPublisher(bind, heartbeat_s=config.learner.weights_heartbeat_s)
         self.sampler = PrefetchingSampler(
             replay, config.learner.batch_size, depth=config.learner.prefetch
         )
@@ -267,6 +268,7 @@ class Learner:
             batch = self._next_batch()
             if batch is not None:
                 self.learn(batch)
+            self.publisher.heartbeat()  # when no weights went out for a while
             now = time.monotonic()
             if now - self._last_checkpoint >= self.config.learner.checkpoint_interval_s:
                 self.checkpoint()

@@ -41,6 +41,12 @@ METRICS = {
     "policy_lag": "colloidnav_actor_policy_lag_seconds",
     "actor_version": "colloidnav_actor_weights_version",
     "learner_version": "colloidnav_learner_weights_version",
+    "actor_weights_age": "colloidnav_actor_weights_age_seconds",
+    "evaluator_weights_age": "colloidnav_evaluator_weights_age_seconds",
+    "actor_refused": "colloidnav_actor_weights_refused_total",
+    "evaluator_refused": "colloidnav_evaluator_weights_refused_total",
+    "actor_reconnects": "colloidnav_actor_weights_reconnects_total",
+    "evaluator_reconnects": "colloidnav_evaluator_weights_reconnects_total",
     "updates": "colloidnav_learner_updates_total",
     "learner_samples": "colloidnav_learner_samples_total",
     "loss": "colloidnav_learner_loss",
@@ -177,6 +183,29 @@ PANELS: list[tuple[str, str, list[tuple[str, str]], str]] = [
             )
         ],
         "Weight versions the learner has published since the one each actor acts with.",
+    ),
+    (
+        "Weights age",
+        "s",
+        [
+            (f"max by (actor_id) ({m('actor_weights_age')})", "actor {{actor_id}}"),
+            (f"max({m('evaluator_weights_age')})", "evaluator"),
+        ],
+        "Seconds since the learner last confirmed, by weights or a heartbeat, that the weights "
+        "acted on are its newest: it grows while the learner is stopped or the link is dead.",
+    ),
+    (
+        "Weights refused and reconnects / s",
+        "ops",
+        [
+            (f"sum({rate('actor_refused', '[5m]')})", "actors: refused"),
+            (f"sum({rate('evaluator_refused', '[5m]')})", "evaluator: refused"),
+            (f"sum({rate('actor_reconnects', '[5m]')})", "actors: reconnects"),
+            (f"sum({rate('evaluator_reconnects', '[5m]')})", "evaluator: reconnects"),
+        ],
+        "Weights that did not fit the subscriber's network (another network or sensor width; "
+        "it keeps acting on what it has), and reconnections after 3 heartbeat periods of "
+        "silence from the learner.",
     ),
     (
         "Replay size",

@@ -22,6 +22,7 @@ from __future__ import annotations
 import ctypes
 import errno
 import fcntl
+import logging
 import os
 import signal
 import subprocess
@@ -32,6 +33,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from common.cliutil import UsageError
+
+log = logging.getLogger("colloidnav.train")
 
 BACKOFF_BASE_S = 1.0
 """Delay before the first restart of a streak."""
@@ -79,10 +82,14 @@ class Backoff:
         return delay
 
 
-def die_with_parent(sig: int) -> Callable[[], None]:
-    """A Popen preexec_fn: the child gets `sig` when the process that started it dies."""
+def die_with_parent(sig: int) -> Callable[[], None] | None:
+    """A Popen preexec_fn: the child gets `sig` when the process that started it dies
+    (None where the kernel has no prctl: not Linux)."""
     parent = os.getpid()
-    prctl = ctypes.CDLL(None, use_errno=True).prctl  # resolved here, not in the forked child
+    try:
+        prctl = ctypes.CDLL(None, use_errno=True).prctl  # resolved here, not in the child
+    except (AttributeError, OSError):
+        return None
 
     def preexec() -> None:
         prctl(PR_SET_PDEATHSIG, int(sig), 0, 0, 0)
@@ -145,9 +152,11 @@ class RunLock:
         try:
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except OSError as e:
-            if e.errno not in (errno.EAGAIN, errno.EACCES):
+            if e.errno not in (errno.EAGAIN, errno.EACCES):  # a file system without locks
                 os.close(fd)
-                raise
+                log.warning("cannot lock %s (%s): a second train on this folder is not "
+                            "kept off", self.path, e.strerror)
+                return
             holder = os.pread(fd, 32, 0).decode(errors="replace").strip()
             os.close(fd)
             raise UsageError(self._in_use(holder)) from None

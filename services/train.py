@@ -108,8 +108,11 @@ class Launcher:
         stamp = time.strftime("%Y%m%d-%H%M%S")
         self.run_dir = Path(args.run_dir or Path("runs") / stamp).resolve()
         base_config = args.config
+        if args.max_restarts < 0 or getattr(args, "stable_after", 1.0) <= 0:
+            raise UsageError("--max-restarts must be >= 0 and --stable-after > 0")
         self.lock = RunLock(self.run_dir)
-        if self.run_dir.is_dir():  # before anything reads or writes it: one launcher a folder
+        locked = self.run_dir.is_dir()
+        if locked:  # before anything reads or writes it: one launcher a folder
             self.lock.acquire()
         if args.resume:
             if args.run_dir is None:
@@ -134,7 +137,7 @@ class Launcher:
             self.tensorboard = TensorBoardWriter(self.run_dir)
         for sub in ("checkpoints", "replay", "logs", "prometheus"):
             (self.run_dir / sub).mkdir(parents=True, exist_ok=True)
-        if self.lock.fd is None:
+        if not locked:
             self.lock.acquire()
         self.config_path = self.run_dir / "config.toml"
         save_config(self.config, self.config_path)
@@ -166,7 +169,7 @@ class Launcher:
         backoff = Backoff(self.args.max_restarts, getattr(self.args, "stable_after",
                                                           STABLE_AFTER_S))
         return Child(name, role, [*common_args, *extra], port, log_path, backoff=backoff,
-                     keep_fds=(self.lock.fd,))
+                     keep_fds=() if self.lock.fd is None else (self.lock.fd,))
 
     def _build_children(self) -> None:
         run = self.run_dir
@@ -437,7 +440,8 @@ class Launcher:
 
         signal.signal(signal.SIGINT, request_stop)
         signal.signal(signal.SIGTERM, request_stop)
-        signal.signal(signal.SIGHUP, request_stop)  # a closed terminal stops the run cleanly
+        if signal.getsignal(signal.SIGHUP) is not signal.SIG_IGN:  # unless under nohup
+            signal.signal(signal.SIGHUP, request_stop)  # a closed terminal: a clean stop
         self.log(f"run folder {self.run_dir}  (logs in {self.run_dir / 'logs'})")
         self.log(f"more actors: colloidnav actor --replay {self.replay_address} "
                  f"--learner {self.weights_address} --config {self.config_path}")

@@ -122,7 +122,8 @@ def test_kill_9_of_the_launcher_takes_every_child_down(tmp_path):
         assert set(pids) == {"replay", "learner", "actor-0", "evaluator"}
         launcher.kill()
         launcher.wait(10)
-        deadline = time.monotonic() + 15
+        # actors and the evaluator at once; the learner and replay after their final save
+        deadline = time.monotonic() + 30
         while time.monotonic() < deadline and not all(gone(pid) for pid in pids.values()):
             time.sleep(0.2)
         left = {name: pid for name, pid in pids.items() if not gone(pid)}

@@ -186,7 +186,7 @@ class WeightsSubscriber:
         if now - self.heard_at <= self.silence_s:
             return
         if not self._silent:
-            log.warning("weights: nothing from %s for %.0f s; reconnecting", self.address,
+            log.warning("weights: nothing from %s for %.1f s; reconnecting", self.address,
                         now - self.heard_at)
             self._silent, self._silent_since = True, self.heard_at
         # A new connection (the options and keys of the socket are kept); the old one may be

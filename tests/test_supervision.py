@@ -14,6 +14,7 @@ from pathlib import Path
 
 import pytest
 
+from common.cliutil import UsageError
 from services.supervision import Backoff, Child, RunLock
 from services.train import Launcher
 
@@ -128,8 +129,14 @@ def test_kill_9_of_the_launcher_takes_every_child_down(tmp_path):
             time.sleep(0.2)
         left = {name: pid for name, pid in pids.items() if not gone(pid)}
         assert not left, f"still running after the launcher's kill -9: {left}"
-        lock = RunLock(run)
-        lock.acquire()  # the folder is free again
+        lock = RunLock(run)  # the folder is free again once the last of them has exited
+        while True:
+            try:
+                lock.acquire()
+                break
+            except UsageError:
+                assert time.monotonic() < deadline, "the run folder stayed locked"
+                time.sleep(0.2)
         lock.release()
     finally:
         if launcher.poll() is None:

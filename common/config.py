@@ -63,6 +63,9 @@ class ActorConfig:
     n_step: int = opt(1, "n-step returns built in the actor (not relabelled; see replay.n_step)")
     gamma: float = opt(0.99, "discount for n-step accumulation (same as the learner's)")
     heartbeat_s: float = opt(5.0, "seconds between heartbeats to the replay server")
+    shutdown_flush_s: float = opt(
+        2.0, "seconds an actor waits on exit for the replay to acknowledge its last chunks"
+    )
 
 
 @dataclass
@@ -93,6 +96,17 @@ class ReplayConfig:
     samples_per_insert: float = opt(4.0, "target ratio of sampled to inserted transitions")
     error_buffer: float = opt(200_000.0, "tolerance of the ratio, in transitions")
     snapshot_interval_s: float = opt(120.0, "seconds between snapshots to disk")
+    wal: bool = opt(
+        True,
+        "write-ahead log in the snapshot folder: each chunk is logged and fsynced before it "
+        "is acknowledged, so a kill -9 loses no acknowledged transition (false: up to "
+        "snapshot_interval_s of them)",
+    )
+    wal_fsync_ms: float = opt(
+        10.0, "longest an acknowledgement waits for the log's fsync while inserts keep "
+        "arriving (chunks in between share one fsync); an idle server fsyncs at once"
+    )
+    wal_max_mb: float = opt(1024.0, "a write-ahead log this long triggers a snapshot")
 
 
 @dataclass

@@ -230,6 +230,10 @@ class TransitionChunk:
     geodesic distances of pose / next_pose to the target (NaN: unknown), for reward shaping.
     `teacher_action` is the action a map-aware teacher would take in `pose` (0, 1), or
     NO_LABEL where no teacher knows the map; the agent's network never reads it.
+    `stream` and `seq` are the chunk's identity: its sender's random 64-bit stream id and the
+    chunk's number in that stream (from 1). The replay stores a chunk id once and
+    acknowledges repeats without storing them, so a sender may resend what it has not seen
+    acknowledged; seq 0 (no identity, e.g. an older sender) is never deduplicated.
     """
 
     id: np.ndarray
@@ -253,6 +257,8 @@ class TransitionChunk:
     width: int = SENSOR_WIDTH
     radius: float = PROXY_RADIUS
     planes: int = 1
+    stream: int = 0
+    seq: int = 0
 
     def __post_init__(self) -> None:
         validate_chunk(self)
@@ -282,6 +288,10 @@ def validate_chunk(chunk: TransitionChunk, width: int | None = None) -> None:
     if chunk.radius <= 0:
         raise ProtocolError("bad_value", "radius must be positive")
     _check_planes(chunk.planes)
+    for name in ("stream", "seq"):
+        value = getattr(chunk, name)
+        if type(value) is not int or not 0 <= value < 2**64:
+            raise ProtocolError("bad_schema", f"chunk {name} must be an int in [0, 2**64)")
     n = len(chunk.id) if isinstance(chunk.id, np.ndarray) else -1
     if not 1 <= n <= MAX_CHUNK_LEN:
         raise ProtocolError("bad_shape", f"chunk length {n} not in [1, {MAX_CHUNK_LEN}]")
@@ -391,6 +401,8 @@ def _chunk_to_wire(chunk: TransitionChunk) -> dict:
         "radius": chunk.radius,
         "planes": chunk.planes,
         "n": chunk.n,
+        "stream": chunk.stream,
+        "seq": chunk.seq,
         "fields": {name: encode_array(a) for name, a in chunk.arrays().items()},
     }
 
@@ -419,7 +431,8 @@ def _chunk_from_wire(obj: Any, width: int | None) -> TransitionChunk:
         else np.full(n, np.nan, dtype=dtype)
         for name, (dtype, _) in CHUNK_FIELDS.items()
     }
-    return TransitionChunk(**arrays, width=w, radius=radius, planes=planes)
+    identity = {"stream": obj.get("stream", 0), "seq": obj.get("seq", 0)}  # absent: none
+    return TransitionChunk(**arrays, width=w, radius=radius, planes=planes, **identity)
 
 
 # ---------------------------------------------------------------- sampled batches
@@ -624,6 +637,7 @@ def _pack(type_: str, **body: Any) -> bytes:
 
 
 def encode_insert(rid: int, chunk: TransitionChunk) -> bytes:
+    """An insert request; the chunk's identity (stream, seq) travels inside it."""
     return _pack("insert", rid=rid, chunk=_chunk_to_wire(chunk))
 
 

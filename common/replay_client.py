@@ -4,22 +4,33 @@ Flow control: at most `max_in_flight` insert chunks are unacknowledged; the serv
 acknowledgements while its rate limiter holds inserts back, so `insert` then waits. Sampling
 keeps `prefetch` requests in flight so the next batch is usually ready on arrival.
 
-Liveness: while waiting, the client pings the server after timeout_s / 2 of silence and, after
-timeout_s of silence, recreates its socket (dropping the requests in flight) and raises
-`ReplayUnavailable`. A server that answers pings but holds requests back (backpressure) keeps
-the client waiting, unless the call was given `max_wait_s` (then `ReplayTimeout`).
+Delivery is at least once: the client stamps each chunk with its identity (this client's
+random `stream` id, `seq` counting from 1) and keeps the encoded request until the server
+acknowledges it. After a reconnect (silence or a restarted server) it resends every
+unacknowledged chunk in order, and a chunk refused as queue_full (the server's
+backpressure) is resent after a backoff (50 ms doubling to 2 s); the server stores each
+chunk id once and acknowledges repeats.
+
+Liveness: while requests are outstanding, the client pings the server after timeout_s / 2 of
+silence and, after timeout_s of silence, recreates its socket (dropping the sample requests
+in flight, resending the inserts) and raises `ReplayUnavailable`. A server that answers pings
+but holds requests back (backpressure) keeps the client waiting, unless the call was given
+`max_wait_s` (then `ReplayTimeout`); waits are polled in slices of at most 0.2 s.
 A client object is for one thread; `PrefetchingSampler` runs one in a background thread.
 """
 
 from __future__ import annotations
 
+import copy
 import itertools
 import logging
+import os
 import queue
 import threading
 import time
 from collections import deque
 from collections.abc import Callable
+from dataclasses import dataclass
 
 import numpy as np
 import zmq
@@ -45,6 +56,22 @@ class ReplayError(RuntimeError):
     """The rejection reason (one of `common.protocol.REASONS`), when known."""
 
 
+BACKOFF_S = (0.05, 2.0)
+"""First and longest wait before resending a chunk the server refused as queue_full."""
+POLL_SLICE_S = 0.2
+"""Longest single poll: a wait notices `max_wait_s` and signals this often."""
+
+
+@dataclass
+class _Unacked:
+    """An insert the server has not acknowledged: its encoded request, kept for resending."""
+
+    frame: bytes
+    n: int
+    due: float | None = None
+    """When to (re)send it; None: sent on the current socket, awaiting the reply."""
+
+
 class ReplayClient:
     def __init__(
         self,
@@ -53,25 +80,36 @@ class ReplayClient:
         timeout_s: float = 10.0,
         max_in_flight: int = 4,
         prefetch: int = 2,
+        stream: int | None = None,
     ) -> None:
         self.address = address
         self.timeout_s = timeout_s
         self.max_in_flight = max(1, max_in_flight)
         self.prefetch = max(1, prefetch)
+        self.stream = int.from_bytes(os.urandom(8), "little") if stream is None else stream
+        """This client's chunk stream id (with seq, each chunk's identity at the server)."""
+        self._seq = 0
         self._ctx = zmq.Context.instance()
         self._rids = itertools.count(1)
         self._sock: zmq.Socket | None = None
-        self._inserts: set[int] = set()
+        self._inserts: dict[int, _Unacked] = {}  # rid -> chunk, in the order sent
+        self._backoff = BACKOFF_S[0]
         self._samples: dict[int, int] = {}  # rid -> batch size
         self._ready: deque[SampleBatch] = deque()
         self._replies: dict[int, p.Message] = {}
         self._errors: deque[p.ErrorReply] = deque()
         self._waiting: set[int] = set()  # rids of info/snapshot calls awaiting a reply
         self._last_heard = 0.0
+        self._busy_since = 0.0  # when requests became outstanding (silence counts from it)
         self._server_instance: int | None = None
         self._restarted = False
-        self.lost_chunks = 0
-        """Chunks in flight when the socket had to be recreated (their fate is unknown)."""
+        self.acknowledged_chunks = 0
+        self.acknowledged_transitions = 0
+        """Transitions of the chunks the server has acknowledged (stored, or held already)."""
+        self.resent_chunks = 0
+        """Chunks sent again after a reconnect (their first copy's fate was unknown)."""
+        self.queue_full_retries = 0
+        """Chunks the server refused as queue_full, resent after a backoff."""
         self._connect()
 
     # ------------------------------------------------------------ socket
@@ -84,19 +122,23 @@ class ReplayClient:
         self._sock = sock
 
     def _reset(self) -> None:
-        """Fresh socket (fresh identity): replies to the old one can no longer arrive."""
+        """Fresh socket (fresh identity): replies to the old one can no longer arrive, so
+        sample requests are dropped and unacknowledged chunks resent (in order)."""
         if self._inserts:
-            self.lost_chunks += len(self._inserts)
-            log.warning(
-                "replay server silent or restarted; dropped %d unacknowledged chunks",
-                len(self._inserts),
-            )
-        self._inserts.clear()
+            log.warning("replay server silent or restarted; resending %d unacknowledged chunks",
+                        len(self._inserts))
         self._samples.clear()
         self._replies.clear()
+        self._server_instance = None  # whoever answers the fresh socket saw every request
         if self._sock is not None:
             self._sock.close(0)
         self._connect()
+        now = time.monotonic()
+        self._busy_since = now
+        for entry in self._inserts.values():
+            entry.due = now
+            self.resent_chunks += 1
+        self._resend_due(now)
 
     def close(self) -> None:
         if self._sock is not None:
@@ -109,12 +151,36 @@ class ReplayClient:
     def __exit__(self, *exc: object) -> None:
         self.close()
 
+    def _outstanding(self) -> bool:
+        return bool(self._inserts or self._samples or self._waiting)
+
+    def _mark_busy(self) -> None:
+        """Before a request: silence counts from now if nothing was outstanding."""
+        if not self._outstanding():
+            self._busy_since = time.monotonic()
+
     def _send(self, payload: bytes) -> None:
         try:
             self._sock.send(payload)
         except zmq.Again:
             self._reset()
             raise ReplayUnavailable(f"cannot send to replay server {self.address}") from None
+
+    def _resend_due(self, now: float) -> float | None:
+        """Send the chunks whose time has come, in order; the next due time, if any."""
+        next_due = None
+        for entry in self._inserts.values():
+            if entry.due is None:
+                continue
+            if entry.due <= now:
+                try:
+                    self._sock.send(entry.frame, zmq.NOBLOCK)
+                    entry.due = None
+                    continue
+                except zmq.Again:  # the socket's queue is full: try again shortly
+                    entry.due = now + BACKOFF_S[0]
+            next_due = entry.due if next_due is None else min(next_due, entry.due)
+        return next_due
 
     # ------------------------------------------------------------ receiving
 
@@ -126,7 +192,8 @@ class ReplayClient:
             now = time.monotonic()
             if max_wait_s is not None and now - start >= max_wait_s:
                 raise ReplayTimeout(f"replay request not served within {max_wait_s} s")
-            heard = max(self._last_heard, start)
+            next_due = self._resend_due(now)
+            heard = max(self._last_heard, self._busy_since)
             silence = now - heard
             if silence >= self.timeout_s:
                 self._reset()
@@ -136,10 +203,12 @@ class ReplayClient:
             if silence >= self.timeout_s / 2 and not pinged:
                 self._send(p.encode_ping(next(self._rids)))
                 pinged = True
-            wait = self.timeout_s - silence
+            wait = min(self.timeout_s - silence, self.timeout_s / 2, POLL_SLICE_S)
             if max_wait_s is not None:
                 wait = min(wait, max_wait_s - (now - start))
-            if self._sock.poll(max(1, int(min(wait, self.timeout_s / 2) * 1000)), zmq.POLLIN):
+            if next_due is not None:
+                wait = min(wait, next_due - now)
+            if self._sock.poll(max(1, int(wait * 1000)), zmq.POLLIN):
                 self._last_heard = time.monotonic()
                 pinged = False
                 self._receive_all()
@@ -171,13 +240,22 @@ class ReplayClient:
                 self._restarted = True  # requests sent to the old process are lost
             self._server_instance = msg.instance
         if isinstance(msg, p.Ack):
-            self._inserts.discard(msg.rid)
+            entry = self._inserts.pop(msg.rid, None)
+            if entry is not None:
+                self.acknowledged_chunks += 1
+                self.acknowledged_transitions += entry.n
+                self._backoff = BACKOFF_S[0]
         elif isinstance(msg, p.BatchReply):
             if self._samples.pop(msg.rid, None) is not None:
                 self._ready.append(msg.batch)
         elif isinstance(msg, p.ErrorReply):
-            if msg.rid in self._inserts or msg.rid in self._samples or msg.rid in self._waiting:
-                self._inserts.discard(msg.rid)
+            entry = self._inserts.get(msg.rid)
+            if entry is not None and msg.reason == "queue_full":  # backpressure: try later
+                entry.due = time.monotonic() + self._backoff
+                self._backoff = min(2 * self._backoff, BACKOFF_S[1])
+                self.queue_full_retries += 1
+            elif entry is not None or msg.rid in self._samples or msg.rid in self._waiting:
+                self._inserts.pop(msg.rid, None)
                 self._samples.pop(msg.rid, None)
                 self._errors.append(msg)
         elif isinstance(msg, p.InfoReply | p.Pong) and msg.rid in self._waiting:
@@ -192,21 +270,37 @@ class ReplayClient:
 
     # ------------------------------------------------------------ API
 
-    def insert(self, chunk: TransitionChunk) -> None:
-        """Send a chunk, first waiting while max_in_flight chunks are unacknowledged."""
+    def insert(self, chunk: TransitionChunk, max_wait_s: float | None = None) -> None:
+        """Send a chunk, first waiting while max_in_flight chunks are unacknowledged.
+
+        Once this returns the chunk is the client's to deliver (kept and resent until
+        acknowledged); if it raises (ReplayUnavailable, ReplayTimeout past `max_wait_s`,
+        ReplayError), the chunk was not taken."""
         self._raise_errors()
-        self._pump(lambda: len(self._inserts) < self.max_in_flight or bool(self._errors))
+        self._pump(
+            lambda: len(self._inserts) < self.max_in_flight or bool(self._errors), max_wait_s
+        )
         self._raise_errors()
         rid = next(self._rids)
-        self._send(p.encode_insert(rid, chunk))
-        self._inserts.add(rid)
+        self._seq += 1
+        stamped = copy.copy(chunk)  # the caller's chunk keeps its own identity
+        stamped.stream, stamped.seq = self.stream, self._seq
+        self._mark_busy()
+        self._inserts[rid] = _Unacked(p.encode_insert(rid, stamped), chunk.n, time.monotonic())
+        self._resend_due(time.monotonic())
 
     @property
     def pending_inserts(self) -> int:
+        """Chunks taken but not yet acknowledged (at most max_in_flight)."""
         return len(self._inserts)
 
+    @property
+    def pending_transitions(self) -> int:
+        return sum(entry.n for entry in self._inserts.values())
+
     def flush(self, max_wait_s: float | None = None) -> None:
-        """Wait until every chunk sent is acknowledged."""
+        """Wait until every chunk taken is acknowledged (ReplayUnavailable / ReplayTimeout
+        leave them kept, to be resent)."""
         self._pump(lambda: not self._inserts or bool(self._errors), max_wait_s)
         self._raise_errors()
 
@@ -215,6 +309,7 @@ class ReplayClient:
         while self._ready and len(self._ready[0]) != batch_size:
             self._ready.popleft()  # prefetched for another size
         in_flight = sum(1 for b in self._samples.values() if b == batch_size)
+        self._mark_busy()
         for _ in range(self.prefetch - in_flight - len(self._ready)):
             rid = next(self._rids)
             self._send(p.encode_sample_request(rid, batch_size))
@@ -235,6 +330,7 @@ class ReplayClient:
 
     def _call(self, payload: Callable[[int], bytes], max_wait_s: float | None) -> dict:
         rid = next(self._rids)
+        self._mark_busy()
         self._waiting.add(rid)
         try:
             self._send(payload(rid))

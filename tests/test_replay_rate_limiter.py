@@ -109,7 +109,7 @@ def test_client_raises_when_the_server_is_gone_and_recovers_when_back():
     with serve_in_thread(config):
         client.insert(next(chunks(1)))
         client.flush()
-        assert client.info()["size"] == 50
+        assert client.info()["size"] == 100  # the chunk taken while it was gone, resent
     client.close()
 
 
@@ -160,7 +160,7 @@ def test_client_notices_a_restarted_server_and_carries_on():
         client.insert(next(source))
         client.flush(max_wait_s=5)
         assert fresh.buffer.size >= 50
-        assert client.lost_chunks >= 1
+        assert client.resent_chunks >= 1 and client.pending_inserts == 0
     finally:
         restarted.__exit__(None, None, None)
         client.close()

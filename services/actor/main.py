@@ -3,6 +3,9 @@
 One transition's way starts here: the native vector env steps all particles in one kernel
 call, one batched forward pass picks the greedy actions, the Ape-X ladder explores, and full
 chunks go to the replay server (whose acknowledgements are the credits that pace us).
+The replay client keeps each chunk until it is acknowledged and resends it after a replay
+restart or a queue_full refusal; SIGTERM ends the run within `actor.shutdown_flush_s` (plus
+a step), however the replay is doing, after handing over and flushing what it can.
 """
 
 from __future__ import annotations
@@ -28,8 +31,8 @@ from common.mapgen import check_training_maps
 from common.memory import reads_memory
 from common.metrics import register_service_metrics, serve_metrics
 from common.network import build_network, greedy_actions, load_numpy_state_dict
-from common.protocol import NO_LABEL, make_chunk
-from common.replay_client import ReplayClient, ReplayUnavailable
+from common.protocol import NO_LABEL, TransitionChunk, make_chunk
+from common.replay_client import ReplayClient, ReplayTimeout, ReplayUnavailable
 from common.teacher import TEACHERS, cone_actions
 from common.weights import WeightsSubscriber
 from services.actor.exploration import curriculum_range, epsilon_greedy, ladder_epsilons
@@ -37,6 +40,9 @@ from services.actor.nstep import NStepAccumulator
 from services.actor.seeding import compose_identity
 
 log = logging.getLogger("colloidnav.actor")
+
+WAIT_SLICE_S = 0.2
+"""Longest wait for a replay credit before the actor checks for SIGTERM and new weights."""
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -89,9 +95,24 @@ class ActorMetrics:
             registry=r,
         )
         self.transitions_sent = Counter(
-            "colloidnav_actor_transitions_sent", "Transitions acknowledged by the replay server",
+            "colloidnav_actor_transitions_sent",
+            "Transitions handed to the replay client (delivered, or kept until acknowledged)",
             ["actor_id"], registry=r,
         ).labels(**labels)
+        self.acknowledged = Counter(
+            "colloidnav_actor_acknowledged_transitions",
+            "Transitions the replay server acknowledged (stored durably, or held already)",
+            ["actor_id"], registry=r,
+        ).labels(**labels)
+        resent = Counter(
+            "colloidnav_actor_resent_chunks",
+            "Chunks sent again: reason=reconnect (replay silent or restarted), "
+            "reason=queue_full (refused by its backpressure, resent after a backoff)",
+            ["actor_id", "reason"], registry=r,
+        )
+        self.resent = {
+            reason: resent.labels(reason=reason, **labels) for reason in ("reconnect", "queue_full")
+        }
         self.blocked = Counter(
             "colloidnav_actor_blocked_seconds", "Time spent waiting for replay credits",
             ["actor_id"], registry=r,
@@ -190,11 +211,15 @@ class Actor:
         )
         self.version = -1
         self.learner_updates = 0
-        self.replay = ReplayClient(replay, timeout_s=10.0)
-        self.weights = WeightsSubscriber(learner)
-        self.metrics = metrics
         # Ids stay unique across restarts of the same actor id: a random incarnation prefix.
         self.incarnation = int.from_bytes(os.urandom(4), "little")
+        # The chunk stream: the actor id above the incarnation (the replay lists it per stream)
+        stream = ((actor_id & 0xFFFFFFFF) << 32) | self.incarnation
+        self.replay = ReplayClient(replay, timeout_s=10.0, stream=stream)
+        self.weights = WeightsSubscriber(learner)
+        self.metrics = metrics
+        self._unsent: list[TransitionChunk] = []  # not taken by the client when SIGTERM came
+        self._counted = {"acknowledged": 0, "reconnect": 0, "queue_full": 0}
         self.next_id = 0
         self.buffer = ChunkBuffer()
         self.nstep = (
@@ -338,12 +363,13 @@ class Actor:
         if self.buffer.size >= self.config.actor.chunk_size:
             self.send(self.buffer.take())
 
-    def send(self, arrays: dict[str, np.ndarray], retry: bool = True) -> None:
+    def _chunk(self, arrays: dict[str, np.ndarray]) -> TransitionChunk:
         n = len(arrays["action"])
         ids = (np.uint64(self.incarnation) << np.uint64(32)) + np.arange(
             self.next_id, self.next_id + n, dtype=np.uint64
         )
-        chunk = make_chunk(
+        self.next_id += n
+        return make_chunk(
             ids=ids,
             actor_id=self.actor_id,
             weights_version=self.version,
@@ -351,26 +377,59 @@ class Actor:
             planes=self.env.image_planes,
             **arrays,
         )
+
+    def send(self, arrays: dict[str, np.ndarray]) -> None:
+        """Hand a chunk to the replay client, waiting for a credit (the replay's pace, or its
+        return after a restart); on SIGTERM the chunk waits for `finish` instead."""
+        chunk = self._chunk(arrays)
         t0 = time.monotonic()
         warned = False
-        while True:
+        while not self.stop:
             try:
-                self.replay.insert(chunk)
+                self.replay.insert(chunk, max_wait_s=WAIT_SLICE_S)
+                self.metrics.transitions_sent.inc(chunk.n)
                 break
+            except ReplayTimeout:
+                pass  # no credit yet
             except ReplayUnavailable as e:
-                if not retry or self.stop:
-                    log.warning("replay unavailable at shutdown: %d transitions not sent", n)
-                    return
                 if not warned:
-                    log.warning("replay unavailable (%s); holding %d transitions, retrying", e, n)
+                    log.warning("replay unavailable (%s); holding %d chunks, retrying", e,
+                                self.replay.pending_inserts + 1)
                     warned = True
-                self.poll_weights()
-                time.sleep(0.5)
+            self.poll_weights()
+        else:
+            self._unsent.append(chunk)
         if warned and not self.stop:
             log.info("replay reachable again")
         self.metrics.blocked.inc(time.monotonic() - t0)
-        self.metrics.transitions_sent.inc(n)
-        self.next_id += n
+        self.count_delivery()
+
+    def count_delivery(self) -> None:
+        """Carry the replay client's delivery counters into the metrics."""
+        client, m = self.replay, self.metrics
+        now = {"acknowledged": client.acknowledged_transitions,
+               "reconnect": client.resent_chunks, "queue_full": client.queue_full_retries}
+        m.acknowledged.inc(now["acknowledged"] - self._counted["acknowledged"])
+        for reason in ("reconnect", "queue_full"):
+            m.resent[reason].inc(now[reason] - self._counted[reason])
+        self._counted = now
+
+    def finish(self) -> None:
+        """Hand over what is left and wait up to actor.shutdown_flush_s for the replay to
+        acknowledge it; what it has not acknowledged by then is lost (logged)."""
+        if self.buffer.size:
+            self._unsent.append(self._chunk(self.buffer.take()))
+        deadline = time.monotonic() + self.config.actor.shutdown_flush_s
+        try:
+            while self._unsent:
+                self.replay.insert(self._unsent[0], max_wait_s=deadline - time.monotonic())
+                self.metrics.transitions_sent.inc(self._unsent.pop(0).n)
+            self.replay.flush(max_wait_s=max(0.0, deadline - time.monotonic()))
+        except (ReplayTimeout, ReplayUnavailable) as e:
+            lost = self.replay.pending_transitions + sum(c.n for c in self._unsent)
+            log.warning("exiting with %d transitions the replay has not acknowledged (%s)",
+                        lost, e)
+        self.count_delivery()
 
     def heartbeat(self) -> None:
         """Tell the replay server we are alive and where our metrics are (for Prometheus)."""
@@ -391,8 +450,7 @@ class Actor:
             self.metrics.policy_lag.set(time.monotonic() - self.weights.received_at)
             if self.steps % 50 == 0:
                 self.update_curriculum()
-        if self.buffer.size:
-            self.send(self.buffer.take(), retry=False)
+        self.finish()
 
     def close(self) -> None:
         self.replay.close()

@@ -26,6 +26,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     a("--metrics-port", type=int, default=0, help="Prometheus port (0 = any free; -1 = off)")
     a("--snapshot-dir", type=Path, default=None, help="snapshot folder (restored on start)")
     a("--snapshot-interval", type=float, default=None, help="seconds between snapshots")
+    a(
+        "--wal", choices=("on", "off"), default=None,
+        help="write-ahead log in the snapshot folder: acknowledge a chunk only once it is "
+        "fsynced there (off: a kill -9 loses what came after the last snapshot)",
+    )
+    a("--wal-fsync-ms", type=float, default=None,
+      help="longest an acknowledgement waits for the log's fsync under steady input")
     a("--capacity", type=int, default=None, help="transitions kept (FIFO eviction)")
     a("--width", type=int, default=None, help="sensor width W of the images")
     a(
@@ -78,6 +85,9 @@ def resolve_from_config(args: argparse.Namespace) -> None:
     r = config.replay
     defaults = {
         "snapshot_interval": r.snapshot_interval_s,
+        "wal": "on" if r.wal else "off",
+        "wal_fsync_ms": r.wal_fsync_ms,
+        "wal_max_mb": r.wal_max_mb,
         "capacity": r.capacity,
         "width": config.env.sensor_width,
         "sampling": "prioritized" if r.prioritized else "uniform",
@@ -93,7 +103,7 @@ def resolve_from_config(args: argparse.Namespace) -> None:
         "error_buffer": r.error_buffer,
     }
     for name, value in defaults.items():
-        if getattr(args, name) is None:
+        if getattr(args, name, None) is None:
             setattr(args, name, value)
 
 
@@ -119,6 +129,9 @@ def run(args: argparse.Namespace) -> int:
         error_buffer=args.error_buffer,
         snapshot_dir=args.snapshot_dir,
         snapshot_interval_s=args.snapshot_interval,
+        wal=args.wal == "on",
+        wal_fsync_ms=args.wal_fsync_ms,
+        wal_max_bytes=int(args.wal_max_mb * 1e6),
         max_frame_bytes=args.max_frame_bytes,
         seed=args.seed,
     )

@@ -55,12 +55,26 @@ class ReplayMetrics:
         self.snapshot_errors = Counter(
             p + "snapshot_errors",
             "snapshot files that failed: op=write (e.g. a full disk), op=restore (damaged "
-            "file set aside)",
+            "file set aside), op=wal (a write-ahead log append or fsync failed)",
             ["op"],
             registry=r,
         )
-        for op in ("write", "restore"):
+        for op in ("write", "restore", "wal"):
             self.snapshot_errors.labels(op=op)
+        self.duplicates = Counter(
+            p + "duplicate_chunks",
+            "chunks received again (resent) whose id the replay holds: acknowledged, not stored",
+            registry=r,
+        )
+        self.wal_sync_latency = Histogram(
+            p + "wal_fsync_seconds",
+            "time of one write-ahead log fsync (acknowledgements wait for it)",
+            buckets=_LATENCY_BUCKETS,
+            registry=r,
+        )
+        self.wal_bytes = Gauge(
+            p + "wal_bytes", "bytes in the write-ahead log (emptied by each snapshot)", registry=r
+        )
         self.evicted = Counter(
             p + "evicted_entries",
             "entries dropped from a full per-client table (oldest first)",

@@ -7,6 +7,14 @@ request id; they never reach the buffer. Every per-client table is capped: the h
 senders and the clients heard from drop their oldest entry when full, held-back sample
 requests their oldest (answered queue_full), and held-back inserts beyond their count or
 bytes are refused (queue_full); drops are counted in colloidnav_replay_evicted_entries_total.
+
+Delivery is at least once, stored once: the chunk ledger remembers the chunk ids (stream,
+seq) stored, and a chunk seen before is acknowledged again but not stored again
+(colloidnav_replay_duplicate_chunks_total). With a snapshot folder and `wal` on, each stored
+chunk's frame is appended to the write-ahead log first, and its acknowledgement waits for
+the fsync that covers it (one per receive burst, at most `wal_fsync_ms` apart under steady
+input), so a chunk once acknowledged survives a kill -9; restoring reads the newest good
+snapshot, then the log.
 """
 
 from __future__ import annotations
@@ -26,9 +34,11 @@ import zmq
 from common import protocol as p
 from common.params import SENSOR_WIDTH
 from services.replay.buffer import ReplayBuffer, SamplingConfig
+from services.replay.chunk_ledger import ChunkLedger
 from services.replay.metrics import ReplayMetrics
 from services.replay.rate_limiter import SampleToInsertRatio
 from services.replay.snapshot import load_snapshot, save_snapshot
+from services.replay.wal import LogReading, WriteAheadLog, read_log
 
 log = logging.getLogger("colloidnav.replay")
 
@@ -59,6 +69,12 @@ class ServerConfig:
     """Most heartbeat senders remembered; the one heard from longest ago is dropped first."""
     max_clients: int = 4096
     """Most actor (and learner) connections tracked for the connected-clients gauges."""
+    wal: bool = True
+    """Log each stored chunk before acknowledging it (needs snapshot_dir)."""
+    wal_fsync_ms: float = 10.0
+    """Longest an acknowledgement waits for its fsync while input keeps arriving."""
+    wal_max_bytes: int = 1 << 30
+    """A log this long triggers a snapshot (which empties it)."""
     seed: int | None = None
 
 
@@ -76,7 +92,15 @@ class ReplayServer:
             config.samples_per_insert, config.min_size_to_sample, config.error_buffer
         )
         self.metrics.capacity.set(config.capacity)
-        self._pending_inserts: deque[tuple[bytes, p.InsertRequest, float, int]] = deque()
+        self.ledger = ChunkLedger()
+        self.wal = (
+            WriteAheadLog(config.snapshot_dir)
+            if config.wal and config.snapshot_dir is not None else None
+        )
+        self._acks: list[tuple[bytes, bytes]] = []  # waiting for the fsync that covers them
+        self._acks_since = 0.0
+        self.duplicates = 0
+        self._pending_inserts: deque[tuple[bytes, p.InsertRequest, float, bytes]] = deque()
         self._pending_samples: deque[tuple[bytes, p.SampleRequest, float]] = deque()
         self._pending_bytes = 0
         self._actors: dict[bytes, float] = {}
@@ -93,17 +117,54 @@ class ReplayServer:
     # ------------------------------------------------------------ lifecycle
 
     def restore(self) -> int:
+        """Load the newest good snapshot, then the write-ahead log; open the log."""
         if self.config.snapshot_dir is None:
             return 0
         skipped: list = []
-        n = load_snapshot(self.config.snapshot_dir, self.buffer, self.limiter, skipped)
+        n = load_snapshot(
+            self.config.snapshot_dir, self.buffer, self.limiter, skipped, ledger=self.ledger
+        )
         if skipped:
             self.metrics.snapshot_errors.labels(op="restore").inc(len(skipped))
         if n:
             log.info("restored transitions=%d from %s", n, self.config.snapshot_dir)
             self.last_snapshot_inserted = self.buffer.inserted
+        if self.wal is not None:
+            self._replay_log()
         self.metrics.size.set(self.buffer.size)
-        return n
+        return self.buffer.size
+
+    def _replay_log(self) -> None:
+        """Store the log's chunks that the snapshot lacks; cut a torn tail, set a damaged
+        log aside (after snapshotting what it gave)."""
+        wal, reading, chunks, transitions = self.wal, LogReading(), 0, 0
+        if wal.path.exists():
+            for inserted, frame in read_log(wal.path, reading):
+                if inserted < self.buffer.inserted:
+                    continue  # in the snapshot already
+                try:
+                    msg = p.decode_message(frame, width=self.config.width)
+                except p.ProtocolError as exc:
+                    reading.damaged = f"undecodable record ({exc})"
+                    break
+                if not isinstance(msg, p.InsertRequest):
+                    reading.damaged = "a record that is not an insert"
+                    break
+                if self._store(msg.chunk):
+                    chunks, transitions = chunks + 1, transitions + msg.chunk.n
+        if reading.damaged:
+            self.metrics.snapshot_errors.labels(op="restore").inc()
+            bad = wal.set_aside()
+            log.error("write-ahead log damaged (%s); kept %d chunks before it, set aside as %s",
+                      reading.damaged, chunks, bad.name if bad else "-")
+        else:
+            if reading.torn:
+                log.warning("write-ahead log ends in a torn record (a crash mid-append); cut")
+            wal.open(reading.good_bytes if wal.path.exists() else None)
+        if chunks:
+            log.info("replayed write-ahead log chunks=%d transitions=%d", chunks, transitions)
+        if reading.damaged and chunks:
+            self.snapshot()  # the set-aside log held them: make them durable again
 
     def bind(self) -> str:
         sock = self._ctx.socket(zmq.ROUTER)
@@ -131,6 +192,8 @@ class ReplayServer:
         if self._sock is not None:
             self._sock.close(0)
             self._sock = None
+        if self.wal is not None:
+            self.wal.close()
 
     def serve(self, should_stop: object = None) -> None:
         """Run until request_stop() (or `should_stop()` returns True); snapshot on the way out."""
@@ -139,28 +202,39 @@ class ReplayServer:
         poller.register(self._sock, zmq.POLLIN)
         self.last_snapshot_time = time.monotonic()
         next_housekeeping = 0.0
+        fsync_s = self.config.wal_fsync_ms / 1000
         while not self._stop and not (callable(should_stop) and should_stop()):
-            if poller.poll(100):
-                self._receive_burst()
+            wait_ms = 100
+            if self._acks:
+                wait_ms = max(0, min(100, int((self._acks_since + fsync_s - time.monotonic())
+                                              * 1000)))
+            drained = True
+            if poller.poll(wait_ms):
+                drained = self._receive_burst()
             self._drain_pending()
             now = time.monotonic()
+            if self._acks and (drained or now >= self._acks_since + fsync_s):
+                self._commit()
             if now >= next_housekeeping:
                 self._housekeeping(now)
                 next_housekeeping = now + 1.0
+        self._commit()
         if self.config.snapshot_dir is not None:
             self.snapshot()
         log.info("stopped size=%d inserted=%d", self.buffer.size, self.buffer.inserted)
 
     # ------------------------------------------------------------ receiving
 
-    def _receive_burst(self, limit: int = 256) -> None:
+    def _receive_burst(self, limit: int = 256) -> bool:
+        """Handle up to `limit` waiting messages; True if none is left waiting."""
         sock = self._sock
         for _ in range(limit):
             try:
                 frames = sock.recv_multipart(zmq.NOBLOCK)
             except zmq.Again:
-                return
+                return True
             self._handle(frames)
+        return False
 
     def _reject(self, identity: bytes | None, error: p.ProtocolError) -> None:
         self.metrics.rejected.labels(reason=error.reason).inc()
@@ -190,7 +264,9 @@ class ReplayServer:
         if isinstance(msg, p.InsertRequest):
             self._seen(self._actors, identity, now, "actors")
             planes = msg.chunk.planes
-            if planes != self.buffer.planes and (
+            if self.ledger.holds(msg.chunk.stream, msg.chunk.seq):
+                self._duplicate(identity, msg)
+            elif planes != self.buffer.planes and (
                 self._pending_inserts or not self.buffer.adopt_planes(planes)
             ):
                 error = p.ProtocolError(
@@ -206,9 +282,9 @@ class ReplayServer:
                 error.rid = msg.rid
                 self._reject(identity, error)
             elif not self._pending_inserts and self.limiter.can_insert(self.buffer.size):
-                self._insert(identity, msg)
+                self._insert(identity, msg, frame)
             else:
-                self._pending_inserts.append((identity, msg, now, len(frame)))
+                self._pending_inserts.append((identity, msg, now, frame))
                 self._pending_bytes += len(frame)
         elif isinstance(msg, p.SampleRequest):
             self._seen(self._learners, identity, now, "learners")
@@ -243,6 +319,7 @@ class ReplayServer:
             if self.config.snapshot_dir is None:
                 self._send(identity, p.encode_error(msg.rid, "bad_value", "no snapshot dir"))
             else:
+                self._commit()
                 self.snapshot()
                 self._send(identity, p.encode_info(msg.rid, self.info()))
         else:  # a reply or broadcast type sent to the server
@@ -265,13 +342,63 @@ class ReplayServer:
 
     # ------------------------------------------------------------ serving
 
-    def _insert(self, identity: bytes, req: p.InsertRequest) -> None:
+    def _store(self, chunk: p.TransitionChunk) -> bool:
+        """Into the buffer and the ledger, unless its id is held already (then False)."""
+        if self.ledger.holds(chunk.stream, chunk.seq):
+            return False
+        self.buffer.insert(chunk)
+        self.ledger.add(chunk.stream, chunk.seq, chunk.n, int(chunk.actor_id[0]))
+        return True
+
+    def _insert(self, identity: bytes, req: p.InsertRequest, frame: bytes) -> None:
         t0 = time.perf_counter()
-        self.buffer.insert(req.chunk)
-        self.limiter.inserted(req.chunk.n)
-        self._send(identity, p.encode_ack(req.rid, req.chunk.n, self.buffer.size, self.instance))
+        chunk = req.chunk
+        if self.ledger.holds(chunk.stream, chunk.seq):  # a resend that waited behind its twin
+            self._duplicate(identity, req)
+            return
+        if self.wal is not None:
+            try:
+                self.wal.append(frame, self.buffer.inserted)
+            except OSError as exc:  # a full disk: not stored, the sender retries later
+                self.metrics.snapshot_errors.labels(op="wal").inc()
+                log.error("write-ahead log append failed error=%s", exc)
+                self._send(identity, p.encode_error(req.rid, "queue_full", "cannot log it"))
+                return
+        self._store(chunk)
+        self.limiter.inserted(chunk.n)
+        self._ack(identity, p.encode_ack(req.rid, chunk.n, self.buffer.size, self.instance))
         self.metrics.insert_latency.observe(time.perf_counter() - t0)
-        self.metrics.inserts.inc(req.chunk.n)
+        self.metrics.inserts.inc(chunk.n)
+
+    def _duplicate(self, identity: bytes, req: p.InsertRequest) -> None:
+        """A chunk id held already: acknowledged (so the sender stops resending), not stored."""
+        self.duplicates += 1
+        self.metrics.duplicates.inc()
+        self._ack(identity, p.encode_ack(req.rid, req.chunk.n, self.buffer.size, self.instance))
+
+    def _ack(self, identity: bytes, payload: bytes) -> None:
+        """Send now, or after the fsync that covers what came before it."""
+        if self.wal is None or (not self._acks and not self.wal.unsynced):
+            self._send(identity, payload)
+            return
+        if not self._acks:
+            self._acks_since = time.monotonic()
+        self._acks.append((identity, payload))
+
+    def _commit(self) -> None:
+        """fsync the log, then send the acknowledgements it covers."""
+        if self.wal is not None and self.wal.unsynced:
+            t0 = time.perf_counter()
+            try:
+                self.wal.sync()
+            except OSError as exc:  # acknowledged anyway: the buffer holds them
+                self.metrics.snapshot_errors.labels(op="wal").inc()
+                log.error("write-ahead log fsync failed error=%s", exc)
+                self.wal.unsynced = 0
+            self.metrics.wal_sync_latency.observe(time.perf_counter() - t0)
+        for identity, payload in self._acks:
+            self._send(identity, payload)
+        self._acks.clear()
 
     def _sample(self, identity: bytes, req: p.SampleRequest) -> None:
         t0 = time.perf_counter()
@@ -290,10 +417,10 @@ class ReplayServer:
         while progress:
             progress = False
             while self._pending_inserts and self.limiter.can_insert(self.buffer.size):
-                identity, req, since, nbytes = self._pending_inserts.popleft()
-                self._pending_bytes -= nbytes
+                identity, req, since, frame = self._pending_inserts.popleft()
+                self._pending_bytes -= len(frame)
                 self.metrics.blocked.labels(op="insert").inc(time.monotonic() - since)
-                self._insert(identity, req)
+                self._insert(identity, req, frame)
                 progress = True
             while self._pending_samples and self.limiter.can_sample(self.buffer.size):
                 identity, req, since = self._pending_samples.popleft()
@@ -308,6 +435,7 @@ class ReplayServer:
         m.size.set(self.buffer.size)
         m.pending.labels(op="insert").set(len(self._pending_inserts))
         m.pending.labels(op="sample").set(len(self._pending_samples))
+        m.wal_bytes.set(self.wal.bytes if self.wal is not None else 0)
         for clients, gauge in ((self._actors, m.actors), (self._learners, m.learners)):
             for identity in [i for i, t in clients.items() if now - t > CLIENT_SEEN_S]:
                 del clients[identity]
@@ -315,18 +443,23 @@ class ReplayServer:
         for sender in [s for s, (t, _) in self._heartbeats.items() if now - t > CLIENT_SEEN_S]:
             del self._heartbeats[sender]
         interval = self.config.snapshot_interval_s
+        due = interval > 0 and now - self.last_snapshot_time >= interval
+        if self.wal is not None and self.wal.bytes >= self.config.wal_max_bytes:
+            due = True
         if (
             self.config.snapshot_dir is not None
-            and interval > 0
-            and now - self.last_snapshot_time >= interval
+            and due
             and self.buffer.inserted != self.last_snapshot_inserted
         ):
+            self._commit()
             self.snapshot()
 
     def snapshot(self) -> None:
         t0 = time.monotonic()
         try:
-            path = save_snapshot(self.config.snapshot_dir, self.buffer, self.limiter)
+            path = save_snapshot(
+                self.config.snapshot_dir, self.buffer, self.limiter, self.ledger
+            )
         except OSError as exc:  # a full disk must not take the buffer down with it
             self.metrics.snapshot_errors.labels(op="write").inc()
             log.error("snapshot failed (next try in %.0f s) error=%s",
@@ -336,6 +469,11 @@ class ReplayServer:
         seconds = time.monotonic() - t0
         self.last_snapshot_time = time.monotonic()
         self.last_snapshot_inserted = self.buffer.inserted
+        if self.wal is not None:
+            try:
+                self.wal.empty()  # the snapshot holds every chunk logged so far
+            except OSError as exc:  # the log stays; restoring skips what the snapshot holds
+                log.error("could not empty the write-ahead log error=%s", exc)
         self.metrics.snapshot_seconds.set(seconds)
         log.info("snapshot transitions=%d seconds=%.2f path=%s", self.buffer.size, seconds, path)
 
@@ -362,7 +500,11 @@ class ReplayServer:
             "shaping": b.sampling.shaping,
             "snapshot_inserted": self.last_snapshot_inserted,
             "protocol_version": p.PROTOCOL_VERSION,
+            "wal": self.wal is not None,
+            "wal_bytes": self.wal.bytes if self.wal is not None else 0,
+            "duplicate_chunks": self.duplicates,
             "actors": self._heard_from("actor"),
+            "streams": self.ledger.rows(),
         }
 
     def _heard_from(self, role: str) -> list[dict]:

@@ -5,6 +5,8 @@ newest, then the previous one: a file that does not read back whole (truncated, 
 wrong, fields missing or of unequal length) is renamed to `<name>.bad`, set aside with a log
 line, so it is neither tried again nor rotated over the good previous file. A failed write (a
 full disk) removes its temporary file and raises OSError; the files already there stay.
+A snapshot also holds the chunk ledger (`ledger_*` arrays: the chunk ids stored, see
+`chunk_ledger`); versions from before it set such a snapshot aside as damaged.
 """
 
 from __future__ import annotations
@@ -18,6 +20,7 @@ import numpy as np
 from common.files import BAD_SUFFIX, set_aside  # noqa: F401  (re-exported)
 from common.protocol import OPTIONAL_FIELDS
 from services.replay.buffer import ReplayBuffer
+from services.replay.chunk_ledger import ChunkLedger
 from services.replay.rate_limiter import SampleToInsertRatio
 
 log = logging.getLogger("colloidnav.replay")
@@ -31,14 +34,21 @@ class SnapshotError(ValueError):
     """A snapshot file that does not read back as a whole replay snapshot."""
 
 
-def save_snapshot(directory: Path, buffer: ReplayBuffer, limiter: SampleToInsertRatio) -> Path:
-    """Write the buffer and rate-limiter counters; a crash mid-write leaves the old files, a
-    failed write leaves no temporary file."""
+def save_snapshot(
+    directory: Path,
+    buffer: ReplayBuffer,
+    limiter: SampleToInsertRatio,
+    ledger: ChunkLedger | None = None,
+) -> Path:
+    """Write the buffer, rate-limiter counters and chunk ledger; a crash mid-write leaves the
+    old files, a failed write leaves no temporary file."""
     directory.mkdir(parents=True, exist_ok=True)
     path = directory / SNAPSHOT_NAME
     tmp = directory / (SNAPSHOT_NAME + ".tmp")
     state = buffer.state()
     state["limiter"] = np.array([limiter.inserts, limiter.samples], dtype=np.int64)
+    if ledger is not None:
+        state.update(ledger.state())
     try:
         with open(tmp, "wb") as f:
             np.savez(f, **state)
@@ -73,7 +83,13 @@ def read_snapshot(path: Path) -> dict[str, np.ndarray]:
         raise SnapshotError(f"{path.name}: bad counters")
     rows = len(state["id"])
     for name, a in state.items():
-        if name not in ("meta", "limiter", "max_priority") and (a.ndim == 0 or len(a) != rows):
+        if name in ("meta", "limiter", "max_priority"):
+            continue
+        if name.startswith("ledger_"):  # the chunk ledger: (streams, 5) and (seqs, 2)
+            if a.ndim != 2 or a.shape[1] != {"ledger_streams": 5}.get(name, 2):
+                raise SnapshotError(f"{path.name}: {name} has shape {a.shape}")
+            continue
+        if (a.ndim == 0 or len(a) != rows):
             raise SnapshotError(f"{path.name}: {name} has {a.shape[:1]} rows, id {rows}")
     return state
 
@@ -104,6 +120,7 @@ def load_snapshot(
     buffer: ReplayBuffer,
     limiter: SampleToInsertRatio,
     skipped: list[tuple[Path, str]] | None = None,
+    ledger: ChunkLedger | None = None,
 ) -> int:
     """Restore from the newest snapshot of the directory that reads back whole, else the
     previous one; return transitions restored (0: none). Damaged files are set aside and, when
@@ -130,5 +147,7 @@ def load_snapshot(
             continue
         buffer.restore(state)
         limiter.inserts, limiter.samples = (int(v) for v in state["limiter"])
+        if ledger is not None:
+            ledger.restore(state)
         return buffer.size
     return 0

@@ -63,7 +63,8 @@ def test_bench_help_lists_each_kinds_flags():
     out = cli("bench", "--help").stdout
     for flag in ("--max-actors", "--seeds", "--also", "--rounds", "--network"):
         assert flag in out, flag
-    assert "replay: --json and --seconds only" in out
+    assert "sim: --json and --seconds only" in out
+    assert "--kill9" in out
 
 
 def test_every_service_has_log_level_and_log_format():

@@ -1,9 +1,12 @@
 """`colloidnav bench replay`: insert and sample throughput against a real server on loopback.
 
-Starts `colloidnav replay` as a subprocess (prioritised sampling, HER k = 4, no rate limit),
-then measures transitions inserted per second (chunks of `--chunk` transitions, as an actor
-sends them) and transitions served per second (batches of 256 with prefetch, sending
-priority updates back as a learner does).
+Starts `colloidnav replay` as a subprocess (prioritised sampling, HER k = 4, no rate limit,
+a temporary snapshot folder with the write-ahead log on or off: `--wal`), then measures
+transitions inserted per second (chunks of 256 transitions, as an actor sends them) and
+transitions served per second (batches of 256 with prefetch, sending priority updates back
+as a learner does). `--kill9 N` instead kills the server with SIGKILL N times while a client
+inserts, restarts it on the same folder each time, and counts acknowledged transitions lost
+(`services.replay.bench_kill`).
 """
 
 from __future__ import annotations
@@ -13,6 +16,7 @@ import json
 import os
 import subprocess
 import sys
+import tempfile
 import threading
 import time
 
@@ -87,6 +91,14 @@ def start_server(extra: list[str]) -> tuple[subprocess.Popen, str, int | None]:
     raise RuntimeError("replay server did not start")
 
 
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--wal", choices=("on", "off"), default="on",
+                        help="the server's write-ahead log (acknowledgements after its fsync)")
+    parser.add_argument("--kill9", type=int, default=0, metavar="N",
+                        help="instead: kill -9 the server N times under inserts and count "
+                             "acknowledged transitions lost")
+
+
 def measure_inserts(client: ReplayClient, chunk: TransitionChunk, seconds: float) -> float:
     n, episodes_per_chunk = chunk.n, PARTICLES
     sent, k = 0, 0
@@ -114,9 +126,21 @@ def measure_samples(client: ReplayClient, seconds: float) -> float:
 
 
 def run(args: argparse.Namespace) -> int:
+    wal = getattr(args, "wal", "on")
+    if getattr(args, "kill9", 0) > 0:
+        from services.replay.bench_kill import run_kill9
+
+        return run_kill9(args.kill9, wal == "on", args.json)
     seconds = max(1.0, float(args.seconds))
+    data = tempfile.TemporaryDirectory(prefix="colloidnav-bench-replay-")
     proc, endpoint, _ = start_server(
         [
+            "--snapshot-dir",
+            data.name,
+            "--snapshot-interval",
+            "0",
+            "--wal",
+            wal,
             "--capacity",
             "500000",
             "--samples-per-insert",
@@ -147,8 +171,10 @@ def run(args: argparse.Namespace) -> int:
             size = client.info()["size"]
     finally:
         proc.terminate()
-        proc.wait(timeout=30)
+        proc.wait(timeout=60)
+        data.cleanup()
     result = {
+        "wal": wal == "on",
         "inserts_per_s": round(inserts),
         "samples_per_s": round(samples),
         "chunk": CHUNK,

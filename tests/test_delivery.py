@@ -1,0 +1,247 @@
+"""At-least-once delivery, stored once: real replay processes killed with -9 and restarted on
+the same folder, chunks resent and deduplicated, queue_full retried, and an actor that stops
+on SIGTERM while the replay is down."""
+
+import contextlib
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+import zmq
+
+from common import protocol as p
+from common.cliutil import free_port
+from common.metrics import scrape, total
+from common.replay_client import ReplayClient, ReplayTimeout
+from services.replay.bench import start_server, synthetic_chunk
+from services.replay.bench_kill import kill9_rounds
+from services.replay.server import ReplayServer, ServerConfig, serve_in_thread
+from services.replay.wal import WAL_NAME
+
+PLAIN = ["--n-step", "1", "--her-k", "0", "--sampling", "uniform", "--samples-per-insert", "0",
+         "--min-size", "1", "--capacity", "20000"]
+
+
+def kill9(proc: subprocess.Popen) -> None:
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait(10)
+
+
+def stamped(seed: int, stream: int, seq: int, n: int = 100) -> p.TransitionChunk:
+    chunk = synthetic_chunk(np.random.default_rng(seed), n)
+    chunk.id[:] = np.arange(seq * n, (seq + 1) * n)
+    chunk.stream, chunk.seq = stream, seq
+    return chunk
+
+
+def exchange(endpoint: str, frames: list[bytes]) -> list[p.Message]:
+    """Send raw frames on a fresh DEALER; the reply to each."""
+    sock = zmq.Context.instance().socket(zmq.DEALER)
+    sock.setsockopt(zmq.LINGER, 0)
+    sock.connect(endpoint)
+    try:
+        replies = []
+        for frame in frames:
+            sock.send(frame)
+            assert sock.poll(20_000), "no reply"
+            replies.append(p.decode_message(sock.recv()))
+        return replies
+    finally:
+        sock.close(0)
+
+
+def stream_row(info: dict, stream: int) -> dict:
+    rows = [r for r in info["streams"] if r["stream"] == stream]
+    return rows[0] if rows else {"chunks": 0, "transitions": 0}
+
+
+@pytest.mark.timeout(120)
+def test_kill_9_loses_no_acknowledged_transition_and_stores_each_once():
+    """A client inserts while the server is killed with -9 three times and restarted: every
+    transition acknowledged before a kill is held after the restart, and at the end each
+    transition handed to the client is stored exactly once (the resends deduplicated)."""
+    result = kill9_rounds(3)
+    assert result["acknowledged_lost"] == 0, result
+    assert result["stored"] == result["taken"] == result["acknowledged"], result
+    assert result["resent_chunks"] >= 1, result  # unacknowledged chunks were resent
+
+
+@pytest.mark.timeout(90)
+def test_a_chunk_resent_after_a_kill_9_is_acknowledged_but_not_stored_again(tmp_path):
+    """Chunk ids survive a restart both through the snapshot (seq 1) and the log (seq 2)."""
+    args = [*PLAIN, "--snapshot-dir", str(tmp_path), "--snapshot-interval", "0"]
+    frames = [p.encode_insert(seq, stamped(seq, 77, seq)) for seq in (1, 2, 3)]
+    proc, ep, _ = start_server(args)
+    try:
+        first = exchange(ep, [frames[0], p.encode_snapshot_request(9), frames[1]])
+        assert isinstance(first[0], p.Ack) and isinstance(first[2], p.Ack)
+        assert first[1].info["wal_bytes"] == 0  # the snapshot emptied the log
+        kill9(proc)
+        proc, ep, _ = start_server([*args, "--bind", ep])
+        again = exchange(ep, [frames[0], frames[1], frames[2], p.encode_info_request(10)])
+        assert [type(m) for m in again[:3]] == [p.Ack] * 3  # the sender may stop resending
+        info = again[3].info
+        assert info["inserted"] == info["size"] == 300
+        assert info["duplicate_chunks"] == 2
+        row = stream_row(info, 77)
+        assert (row["chunks"], row["transitions"], row["seq_low"]) == (3, 300, 3)
+    finally:
+        if proc.poll() is None:
+            kill9(proc)
+
+
+def fresh_config(folder) -> ServerConfig:
+    return ServerConfig(bind="tcp://127.0.0.1:*", capacity=10_000, snapshot_dir=folder, seed=0)
+
+
+def _logged_server(tmp_path, chunks: int) -> list[p.TransitionChunk]:
+    """A server that stored `chunks` chunks in its log, then died without a snapshot."""
+    server = ReplayServer(fresh_config(tmp_path))
+    server.bind()
+    sent = [stamped(k, 5, k) for k in range(1, chunks + 1)]
+    for k, chunk in enumerate(sent, 1):
+        server._handle([b"id", p.encode_insert(k, chunk)])
+    server._commit()
+    server.close()
+    return sent
+
+
+def _restored(tmp_path) -> ReplayServer:
+    server = ReplayServer(fresh_config(tmp_path))
+    server.restore()
+    server.bind()
+    return server
+
+
+def test_a_torn_last_log_record_is_cut_and_the_rest_restored(tmp_path):
+    _logged_server(tmp_path, 3)
+    log = tmp_path / WAL_NAME
+    log.write_bytes(log.read_bytes()[:-500])  # killed in the middle of the last append
+    server = _restored(tmp_path)
+    try:
+        assert server.buffer.size == 200 and server.ledger.holds(5, 2)
+        assert not server.ledger.holds(5, 3)  # never acknowledged: its sender resends it
+        server._handle([b"id", p.encode_insert(3, stamped(3, 5, 3))])
+        server._commit()
+    finally:
+        server.close()
+    again = _restored(tmp_path)  # the cut log took the resend cleanly
+    try:
+        assert again.buffer.size == 300 and again.info()["streams"][0]["seq_low"] == 3
+    finally:
+        again.close()
+
+
+def test_a_damaged_log_record_is_set_aside_and_what_precedes_it_kept(tmp_path):
+    _logged_server(tmp_path, 3)
+    log = tmp_path / WAL_NAME
+    data = bytearray(log.read_bytes())
+    data[len(data) // 2] ^= 0xFF  # inside the second record
+    log.write_bytes(bytes(data))
+    server = _restored(tmp_path)
+    try:
+        assert server.buffer.size == 100
+        assert (tmp_path / (WAL_NAME + ".bad")).exists()
+        assert server.metrics.registry.get_sample_value(
+            "colloidnav_replay_snapshot_errors_total", {"op": "restore"}) == 1
+    finally:
+        server.close()
+    again = _restored(tmp_path)  # the record kept was snapshotted at once
+    try:
+        assert again.buffer.size == 100
+    finally:
+        again.close()
+
+
+@pytest.mark.timeout(60)
+def test_queue_full_refusals_are_retried_with_backoff_until_stored():
+    """The server holds one insert back and refuses more (queue_full): the client resends
+    them after a backoff instead of failing, and all arrive once a learner samples."""
+    config = ServerConfig(bind="tcp://127.0.0.1:*", capacity=10_000, max_pending_inserts=1,
+                          samples_per_insert=1.0, min_size_to_sample=1, error_buffer=0.0, seed=0)
+    with serve_in_thread(config) as server:
+        client = ReplayClient(server.endpoint, timeout_s=5, max_in_flight=4)
+        learner = ReplayClient(server.endpoint, timeout_s=5, prefetch=1)
+        try:
+            for k in range(4):
+                client.insert(synthetic_chunk(np.random.default_rng(k), 50))
+            deadline = time.monotonic() + 30
+            while client.pending_inserts and time.monotonic() < deadline:
+                with contextlib.suppress(ReplayTimeout):
+                    client.flush(max_wait_s=0.3)
+                with contextlib.suppress(ReplayTimeout):
+                    learner.sample(50, max_wait_s=0.3)
+            assert client.pending_inserts == 0
+            assert client.queue_full_retries >= 2
+            info = learner.info()
+            assert info["inserted"] == 200 and stream_row(info, client.stream)["chunks"] == 4
+        finally:
+            client.close()
+            learner.close()
+
+
+def _actor_metric(port: int, name: str, **labels: str) -> float:
+    samples = scrape(f"http://127.0.0.1:{port}/metrics")
+    return total({name: [(lab, v) for lab, v in samples.get(name, [])
+                         if labels.items() <= lab.items()]}, name)
+
+
+def _wait(condition, seconds: float, what: str) -> None:
+    deadline = time.monotonic() + seconds
+    while not condition():
+        assert time.monotonic() < deadline, f"timed out waiting for {what}"
+        time.sleep(0.1)
+
+
+@pytest.mark.timeout(150)
+def test_an_actor_resends_after_a_replay_kill_9_and_stops_promptly_on_sigterm(tmp_path):
+    """An actor streams to a replay that is killed with -9 and restarted: the restored replay
+    holds every transition the actor saw acknowledged, the actor resends the rest and goes
+    on; with the replay killed again, SIGTERM still ends the actor within seconds, status 0."""
+    args = [*PLAIN, "--snapshot-dir", str(tmp_path), "--snapshot-interval", "0"]
+    proc, ep, _ = start_server(args)
+    metrics_port = free_port()
+    actor = subprocess.Popen(
+        [sys.executable, "-m", "services.cli", "actor", "--replay", ep,
+         "--learner", f"tcp://127.0.0.1:{free_port()}", "--actor-id", "5",
+         "--metrics-port", str(metrics_port), "--set", "actor.num_envs=8",
+         "--set", "actor.chunk_size=64", "--set", "actor.teacher=none",
+         "--set", "actor.maps=FreeSpace", "--set", "actor.map_weights=1.0"],
+        stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
+    )
+    probe = ReplayClient(ep, timeout_s=30)
+    try:
+        def rows() -> list[dict]:
+            return [r for r in probe.info()["streams"] if r["actor_id"] == 5]
+
+        _wait(lambda: sum(r["chunks"] for r in rows()) >= 5, 90, "the actor's first chunks")
+        acked = _actor_metric(metrics_port, "colloidnav_actor_acknowledged_transitions_total")
+        assert acked >= 64
+        kill9(proc)
+        time.sleep(1.0)  # the actor holds its chunks meanwhile
+        proc, ep, _ = start_server([*args, "--bind", ep])
+        probe.close()
+        probe = ReplayClient(ep, timeout_s=30)
+        assert sum(r["transitions"] for r in rows()) >= acked  # none acknowledged was lost
+        _wait(lambda: _actor_metric(metrics_port, "colloidnav_actor_resent_chunks_total",
+                                    reason="reconnect") >= 1, 30, "a resend")
+        _wait(lambda: _actor_metric(metrics_port, "colloidnav_actor_acknowledged_transitions_total")
+              >= acked + 5 * 64, 30, "acknowledgements from the restarted replay")
+        acked = _actor_metric(metrics_port, "colloidnav_actor_acknowledged_transitions_total")
+        assert sum(r["transitions"] for r in rows()) >= acked
+        assert probe.info()["inserted"] == sum(r["transitions"] for r in rows())
+        kill9(proc)
+        time.sleep(1.0)  # the actor now waits for a replay that is gone
+        t0 = time.monotonic()
+        actor.send_signal(signal.SIGTERM)
+        assert actor.wait(10) == 0
+        assert time.monotonic() - t0 < 5.0, "SIGTERM took too long"
+    finally:
+        probe.close()
+        for process in (actor, proc):
+            if process.poll() is None:
+                kill9(process)

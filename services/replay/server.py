@@ -8,13 +8,10 @@ senders and the clients heard from drop their oldest entry when full, held-back 
 requests their oldest (answered queue_full), and held-back inserts beyond their count or
 bytes are refused (queue_full); drops are counted in colloidnav_replay_evicted_entries_total.
 
-Delivery is at least once, stored once: the chunk ledger remembers the chunk ids (stream,
-seq) stored, and a chunk seen before is acknowledged again but not stored again
-(colloidnav_replay_duplicate_chunks_total). With a snapshot folder and `wal` on, each stored
-chunk's frame is appended to the write-ahead log first, and its acknowledgement waits for
-the fsync that covers it (one per receive burst, at most `wal_fsync_ms` apart under steady
-input), so a chunk once acknowledged survives a kill -9; restoring reads the newest good
-snapshot, then the log.
+Delivery is at least once, stored once: a chunk whose id (stream, seq) the chunk ledger holds
+is acknowledged but not stored again. With a snapshot folder and `wal` on, a stored chunk is
+logged first and acknowledged after the fsync that covers it (`wal.GroupCommit`); restoring
+reads the newest good snapshot, then the log.
 """
 
 from __future__ import annotations
@@ -38,7 +35,7 @@ from services.replay.chunk_ledger import ChunkLedger
 from services.replay.metrics import ReplayMetrics
 from services.replay.rate_limiter import SampleToInsertRatio
 from services.replay.snapshot import load_snapshot, save_snapshot
-from services.replay.wal import LogReading, WriteAheadLog, read_log
+from services.replay.wal import GroupCommit, LogReading, WriteAheadLog, replay_log
 
 log = logging.getLogger("colloidnav.replay")
 
@@ -97,8 +94,7 @@ class ReplayServer:
             WriteAheadLog(config.snapshot_dir)
             if config.wal and config.snapshot_dir is not None else None
         )
-        self._acks: list[tuple[bytes, bytes]] = []  # waiting for the fsync that covers them
-        self._acks_since = 0.0
+        self._group = GroupCommit(self.wal, config.wal_fsync_ms)
         self.duplicates = 0
         self._pending_inserts: deque[tuple[bytes, p.InsertRequest, float, bytes]] = deque()
         self._pending_samples: deque[tuple[bytes, p.SampleRequest, float]] = deque()
@@ -137,21 +133,10 @@ class ReplayServer:
     def _replay_log(self) -> None:
         """Store the log's chunks that the snapshot lacks; cut a torn tail, set a damaged
         log aside (after snapshotting what it gave)."""
-        wal, reading, chunks, transitions = self.wal, LogReading(), 0, 0
-        if wal.path.exists():
-            for inserted, frame in read_log(wal.path, reading):
-                if inserted < self.buffer.inserted:
-                    continue  # in the snapshot already
-                try:
-                    msg = p.decode_message(frame, width=self.config.width)
-                except p.ProtocolError as exc:
-                    reading.damaged = f"undecodable record ({exc})"
-                    break
-                if not isinstance(msg, p.InsertRequest):
-                    reading.damaged = "a record that is not an insert"
-                    break
-                if self._store(msg.chunk):
-                    chunks, transitions = chunks + 1, transitions + msg.chunk.n
+        wal, reading = self.wal, LogReading()
+        chunks, transitions = replay_log(
+            wal.path, reading, self.buffer.inserted, self._store, self.config.width
+        )
         if reading.damaged:
             self.metrics.snapshot_errors.labels(op="restore").inc()
             bad = wal.set_aside()
@@ -202,19 +187,14 @@ class ReplayServer:
         poller.register(self._sock, zmq.POLLIN)
         self.last_snapshot_time = time.monotonic()
         next_housekeeping = 0.0
-        fsync_s = self.config.wal_fsync_ms / 1000
         while not self._stop and not (callable(should_stop) and should_stop()):
-            wait_ms = 100
-            if self._acks:
-                wait_ms = max(0, min(100, int((self._acks_since + fsync_s - time.monotonic())
-                                              * 1000)))
             drained = True
-            if poller.poll(wait_ms):
+            if poller.poll(self._group.wait_ms(100)):
                 drained = self._receive_burst()
             self._drain_pending()
-            now = time.monotonic()
-            if self._acks and (drained or now >= self._acks_since + fsync_s):
+            if self._group.due(drained):
                 self._commit()
+            now = time.monotonic()
             if now >= next_housekeeping:
                 self._housekeeping(now)
                 next_housekeeping = now + 1.0
@@ -378,27 +358,21 @@ class ReplayServer:
 
     def _ack(self, identity: bytes, payload: bytes) -> None:
         """Send now, or after the fsync that covers what came before it."""
-        if self.wal is None or (not self._acks and not self.wal.unsynced):
+        if not self._group.hold(identity, payload):
             self._send(identity, payload)
-            return
-        if not self._acks:
-            self._acks_since = time.monotonic()
-        self._acks.append((identity, payload))
 
     def _commit(self) -> None:
         """fsync the log, then send the acknowledgements it covers."""
-        if self.wal is not None and self.wal.unsynced:
-            t0 = time.perf_counter()
-            try:
-                self.wal.sync()
-            except OSError as exc:  # acknowledged anyway: the buffer holds them
-                self.metrics.snapshot_errors.labels(op="wal").inc()
-                log.error("write-ahead log fsync failed error=%s", exc)
-                self.wal.unsynced = 0
+        t0 = time.perf_counter()
+        synced = self.wal is not None and self.wal.unsynced > 0
+        held, error = self._group.commit()
+        if synced:
             self.metrics.wal_sync_latency.observe(time.perf_counter() - t0)
-        for identity, payload in self._acks:
+        if error is not None:
+            self.metrics.snapshot_errors.labels(op="wal").inc()
+            log.error("write-ahead log fsync failed error=%s", error)
+        for identity, payload in held:
             self._send(identity, payload)
-        self._acks.clear()
 
     def _sample(self, identity: bytes, req: p.SampleRequest) -> None:
         t0 = time.perf_counter()

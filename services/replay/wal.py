@@ -17,12 +17,14 @@ from __future__ import annotations
 import logging
 import os
 import struct
+import time
 import zlib
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
 from common.files import set_aside
+from common.protocol import InsertRequest, ProtocolError, TransitionChunk, decode_message
 
 log = logging.getLogger("colloidnav.replay")
 
@@ -133,3 +135,73 @@ class WriteAheadLog:
         if self._fd is not None:
             os.close(self._fd)
             self._fd = None
+
+
+def replay_log(
+    path: Path, reading: LogReading, skip_below: int, store: Callable[[TransitionChunk], bool],
+    width: int,
+) -> tuple[int, int]:
+    """Store each logged chunk whose record's `inserted` count is at least `skip_below` (the
+    snapshot's: what came before is in it); (chunks, transitions) stored. A record that does
+    not decode as an insert marks `reading` damaged and ends the replay."""
+    chunks = transitions = 0
+    if not path.exists():
+        return 0, 0
+    for inserted, frame in read_log(path, reading):
+        if inserted < skip_below:
+            continue
+        try:
+            msg = decode_message(frame, width=width)
+        except ProtocolError as exc:
+            reading.damaged = f"undecodable record ({exc})"
+            break
+        if not isinstance(msg, InsertRequest):
+            reading.damaged = "a record that is not an insert"
+            break
+        if store(msg.chunk):
+            chunks, transitions = chunks + 1, transitions + msg.chunk.n
+    return chunks, transitions
+
+
+class GroupCommit:
+    """Acknowledgements held until the log's fsync that covers them: one fsync per receive
+    burst, or per `fsync_ms` while input keeps arriving."""
+
+    def __init__(self, wal: WriteAheadLog | None, fsync_ms: float) -> None:
+        self.wal = wal
+        self.fsync_s = fsync_ms / 1000
+        self.held: list[tuple[bytes, bytes]] = []  # (identity, acknowledgement)
+        self.since = 0.0
+
+    def hold(self, identity: bytes, payload: bytes) -> bool:
+        """Keep an acknowledgement for the next commit; False: nothing to wait for, send it."""
+        if self.wal is None or (not self.held and not self.wal.unsynced):
+            return False
+        if not self.held:
+            self.since = time.monotonic()
+        self.held.append((identity, payload))
+        return True
+
+    def wait_ms(self, longest: int) -> int:
+        """How long the loop may wait for input before a commit falls due."""
+        if not self.held:
+            return longest
+        left = self.since + self.fsync_s - time.monotonic()
+        return max(0, min(longest, int(left * 1000)))
+
+    def due(self, drained: bool) -> bool:
+        """A commit is due: input drained (no reason to wait) or the oldest waited fsync_ms."""
+        return bool(self.held) and (drained or time.monotonic() >= self.since + self.fsync_s)
+
+    def commit(self) -> tuple[list[tuple[bytes, bytes]], OSError | None]:
+        """fsync; the acknowledgements now free to go, and the fsync's error if it failed
+        (they go anyway: the buffer holds their chunks)."""
+        held, self.held = self.held, []
+        error = None
+        if self.wal is not None and self.wal.unsynced:
+            try:
+                self.wal.sync()
+            except OSError as exc:
+                self.wal.unsynced = 0
+                error = exc
+        return held, error

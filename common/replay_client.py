@@ -101,6 +101,7 @@ class ReplayClient:
         self._waiting: set[int] = set()  # rids of info/snapshot calls awaiting a reply
         self._last_heard = 0.0
         self._busy_since = 0.0  # when requests became outstanding (silence counts from it)
+        self._pinged_at = -1.0
         self._server_instance: int | None = None
         self._restarted = False
         self.acknowledged_chunks = 0
@@ -187,7 +188,6 @@ class ReplayClient:
     def _pump(self, done: Callable[[], bool], max_wait_s: float | None = None) -> None:
         """Handle replies until done(); ping on silence, give up after timeout_s of it."""
         start = time.monotonic()
-        pinged = False
         while not done():
             now = time.monotonic()
             if max_wait_s is not None and now - start >= max_wait_s:
@@ -200,9 +200,9 @@ class ReplayClient:
                 raise ReplayUnavailable(
                     f"replay server {self.address} silent for {self.timeout_s:.1f} s"
                 )
-            if silence >= self.timeout_s / 2 and not pinged:
+            if silence >= self.timeout_s / 2 and self._pinged_at < heard:  # once per silence
                 self._send(p.encode_ping(next(self._rids)))
-                pinged = True
+                self._pinged_at = now
             wait = min(self.timeout_s - silence, self.timeout_s / 2, POLL_SLICE_S)
             if max_wait_s is not None:
                 wait = min(wait, max_wait_s - (now - start))
@@ -210,7 +210,6 @@ class ReplayClient:
                 wait = min(wait, next_due - now)
             if self._sock.poll(max(1, int(wait * 1000)), zmq.POLLIN):
                 self._last_heard = time.monotonic()
-                pinged = False
                 self._receive_all()
                 if self._restarted:
                     self._restarted = False

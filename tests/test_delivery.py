@@ -20,6 +20,7 @@ from common.replay_client import ReplayClient, ReplayTimeout
 from services.replay.bench import start_server, synthetic_chunk
 from services.replay.bench_kill import kill9_rounds
 from services.replay.server import ReplayServer, ServerConfig, serve_in_thread
+from services.replay.snapshot import save_snapshot
 from services.replay.wal import WAL_NAME
 
 PLAIN = ["--n-step", "1", "--her-k", "0", "--sampling", "uniform", "--samples-per-insert", "0",
@@ -245,3 +246,26 @@ def test_an_actor_resends_after_a_replay_kill_9_and_stops_promptly_on_sigterm(tm
         for process in (actor, proc):
             if process.poll() is None:
                 kill9(process)
+
+
+def test_log_records_a_snapshot_already_holds_are_not_stored_twice(tmp_path):
+    """A crash between a snapshot and the emptying of the log: restoring skips the records
+    the snapshot holds, even for chunks without an id (which the ledger cannot catch)."""
+    server = ReplayServer(fresh_config(tmp_path))
+    server.bind()
+    try:
+        for k in range(1, 4):
+            server._handle([b"id", p.encode_insert(k, synthetic_chunk(np.random.default_rng(k),
+                                                                      100))])
+        server._commit()
+        save_snapshot(tmp_path, server.buffer, server.limiter, server.ledger)  # log kept
+        server._handle([b"id", p.encode_insert(4, synthetic_chunk(np.random.default_rng(4),
+                                                                  100))])
+        server._commit()
+    finally:
+        server.close()
+    again = _restored(tmp_path)
+    try:
+        assert again.buffer.size == again.buffer.inserted == 400
+    finally:
+        again.close()

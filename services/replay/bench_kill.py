@@ -1,7 +1,7 @@
 """`colloidnav bench replay --kill9 N`: acknowledged transitions lost to kill -9 of the replay.
 
 A client thread inserts chunks of 256 transitions into a real `colloidnav replay` process
-(snapshot folder, snapshots every 3 s, so kills land before, during and after them). N times
+(snapshot folder, a snapshot every second, so kills land before, during and after them). N times
 the server is killed with SIGKILL once more chunks have been acknowledged, and restarted on
 the same folder and port. Right after each restart, the restored server must hold every
 transition acknowledged before the kill: what it lacks is `acknowledged_lost`. At the end
@@ -26,7 +26,7 @@ from services.replay.bench import start_server, synthetic_chunk
 
 CHUNK = 256
 ARGS = ["--n-step", "1", "--her-k", "0", "--sampling", "uniform", "--samples-per-insert", "0",
-        "--min-size", "1", "--snapshot-interval", "3"]
+        "--min-size", "1", "--snapshot-interval", "1"]
 PAUSE_S = 0.005
 """Between inserts: a steady stream, not a flood (the server's speed is `bench replay`'s)."""
 

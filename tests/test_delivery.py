@@ -234,7 +234,9 @@ def test_an_actor_resends_after_a_replay_kill_9_and_stops_promptly_on_sigterm(tm
               >= acked + 5 * 64, 30, "acknowledgements from the restarted replay")
         acked = _actor_metric(metrics_port, "colloidnav_actor_acknowledged_transitions_total")
         assert sum(r["transitions"] for r in rows()) >= acked
-        assert probe.info()["inserted"] == sum(r["transitions"] for r in rows())
+        info = probe.info()  # one reply: the actor keeps inserting
+        assert info["inserted"] == sum(r["transitions"] for r in info["streams"]
+                                       if r["actor_id"] == 5)  # nothing stored twice
         kill9(proc)
         time.sleep(1.0)  # the actor now waits for a replay that is gone
         t0 = time.monotonic()

@@ -3,6 +3,9 @@
 One transition's way starts here: the native vector env steps all particles in one kernel
 call, one batched forward pass picks the greedy actions, the Ape-X ladder explores, and full
 chunks go to the replay server (whose acknowledgements are the credits that pace us).
+The replay client keeps each chunk until it is acknowledged and resends it after a replay
+restart or a queue_full refusal; SIGTERM ends the run within `actor.shutdown_flush_s` (plus
+a step), however the replay is doing, after handing over and flushing what it can.
 """
 
 from __future__ import annotations
@@ -28,16 +31,19 @@ from common.logsetup import add_logging_arguments, setup_logging
 from common.mapgen import check_training_maps
 from common.memory import reads_memory
 from common.metrics import register_service_metrics, serve_metrics
-from common.network import build_network, greedy_actions, load_numpy_state_dict
-from common.protocol import NO_LABEL, make_chunk
-from common.replay_client import ReplayClient, ReplayUnavailable
+from common.network import WeightsMismatch, build_network, greedy_actions, load_numpy_state_dict
+from common.protocol import NO_LABEL, TransitionChunk, Weights, make_chunk
+from common.replay_client import ReplayClient, ReplayTimeout, ReplayUnavailable
 from common.teacher import TEACHERS, make_cone, teacher_actions
-from common.weights import WeightsSubscriber
+from common.weights import WeightsLinkMetrics, WeightsSubscriber
 from services.actor.exploration import curriculum_range, epsilon_greedy, ladder_epsilons
 from services.actor.nstep import NStepAccumulator
 from services.actor.seeding import compose_identity
 
 log = logging.getLogger("colloidnav.actor")
+
+WAIT_SLICE_S = 0.2
+"""Longest wait for a replay credit before the actor checks for SIGTERM and new weights."""
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -91,9 +97,24 @@ class ActorMetrics:
             registry=r,
         )
         self.transitions_sent = Counter(
-            "colloidnav_actor_transitions_sent", "Transitions acknowledged by the replay server",
+            "colloidnav_actor_transitions_sent",
+            "Transitions handed to the replay client (delivered, or kept until acknowledged)",
             ["actor_id"], registry=r,
         ).labels(**labels)
+        self.acknowledged = Counter(
+            "colloidnav_actor_acknowledged_transitions",
+            "Transitions the replay server acknowledged (stored durably, or held already)",
+            ["actor_id"], registry=r,
+        ).labels(**labels)
+        resent = Counter(
+            "colloidnav_actor_resent_chunks",
+            "Chunks sent again: reason=reconnect (replay silent or restarted), "
+            "reason=queue_full (refused by its backpressure, resent after a backoff)",
+            ["actor_id", "reason"], registry=r,
+        )
+        self.resent = {
+            reason: resent.labels(reason=reason, **labels) for reason in ("reconnect", "queue_full")
+        }
         self.blocked = Counter(
             "colloidnav_actor_blocked_seconds", "Time spent waiting for replay credits",
             ["actor_id"], registry=r,
@@ -124,6 +145,7 @@ class ActorMetrics:
             "colloidnav_actor_curriculum_distance_max", "Upper start-target distance (a)",
             ["actor_id"], registry=r,
         ).labels(**labels)
+        self.weights_link = WeightsLinkMetrics("actor", r, labels)
         self.actor_id = str(actor_id)
 
     def episodes_done(self, map_name: str, n: int, successes: int) -> None:
@@ -193,11 +215,17 @@ class Actor:
         )
         self.version = -1
         self.learner_updates = 0
-        self.replay = ReplayClient(replay, timeout_s=10.0, keys=replay_keys)
-        self.weights = WeightsSubscriber(learner, keys=weights_keys)
-        self.metrics = metrics
         # Ids stay unique across restarts of the same actor id: a random incarnation prefix.
         self.incarnation = int.from_bytes(os.urandom(4), "little")
+        # The chunk stream: the actor id above the incarnation (the replay lists it per stream)
+        stream = ((actor_id & 0xFFFFFFFF) << 32) | self.incarnation
+        self.replay = ReplayClient(replay, timeout_s=10.0, stream=stream, keys=replay_keys)
+        self.weights = WeightsSubscriber(learner, heartbeat_s=config.learner.weights_heartbeat_s,
+                                         keys=weights_keys)
+        self.metrics = metrics
+        metrics.weights_link.follow(self.weights)
+        self._unsent: list[TransitionChunk] = []  # not taken by the client when SIGTERM came
+        self._counted = {"acknowledged": 0, "reconnect": 0, "queue_full": 0}
         self.next_id = 0
         self.buffer = ChunkBuffer()
         self.nstep = (
@@ -257,21 +285,31 @@ class Actor:
 
     def poll_weights(self) -> None:
         weights = self.weights.poll()
-        if weights is None:
-            return
+        if weights is not None:
+            try:
+                self._load(weights)
+            except WeightsMismatch as e:  # keep acting on the weights we have
+                self.weights.refuse(str(e))
+        self.metrics.weights_link.update()
+
+    def _load(self, weights: Weights) -> None:
+        """Act on `weights`; WeightsMismatch (nothing changed) if they do not fit."""
+        net = self.net
         if weights.arch != self.arch:
-            net = build_network(weights.arch, self.config.env.sensor_width).eval()
+            try:
+                net = build_network(weights.arch, self.config.env.sensor_width).eval()
+            except ValueError as e:  # a network this version does not know
+                raise WeightsMismatch(str(e)) from None
             if reads_memory(net) != reads_memory(self.net):
                 # the env draws this actor's memories and replay stores their bit planes
-                raise RuntimeError(
-                    f"learner switched network to {weights.arch}, which reads other memories "
-                    f"than {self.arch}; start the actors with --set learner.network="
-                    f"{weights.arch}"
+                raise WeightsMismatch(
+                    f"network {weights.arch} reads other memories than {self.arch}; start "
+                    f"the actors with --set learner.network={weights.arch}"
                 )
+        load_numpy_state_dict(net, weights.tensors)
+        if net is not self.net:
             log.info("learner switched network to %s", weights.arch)
-            self.arch, self.net = weights.arch, net
-        load_numpy_state_dict(self.net, weights.tensors)
-        self.net.eval()
+            self.arch, self.net = weights.arch, net.eval()
         self.version = weights.version
         self.metrics.weights_version.set(self.version)
 
@@ -342,12 +380,13 @@ class Actor:
         if self.buffer.size >= self.config.actor.chunk_size:
             self.send(self.buffer.take())
 
-    def send(self, arrays: dict[str, np.ndarray], retry: bool = True) -> None:
+    def _chunk(self, arrays: dict[str, np.ndarray]) -> TransitionChunk:
         n = len(arrays["action"])
         ids = (np.uint64(self.incarnation) << np.uint64(32)) + np.arange(
             self.next_id, self.next_id + n, dtype=np.uint64
         )
-        chunk = make_chunk(
+        self.next_id += n
+        return make_chunk(
             ids=ids,
             actor_id=self.actor_id,
             weights_version=self.version,
@@ -355,26 +394,59 @@ class Actor:
             planes=self.env.image_planes,
             **arrays,
         )
+
+    def send(self, arrays: dict[str, np.ndarray]) -> None:
+        """Hand a chunk to the replay client, waiting for a credit (the replay's pace, or its
+        return after a restart); on SIGTERM the chunk waits for `finish` instead."""
+        chunk = self._chunk(arrays)
         t0 = time.monotonic()
         warned = False
-        while True:
+        while not self.stop:
             try:
-                self.replay.insert(chunk)
+                self.replay.insert(chunk, max_wait_s=WAIT_SLICE_S)
+                self.metrics.transitions_sent.inc(chunk.n)
                 break
+            except ReplayTimeout:
+                pass  # no credit yet
             except ReplayUnavailable as e:
-                if not retry or self.stop:
-                    log.warning("replay unavailable at shutdown: %d transitions not sent", n)
-                    return
                 if not warned:
-                    log.warning("replay unavailable (%s); holding %d transitions, retrying", e, n)
+                    log.warning("replay unavailable (%s); holding %d chunks, retrying", e,
+                                self.replay.pending_inserts + 1)
                     warned = True
-                self.poll_weights()
-                time.sleep(0.5)
+            self.poll_weights()
+        else:
+            self._unsent.append(chunk)
         if warned and not self.stop:
             log.info("replay reachable again")
         self.metrics.blocked.inc(time.monotonic() - t0)
-        self.metrics.transitions_sent.inc(n)
-        self.next_id += n
+        self.count_delivery()
+
+    def count_delivery(self) -> None:
+        """Carry the replay client's delivery counters into the metrics."""
+        client, m = self.replay, self.metrics
+        now = {"acknowledged": client.acknowledged_transitions,
+               "reconnect": client.resent_chunks, "queue_full": client.queue_full_retries}
+        m.acknowledged.inc(now["acknowledged"] - self._counted["acknowledged"])
+        for reason in ("reconnect", "queue_full"):
+            m.resent[reason].inc(now[reason] - self._counted[reason])
+        self._counted = now
+
+    def finish(self) -> None:
+        """Hand over what is left and wait up to actor.shutdown_flush_s for the replay to
+        acknowledge it; what it has not acknowledged by then is lost (logged)."""
+        if self.buffer.size:
+            self._unsent.append(self._chunk(self.buffer.take()))
+        deadline = time.monotonic() + self.config.actor.shutdown_flush_s
+        try:
+            while self._unsent:
+                self.replay.insert(self._unsent[0], max_wait_s=deadline - time.monotonic())
+                self.metrics.transitions_sent.inc(self._unsent.pop(0).n)
+            self.replay.flush(max_wait_s=max(0.0, deadline - time.monotonic()))
+        except (ReplayTimeout, ReplayUnavailable) as e:
+            lost = self.replay.pending_transitions + sum(c.n for c in self._unsent)
+            log.warning("exiting with %d transitions the replay has not acknowledged (%s)",
+                        lost, e)
+        self.count_delivery()
 
     def heartbeat(self) -> None:
         """Tell the replay server we are alive and where our metrics are (for Prometheus)."""
@@ -395,8 +467,7 @@ class Actor:
             self.metrics.policy_lag.set(time.monotonic() - self.weights.received_at)
             if self.steps % 50 == 0:
                 self.update_curriculum()
-        if self.buffer.size:
-            self.send(self.buffer.take(), retry=False)
+        self.finish()
 
     def close(self) -> None:
         self.replay.close()

@@ -1,11 +1,14 @@
 """`colloidnav bench replay`: insert and sample throughput against a real server on loopback.
 
-Starts `colloidnav replay` as a subprocess (prioritised sampling, HER k = 4, no rate limit),
-then measures transitions inserted per second (chunks of `--chunk` transitions, as an actor
-sends them) and transitions served per second (batches of 256 with prefetch, sending
-priority updates back as a learner does). With `--keys DIR` it measures twice, plain and
-with CURVE (the actor's key inserting, the learner's sampling), in rounds that take the two
-in turn, and prints the medians side by side.
+Starts `colloidnav replay` as a subprocess (prioritised sampling, HER k = 4, no rate limit,
+a temporary snapshot folder with the write-ahead log on or off: `--wal`), then measures
+transitions inserted per second (chunks of 256 transitions, as an actor sends them) and
+transitions served per second (batches of 256 with prefetch, sending priority updates back
+as a learner does). With `--keys DIR` it measures twice, plain and with CURVE (the actor's
+key inserting, the learner's sampling), in rounds that take the two in turn, and prints the
+medians side by side. `--kill9 N` instead kills the server with SIGKILL N times while a
+client inserts, restarts it on the same folder each time, and counts acknowledged
+transitions lost (`services.replay.bench_kill`).
 """
 
 from __future__ import annotations
@@ -17,6 +20,7 @@ import os
 import statistics
 import subprocess
 import sys
+import tempfile
 import threading
 import time
 from pathlib import Path
@@ -93,6 +97,19 @@ def start_server(extra: list[str]) -> tuple[subprocess.Popen, str, int | None]:
     raise RuntimeError("replay server did not start")
 
 
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--wal", choices=("on", "off"), default="on",
+                        help="the server's write-ahead log (acknowledgements after its fsync)")
+    parser.add_argument("--kill9", type=int, default=0, metavar="N",
+                        help="instead: kill -9 the server N times under inserts and count "
+                             "acknowledged transitions lost")
+    parser.add_argument(
+        "--keys", type=Path, default=None, metavar="DIR",
+        help="also measure with CURVE and this key set (`colloidnav keys`), beside plain, "
+        f"in {ROUNDS} rounds taken in turn (medians reported)",
+    )
+
+
 def measure_inserts(client: ReplayClient, chunk: TransitionChunk, seconds: float) -> float:
     n, episodes_per_chunk = chunk.n, PARTICLES
     sent, k = 0, 0
@@ -119,27 +136,17 @@ def measure_samples(client: ReplayClient, seconds: float) -> float:
     return served / (time.perf_counter() - t0)
 
 
-SERVER_ARGS = ["--capacity", "500000", "--samples-per-insert", "0", "--min-size", "1",
-               "--her-k", "4", "--n-step", "3", "--sampling", "prioritized"]
-ROUNDS = 3
-"""With --keys: rounds of plain and CURVE measurements in turn; the medians are reported."""
-
-
-def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument(
-        "--keys", type=Path, default=None, metavar="DIR",
-        help="also measure with CURVE and this key set (`colloidnav keys`), beside plain, "
-        f"in {ROUNDS} rounds taken in turn (medians reported)",
-    )
-
-
 class Target(contextlib.AbstractContextManager):
-    """A fresh server and two clients: one inserting (the actor's role), one sampling (the
-    learner's); with keys, all of it CURVE-encrypted."""
+    """A fresh server on a temporary folder and two clients: one inserting (the actor's
+    role), one sampling (the learner's); with keys, all of it CURVE-encrypted."""
 
-    def __init__(self, keys: Path | None = None) -> None:
+    def __init__(self, wal: str, keys: Path | None = None) -> None:
+        self.data = tempfile.TemporaryDirectory(prefix="colloidnav-bench-replay-")
         self.proc, endpoint, _ = start_server(
-            SERVER_ARGS + (["--keys", str(keys)] if keys else []))
+            ["--snapshot-dir", self.data.name, "--snapshot-interval", "0", "--wal", wal,
+             "--capacity", "500000", "--samples-per-insert", "0", "--min-size", "1",
+             "--her-k", "4", "--n-step", "3", "--sampling", "prioritized",
+             *(["--keys", str(keys)] if keys else [])])
         actor = load_client(keys, "actor", "replay") if keys else None
         learner = load_client(keys, "learner", "replay") if keys else None
         self.inserter = ReplayClient(endpoint, max_in_flight=8, prefetch=4, keys=actor)
@@ -170,18 +177,26 @@ class Target(contextlib.AbstractContextManager):
         self.inserter.close()
         self.sampler.close()
         self.proc.terminate()
-        self.proc.wait(timeout=30)
+        self.proc.wait(timeout=60)
+        self.data.cleanup()
 
 
+ROUNDS = 3
+"""With --keys: rounds of plain and CURVE measurements in turn; the medians are reported."""
 ROWS = (("inserts_per_s", f"(chunks of {CHUNK})"),
         ("samples_per_s", f"(batches of {BATCH}, prioritised, HER k=4, 3-step)"))
 
 
 def run(args: argparse.Namespace) -> int:
+    wal = getattr(args, "wal", "on")
+    if getattr(args, "kill9", 0) > 0:
+        from services.replay.bench_kill import run_kill9
+
+        return run_kill9(args.kill9, wal == "on", args.json)
     seconds = max(1.0, float(args.seconds))
     keys = getattr(args, "keys", None)
     if keys is None:
-        with Target() as plain:
+        with Target(wal) as plain:
             result = {"inserts_per_s": round(plain.inserts(seconds))}
             print(f"inserts_per_s {result['inserts_per_s']:,} {ROWS[0][1]}", flush=True)
             result["samples_per_s"] = round(plain.samples(seconds))
@@ -189,7 +204,7 @@ def run(args: argparse.Namespace) -> int:
             result["final_size"] = plain.sampler.info()["size"]
     else:
         check_key_set(keys)
-        with Target() as plain, Target(keys) as curve:
+        with Target(wal) as plain, Target(wal, keys) as curve:
             figures: dict[str, dict[str, list[float]]] = {"plain": {}, "curve": {}}
             targets = (("plain", plain), ("curve", curve))
             for name, _note in ROWS:
@@ -211,7 +226,7 @@ def run(args: argparse.Namespace) -> int:
             result["curve"][name.replace("_per_s", "_ratio")] = round(ratio, 3)
             print(f"{name:<14} {median['plain'][name]:>10,} {median['curve'][name]:>10,} "
                   f"{ratio:>6.2f} {note}", flush=True)
-    result.update(chunk=CHUNK, batch=BATCH)
+    result.update(wal=wal == "on", chunk=CHUNK, batch=BATCH)
     if args.json:
         print(json.dumps(result))
     return 0

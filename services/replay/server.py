@@ -7,6 +7,11 @@ request id; they never reach the buffer. Every per-client table is capped: the h
 senders and the clients heard from drop their oldest entry when full, held-back sample
 requests their oldest (answered queue_full), and held-back inserts beyond their count or
 bytes are refused (queue_full); drops are counted in colloidnav_replay_evicted_entries_total.
+
+Delivery is at least once, stored once: a chunk whose id (stream, seq) the chunk ledger holds
+is acknowledged but not stored again. With a snapshot folder and `wal` on, a stored chunk is
+logged first and acknowledged after the fsync that covers it (`wal.GroupCommit`); restoring
+reads the newest good snapshot, then the log.
 """
 
 from __future__ import annotations
@@ -27,9 +32,11 @@ from common import keys as k
 from common import protocol as p
 from common.params import SENSOR_WIDTH
 from services.replay.buffer import ReplayBuffer, SamplingConfig
+from services.replay.chunk_ledger import ChunkLedger
 from services.replay.metrics import ReplayMetrics
 from services.replay.rate_limiter import SampleToInsertRatio
 from services.replay.snapshot import load_snapshot, save_snapshot
+from services.replay.wal import GroupCommit, LogReading, WriteAheadLog, replay_log
 
 log = logging.getLogger("colloidnav.replay")
 
@@ -60,6 +67,12 @@ class ServerConfig:
     """Most heartbeat senders remembered; the one heard from longest ago is dropped first."""
     max_clients: int = 4096
     """Most actor (and learner) connections tracked for the connected-clients gauges."""
+    wal: bool = True
+    """Log each stored chunk before acknowledging it (needs snapshot_dir)."""
+    wal_fsync_ms: float = 10.0
+    """Longest an acknowledgement waits for its fsync while input keeps arriving."""
+    wal_max_bytes: int = 1 << 30
+    """A log this long triggers a snapshot (which empties it)."""
     seed: int | None = None
     keys: k.ServerKeys | None = None
     """CURVE keys (common.keys): only known clients connect, each limited to its role's
@@ -80,7 +93,14 @@ class ReplayServer:
             config.samples_per_insert, config.min_size_to_sample, config.error_buffer
         )
         self.metrics.capacity.set(config.capacity)
-        self._pending_inserts: deque[tuple[bytes, p.InsertRequest, float, int]] = deque()
+        self.ledger = ChunkLedger()
+        self.wal = (
+            WriteAheadLog(config.snapshot_dir)
+            if config.wal and config.snapshot_dir is not None else None
+        )
+        self._group = GroupCommit(self.wal, config.wal_fsync_ms)
+        self.duplicates = 0
+        self._pending_inserts: deque[tuple[bytes, p.InsertRequest, float, bytes]] = deque()
         self._pending_samples: deque[tuple[bytes, p.SampleRequest, float]] = deque()
         self._pending_bytes = 0
         self._actors: dict[bytes, float] = {}
@@ -99,17 +119,43 @@ class ReplayServer:
     # ------------------------------------------------------------ lifecycle
 
     def restore(self) -> int:
+        """Load the newest good snapshot, then the write-ahead log; open the log."""
         if self.config.snapshot_dir is None:
             return 0
         skipped: list = []
-        n = load_snapshot(self.config.snapshot_dir, self.buffer, self.limiter, skipped)
+        n = load_snapshot(
+            self.config.snapshot_dir, self.buffer, self.limiter, skipped, ledger=self.ledger
+        )
         if skipped:
             self.metrics.snapshot_errors.labels(op="restore").inc(len(skipped))
         if n:
             log.info("restored transitions=%d from %s", n, self.config.snapshot_dir)
             self.last_snapshot_inserted = self.buffer.inserted
+        if self.wal is not None:
+            self._replay_log()
         self.metrics.size.set(self.buffer.size)
-        return n
+        return self.buffer.size
+
+    def _replay_log(self) -> None:
+        """Store the log's chunks that the snapshot lacks; cut a torn tail, set a damaged
+        log aside (after snapshotting what it gave)."""
+        wal, reading = self.wal, LogReading()
+        chunks, transitions = replay_log(
+            wal.path, reading, self.buffer.inserted, self._store, self.config.width
+        )
+        if reading.damaged:
+            self.metrics.snapshot_errors.labels(op="restore").inc()
+            bad = wal.set_aside()
+            log.error("write-ahead log damaged (%s); kept %d chunks before it, set aside as %s",
+                      reading.damaged, chunks, bad.name if bad else "-")
+        else:
+            if reading.torn:
+                log.warning("write-ahead log ends in a torn record (a crash mid-append); cut")
+            wal.open(reading.good_bytes if wal.path.exists() else None)
+        if chunks:
+            log.info("replayed write-ahead log chunks=%d transitions=%d", chunks, transitions)
+        if reading.damaged and chunks:
+            self.snapshot()  # the set-aside log held them: make them durable again
 
     def bind(self) -> str:
         sock = self._ctx.socket(zmq.ROUTER)
@@ -139,6 +185,8 @@ class ReplayServer:
         if self._sock is not None:
             self._sock.close(0)
             self._sock = None
+        if self.wal is not None:
+            self.wal.close()
 
     def serve(self, should_stop: object = None) -> None:
         """Run until request_stop() (or `should_stop()` returns True); snapshot on the way out."""
@@ -148,20 +196,25 @@ class ReplayServer:
         self.last_snapshot_time = time.monotonic()
         next_housekeeping = 0.0
         while not self._stop and not (callable(should_stop) and should_stop()):
-            if poller.poll(100):
-                self._receive_burst()
+            drained = True
+            if poller.poll(self._group.wait_ms(100)):
+                drained = self._receive_burst()
             self._drain_pending()
+            if self._group.due(drained):
+                self._commit()
             now = time.monotonic()
             if now >= next_housekeeping:
                 self._housekeeping(now)
                 next_housekeeping = now + 1.0
+        self._commit()
         if self.config.snapshot_dir is not None:
             self.snapshot()
         log.info("stopped size=%d inserted=%d", self.buffer.size, self.buffer.inserted)
 
     # ------------------------------------------------------------ receiving
 
-    def _receive_burst(self, limit: int = 256) -> None:
+    def _receive_burst(self, limit: int = 256) -> bool:
+        """Handle up to `limit` waiting messages; True if none is left waiting."""
         sock = self._sock
         secure = self.config.keys is not None
         for _ in range(limit):
@@ -171,9 +224,10 @@ class ReplayServer:
                     continue
                 parts = sock.recv_multipart(zmq.NOBLOCK, copy=False)
             except zmq.Again:
-                return
+                return True
             # The ZAP handler named the sender's role when its key was admitted.
             self._handle([f.bytes for f in parts], k.role_of(parts[-1]) or "unknown")
+        return False
 
     def _refused(self, reason: str) -> None:
         """A connection refused at the CURVE handshake (called from the monitor thread)."""
@@ -228,7 +282,9 @@ class ReplayServer:
         if isinstance(msg, p.InsertRequest):
             self._seen(self._actors, identity, now, "actors")
             planes = msg.chunk.planes
-            if planes != self.buffer.planes and (
+            if self.ledger.holds(msg.chunk.stream, msg.chunk.seq):
+                self._duplicate(identity, msg)
+            elif planes != self.buffer.planes and (
                 self._pending_inserts or not self.buffer.adopt_planes(planes)
             ):
                 error = p.ProtocolError(
@@ -244,9 +300,9 @@ class ReplayServer:
                 error.rid = msg.rid
                 self._reject(identity, error)
             elif not self._pending_inserts and self.limiter.can_insert(self.buffer.size):
-                self._insert(identity, msg)
+                self._insert(identity, msg, frame)
             else:
-                self._pending_inserts.append((identity, msg, now, len(frame)))
+                self._pending_inserts.append((identity, msg, now, frame))
                 self._pending_bytes += len(frame)
         elif isinstance(msg, p.SampleRequest):
             self._seen(self._learners, identity, now, "learners")
@@ -281,6 +337,7 @@ class ReplayServer:
             if self.config.snapshot_dir is None:
                 self._send(identity, p.encode_error(msg.rid, "bad_value", "no snapshot dir"))
             else:
+                self._commit()
                 self.snapshot()
                 self._send(identity, p.encode_info(msg.rid, self.info()))
         else:  # a reply or broadcast type sent to the server
@@ -303,13 +360,57 @@ class ReplayServer:
 
     # ------------------------------------------------------------ serving
 
-    def _insert(self, identity: bytes, req: p.InsertRequest) -> None:
+    def _store(self, chunk: p.TransitionChunk) -> bool:
+        """Into the buffer and the ledger, unless its id is held already (then False)."""
+        if self.ledger.holds(chunk.stream, chunk.seq):
+            return False
+        self.buffer.insert(chunk)
+        self.ledger.add(chunk.stream, chunk.seq, chunk.n, int(chunk.actor_id[0]))
+        return True
+
+    def _insert(self, identity: bytes, req: p.InsertRequest, frame: bytes) -> None:
         t0 = time.perf_counter()
-        self.buffer.insert(req.chunk)
-        self.limiter.inserted(req.chunk.n)
-        self._send(identity, p.encode_ack(req.rid, req.chunk.n, self.buffer.size, self.instance))
+        chunk = req.chunk
+        if self.ledger.holds(chunk.stream, chunk.seq):  # a resend that waited behind its twin
+            self._duplicate(identity, req)
+            return
+        if self.wal is not None:
+            try:
+                self.wal.append(frame, self.buffer.inserted)
+            except OSError as exc:  # a full disk: not stored, the sender retries later
+                self.metrics.snapshot_errors.labels(op="wal").inc()
+                log.error("write-ahead log append failed error=%s", exc)
+                self._send(identity, p.encode_error(req.rid, "queue_full", "cannot log it"))
+                return
+        self._store(chunk)
+        self.limiter.inserted(chunk.n)
+        self._ack(identity, p.encode_ack(req.rid, chunk.n, self.buffer.size, self.instance))
         self.metrics.insert_latency.observe(time.perf_counter() - t0)
-        self.metrics.inserts.inc(req.chunk.n)
+        self.metrics.inserts.inc(chunk.n)
+
+    def _duplicate(self, identity: bytes, req: p.InsertRequest) -> None:
+        """A chunk id held already: acknowledged (so the sender stops resending), not stored."""
+        self.duplicates += 1
+        self.metrics.duplicates.inc()
+        self._ack(identity, p.encode_ack(req.rid, req.chunk.n, self.buffer.size, self.instance))
+
+    def _ack(self, identity: bytes, payload: bytes) -> None:
+        """Send now, or after the fsync that covers what came before it."""
+        if not self._group.hold(identity, payload):
+            self._send(identity, payload)
+
+    def _commit(self) -> None:
+        """fsync the log, then send the acknowledgements it covers."""
+        t0 = time.perf_counter()
+        synced = self.wal is not None and self.wal.unsynced > 0
+        held, error = self._group.commit()
+        if synced:
+            self.metrics.wal_sync_latency.observe(time.perf_counter() - t0)
+        if error is not None:
+            self.metrics.snapshot_errors.labels(op="wal").inc()
+            log.error("write-ahead log fsync failed error=%s", error)
+        for identity, payload in held:
+            self._send(identity, payload)
 
     def _sample(self, identity: bytes, req: p.SampleRequest) -> None:
         t0 = time.perf_counter()
@@ -328,10 +429,10 @@ class ReplayServer:
         while progress:
             progress = False
             while self._pending_inserts and self.limiter.can_insert(self.buffer.size):
-                identity, req, since, nbytes = self._pending_inserts.popleft()
-                self._pending_bytes -= nbytes
+                identity, req, since, frame = self._pending_inserts.popleft()
+                self._pending_bytes -= len(frame)
                 self.metrics.blocked.labels(op="insert").inc(time.monotonic() - since)
-                self._insert(identity, req)
+                self._insert(identity, req, frame)
                 progress = True
             while self._pending_samples and self.limiter.can_sample(self.buffer.size):
                 identity, req, since = self._pending_samples.popleft()
@@ -346,6 +447,7 @@ class ReplayServer:
         m.size.set(self.buffer.size)
         m.pending.labels(op="insert").set(len(self._pending_inserts))
         m.pending.labels(op="sample").set(len(self._pending_samples))
+        m.wal_bytes.set(self.wal.bytes if self.wal is not None else 0)
         for clients, gauge in ((self._actors, m.actors), (self._learners, m.learners)):
             for identity in [i for i, t in clients.items() if now - t > CLIENT_SEEN_S]:
                 del clients[identity]
@@ -353,18 +455,23 @@ class ReplayServer:
         for sender in [s for s, (t, _) in self._heartbeats.items() if now - t > CLIENT_SEEN_S]:
             del self._heartbeats[sender]
         interval = self.config.snapshot_interval_s
+        due = interval > 0 and now - self.last_snapshot_time >= interval
+        if self.wal is not None and self.wal.bytes >= self.config.wal_max_bytes:
+            due = True
         if (
             self.config.snapshot_dir is not None
-            and interval > 0
-            and now - self.last_snapshot_time >= interval
+            and due
             and self.buffer.inserted != self.last_snapshot_inserted
         ):
+            self._commit()
             self.snapshot()
 
     def snapshot(self) -> None:
         t0 = time.monotonic()
         try:
-            path = save_snapshot(self.config.snapshot_dir, self.buffer, self.limiter)
+            path = save_snapshot(
+                self.config.snapshot_dir, self.buffer, self.limiter, self.ledger
+            )
         except OSError as exc:  # a full disk must not take the buffer down with it
             self.metrics.snapshot_errors.labels(op="write").inc()
             log.error("snapshot failed (next try in %.0f s) error=%s",
@@ -374,6 +481,11 @@ class ReplayServer:
         seconds = time.monotonic() - t0
         self.last_snapshot_time = time.monotonic()
         self.last_snapshot_inserted = self.buffer.inserted
+        if self.wal is not None:
+            try:
+                self.wal.empty()  # the snapshot holds every chunk logged so far
+            except OSError as exc:  # the log stays; restoring skips what the snapshot holds
+                log.error("could not empty the write-ahead log error=%s", exc)
         self.metrics.snapshot_seconds.set(seconds)
         log.info("snapshot transitions=%d seconds=%.2f path=%s", self.buffer.size, seconds, path)
 
@@ -400,7 +512,11 @@ class ReplayServer:
             "shaping": b.sampling.shaping,
             "snapshot_inserted": self.last_snapshot_inserted,
             "protocol_version": p.PROTOCOL_VERSION,
+            "wal": self.wal is not None,
+            "wal_bytes": self.wal.bytes if self.wal is not None else 0,
+            "duplicate_chunks": self.duplicates,
             "actors": self._heard_from("actor"),
+            "streams": self.ledger.rows(),
         }
 
     def _heard_from(self, role: str) -> list[dict]:

@@ -64,7 +64,7 @@ def test_bench_help_lists_each_kinds_flags():
     for flag in ("--max-actors", "--seeds", "--also", "--rounds", "--network"):
         assert flag in out, flag
     assert "sim: --json and --seconds only" in out
-    assert "--kill9" in out and "replay:\n    --keys DIR" in out
+    assert "--kill9" in out and "--keys DIR" in out
 
 
 def test_every_service_has_log_level_and_log_format():

@@ -277,10 +277,12 @@ def test_train_makes_the_runs_keys_hands_them_to_every_child_and_resume_reuses_t
         assert child.args[child.args.index("--keys") + 1] == str(keys), child.name
     assert first.join_command().endswith(f"--keys {keys}")
     secrets = {p.name: p.read_bytes() for p in keys.glob("*.key_secret")}
+    first.lock.release()  # as a stopped launcher does
     (tmp_path / "progress.csv").write_text("time_s\n1\n")  # a run that was stopped
     second = launcher("--resume")
     assert {p.name: p.read_bytes() for p in keys.glob("*.key_secret")} == secrets
     assert second.keys_dir == keys
+    second.lock.release()
 
     (keys / "learner.key").unlink()  # a damaged set is a user error, never silently replaced
     done = cli("train", "--resume", "--run-dir", str(tmp_path), "--duration", "1")

@@ -140,22 +140,30 @@ class Target(contextlib.AbstractContextManager):
     """A fresh server on a temporary folder and two clients: one inserting (the actor's
     role), one sampling (the learner's); with keys, all of it CURVE-encrypted."""
 
-    def __init__(self, wal: str, keys: Path | None = None) -> None:
+    def __init__(self, wal: str, keys: Path | None = None, seconds: float = 5.0) -> None:
         self.data = tempfile.TemporaryDirectory(prefix="colloidnav-bench-replay-")
         self.proc, endpoint, _ = start_server(
+            # No snapshot while measuring, not even the one a long log triggers (rounds of
+            # inserts outgrow its default size); the log goes to a temporary folder.
             ["--snapshot-dir", self.data.name, "--snapshot-interval", "0", "--wal", wal,
+             "--set", "replay.wal_max_mb=100000",
              "--capacity", "500000", "--samples-per-insert", "0", "--min-size", "1",
              "--her-k", "4", "--n-step", "3", "--sampling", "prioritized",
              *(["--keys", str(keys)] if keys else [])])
         actor = load_client(keys, "actor", "replay") if keys else None
-        learner = load_client(keys, "learner", "replay") if keys else None
-        self.inserter = ReplayClient(endpoint, max_in_flight=8, prefetch=4, keys=actor)
-        self.sampler = ReplayClient(endpoint, max_in_flight=8, prefetch=4, keys=learner)
+        self.endpoint = endpoint
+        self.learner = load_client(keys, "learner", "replay") if keys else None
+        # Each client waits while the other target is measured: a timeout well beyond that.
+        self.timeout_s = max(10.0, 4 * seconds)
+        self.inserter = ReplayClient(endpoint, max_in_flight=8, prefetch=4, keys=actor,
+                                     timeout_s=self.timeout_s)
+        self.sampler: ReplayClient | None = None  # made when sampling starts
         self.chunk = synthetic_chunk(np.random.default_rng(0), CHUNK)
         try:
             self.inserter.insert(self.chunk)  # warm-up: the server compiles its sum tree
             self.inserter.flush()
-            self.sampler.sample(BATCH)
+            with ReplayClient(endpoint, prefetch=1, keys=self.learner) as warm:
+                warm.sample(BATCH)
         except BaseException:
             self.__exit__()
             raise
@@ -164,18 +172,25 @@ class Target(contextlib.AbstractContextManager):
         return measure_inserts(self.inserter, self.chunk, seconds)
 
     def samples(self, seconds: float) -> float:
+        if self.sampler is None:
+            self.sampler = ReplayClient(self.endpoint, max_in_flight=8, prefetch=4,
+                                        keys=self.learner, timeout_s=self.timeout_s)
         return measure_samples(self.sampler, seconds)
+
+    def size(self) -> int:
+        return int(self.inserter.info()["size"])
 
     def fill(self, size: int) -> None:
         """Insert until the buffer holds `size` transitions (so that both sample alike)."""
-        while self.sampler.info()["size"] < size:
+        while self.size() < size:
             for _ in range(64):
                 self.inserter.insert(self.chunk)
             self.inserter.flush()
 
     def __exit__(self, *exc: object) -> None:
         self.inserter.close()
-        self.sampler.close()
+        if self.sampler is not None:
+            self.sampler.close()
         self.proc.terminate()
         self.proc.wait(timeout=60)
         self.data.cleanup()
@@ -196,20 +211,20 @@ def run(args: argparse.Namespace) -> int:
     seconds = max(1.0, float(args.seconds))
     keys = getattr(args, "keys", None)
     if keys is None:
-        with Target(wal) as plain:
+        with Target(wal, seconds=seconds) as plain:
             result = {"inserts_per_s": round(plain.inserts(seconds))}
             print(f"inserts_per_s {result['inserts_per_s']:,} {ROWS[0][1]}", flush=True)
             result["samples_per_s"] = round(plain.samples(seconds))
             print(f"samples_per_s {result['samples_per_s']:,} {ROWS[1][1]}", flush=True)
-            result["final_size"] = plain.sampler.info()["size"]
+            result["final_size"] = plain.size()
     else:
         check_key_set(keys)
-        with Target(wal) as plain, Target(wal, keys) as curve:
+        with Target(wal, seconds=seconds) as plain, Target(wal, keys, seconds) as curve:
             figures: dict[str, dict[str, list[float]]] = {"plain": {}, "curve": {}}
             targets = (("plain", plain), ("curve", curve))
             for name, _note in ROWS:
                 if name == "samples_per_s":  # sampling costs grow with the buffer's size
-                    size = max(t.sampler.info()["size"] for _, t in targets)
+                    size = max(t.size() for _, t in targets)
                     for _, target in targets:
                         target.fill(size)
                 for _ in range(ROUNDS):  # in turn, so that a busy spell hits both alike

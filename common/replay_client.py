@@ -198,7 +198,9 @@ class ReplayClient:
             if max_wait_s is not None and now - start >= max_wait_s:
                 raise ReplayTimeout(f"replay request not served within {max_wait_s} s")
             next_due = self._resend_due(now)
-            heard = max(self._last_heard, self._busy_since)
+            # silence counts from this call's start too: replies that came while the caller
+            # was busy elsewhere are still waiting in the socket
+            heard = max(self._last_heard, self._busy_since, start)
             silence = now - heard
             if silence >= self.timeout_s:
                 self._reset()

@@ -164,3 +164,18 @@ def test_client_notices_a_restarted_server_and_carries_on():
     finally:
         restarted.__exit__(None, None, None)
         client.close()
+
+
+def test_a_call_after_an_idle_spell_reads_the_replies_already_waiting():
+    """Acknowledgements that arrive while the caller is busy elsewhere (longer than the
+    client's timeout) are read by its next call, not taken for a silent server."""
+    with running_server(samples_per_insert=0.0) as endpoint:
+        client = ReplayClient(endpoint, timeout_s=0.5)
+        try:
+            for chunk in chunks(2):
+                client.insert(chunk)
+            time.sleep(1.0)  # the acknowledgements wait in the socket
+            client.flush(max_wait_s=5.0)
+            assert client.pending_inserts == 0
+        finally:
+            client.close()

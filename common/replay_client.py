@@ -198,10 +198,12 @@ class ReplayClient:
             if max_wait_s is not None and now - start >= max_wait_s:
                 raise ReplayTimeout(f"replay request not served within {max_wait_s} s")
             next_due = self._resend_due(now)
-            # silence counts from this call's start too: replies that came while the caller
-            # was busy elsewhere are still waiting in the socket
-            heard = max(self._last_heard, self._busy_since, start)
+            heard = max(self._last_heard, self._busy_since)
             silence = now - heard
+            if silence >= self.timeout_s and self._sock.poll(0, zmq.POLLIN):
+                # replies came while the caller was busy elsewhere: not a silent server
+                self._last_heard = now
+                silence = 0.0
             if silence >= self.timeout_s:
                 self._reset()
                 raise ReplayUnavailable(

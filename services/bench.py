@@ -23,6 +23,8 @@ BENCHES = {
     "scaling": "services.bench_scaling",
     "imitation": "services.bench_imitation",
     "teacher": "services.bench_teacher",
+    "chaos": "services.bench_chaos",
+    "soak": "services.bench_soak",
 }
 
 

@@ -39,7 +39,7 @@ register("config", "services.config_cmd", "print the config as commented TOML (d
 register("prometheus-config", "services.prometheus_config", "print a Prometheus scrape config")
 register("bench", "services.bench",
          "benchmarks that print figures: sim, replay, learner, actor, training, scaling, "
-         "imitation, teacher")
+         "imitation, teacher, soak, chaos")
 
 
 def version() -> str:

@@ -199,6 +199,10 @@ def inject(args: argparse.Namespace, live: LiveRun, config: Config, rng: np.rand
     print(f"[{time.monotonic() - t0:5.0f}s] run started: {warm}", flush=True)
     deadline = t0 + args.duration
     for i, kind in enumerate(order):
+        if not live.running():
+            print(f"the launcher exited ({live.process.returncode}): no further faults",
+                  flush=True)
+            break
         left = len(order) - i
         gap = max(0.0, (deadline - time.monotonic()) / left - 15.0)
         time.sleep(float(rng.uniform(0.0, 2.0 * gap)) if gap > 0 else 0.0)
@@ -215,7 +219,10 @@ def inject(args: argparse.Namespace, live: LiveRun, config: Config, rng: np.rand
         print(f"[{at:5.0f}s] {i + 1}/{len(order)} {kind}: "
               f"{'survived' if survived else 'NOT survived'} {evidence} {progress}", flush=True)
     totals = live.poll()
-    lost = acknowledged_lost(live, ctx.replay_address)
+    try:
+        lost = acknowledged_lost(live, ctx.replay_address)
+    except Exception as exc:  # the replay is gone: nothing to compare with
+        lost = {"acknowledged_lost": None, "acknowledged_lost_error": str(exc)}
     withheld = live.counters.total("colloidnav_learner_withheld_weights_total")
     return {
         **lost,

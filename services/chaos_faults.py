@@ -97,6 +97,13 @@ def _wait_for(predicate: Callable[[], bool], timeout: float) -> bool:
     return predicate()
 
 
+def _wait_count(ctx: Chaos, name: str, metric: str, timeout: float = 60.0,
+                **labels: str) -> float:
+    """The restarted service's counter once it is at least 1 (or after the timeout)."""
+    _wait_for(lambda: ctx.counter(name, metric, **labels) >= 1, timeout)
+    return ctx.counter(name, metric, **labels)
+
+
 def corrupt_checkpoint(ctx: Chaos) -> tuple[bool, Evidence]:
     """The newest checkpoint damaged, then the learner killed: it must restore the previous."""
     folder = ctx.run.run_dir / "checkpoints"
@@ -109,8 +116,8 @@ def corrupt_checkpoint(ctx: Chaos) -> tuple[bool, Evidence]:
     bad = newest.with_name(newest.name + BAD_SUFFIX)
     errors = 0.0
     if evidence["new_pid"]:
-        _wait_for(lambda: bad.exists(), 60)
-        errors = ctx.counter("learner", "colloidnav_learner_checkpoint_errors_total", op="restore")
+        errors = _wait_count(ctx, "learner", "colloidnav_learner_checkpoint_errors_total",
+                             op="restore")
     evidence.update(corrupted=newest.name, set_aside=bad.exists(), restore_errors=errors,
                     resumed=_last_line(ctx.run.run_dir / "logs" / "learner.log", "resumed"))
     return bool(evidence["new_pid"]) and bad.exists() and errors >= 1, evidence
@@ -127,8 +134,8 @@ def corrupt_snapshot(ctx: Chaos) -> tuple[bool, Evidence]:
     bad = path.with_name(path.name + BAD_SUFFIX)
     errors = 0.0
     if evidence["new_pid"]:
-        _wait_for(lambda: bad.exists(), 60)
-        errors = ctx.counter("replay", "colloidnav_replay_snapshot_errors_total", op="restore")
+        errors = _wait_count(ctx, "replay", "colloidnav_replay_snapshot_errors_total",
+                             op="restore")
     evidence.update(set_aside=bad.exists(), restore_errors=errors, size_before=size_before,
                     restored=_last_line(ctx.run.run_dir / "logs" / "replay.log", "restored"))
     return bool(evidence["new_pid"]) and bad.exists() and errors >= 1, evidence

@@ -10,12 +10,18 @@
   progress.csv at each row, env_steps as the step (see TensorBoardWriter);
 - eval.jsonl: one JSON object per evaluation (written by the evaluator);
 - summary.json: written when the run stops.
+
+A full disk does not stop the launcher: a progress row or JSON file it cannot write is
+logged and skipped (the files already there stay whole) and written again at the next row.
 """
 
 from __future__ import annotations
 
 import csv
+import errno
+import io
 import json
+import logging
 import math
 import os
 from pathlib import Path
@@ -33,6 +39,17 @@ PROGRESS_FIELDS = (
     "replay_size",
 )
 SUCCESS_PREFIX = "success_"
+FULL_DISK = (errno.ENOSPC, errno.EDQUOT)
+"""The errnos of a full disk (or quota), which the launcher's writes log and skip."""
+
+log = logging.getLogger("colloidnav.runfolder")
+
+
+def _full_disk(exc: OSError, path: Path) -> None:
+    """Log a write skipped for a full disk; any other error is raised."""
+    if exc.errno not in FULL_DISK:
+        raise exc
+    log.warning("could not write %s (skipped, written again later): %s", path, exc)
 
 
 def progress_columns(eval_maps: list[str]) -> list[str]:
@@ -69,8 +86,20 @@ class ProgressWriter:
             csv.writer(f).writerow(self.columns)
 
     def write(self, row: dict[str, Any]) -> None:
-        with open(self.path, "a", newline="") as f:
-            csv.writer(f).writerow([_cell(row.get(c)) for c in self.columns])
+        """Append one row; on a full disk the row is skipped and no part of it is left."""
+        line = io.StringIO()
+        csv.writer(line).writerow([_cell(row.get(c)) for c in self.columns])
+        fd = os.open(self.path, os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o644)
+        size = os.fstat(fd).st_size
+        try:
+            view = memoryview(line.getvalue().encode())
+            while view:
+                view = view[os.write(fd, view) :]
+        except OSError as exc:
+            os.ftruncate(fd, size)
+            _full_disk(exc, self.path)
+        finally:
+            os.close(fd)
 
 
 TENSORBOARD_DIR = "tensorboard"
@@ -194,11 +223,19 @@ def read_json(path: Path) -> Any:
         return None
 
 
-def write_json(path: Path, data: object) -> None:
+def write_json(path: Path, data: object) -> bool:
+    """Replace a JSON file whole (a temporary file, then a rename). On a full disk the old
+    file stays, no temporary file is left, a warning is logged and False returned."""
     path = Path(path)
     tmp = path.with_suffix(".tmp")
-    tmp.write_text(json.dumps(data, indent=1))
-    os.replace(tmp, path)
+    try:
+        tmp.write_text(json.dumps(data, indent=1))
+        os.replace(tmp, path)
+    except OSError as exc:
+        tmp.unlink(missing_ok=True)
+        _full_disk(exc, path)
+        return False
+    return True
 
 
 def pid_alive(pid: Any) -> bool:

@@ -1,12 +1,12 @@
 """`colloidnav bench soak`: a live run held for a while, its memory and descriptors watched.
 
-Starts `colloidnav train --actors N --duration S` on a fresh run folder and every
-`--interval` seconds reads each service's resident memory (VmRSS of /proc/PID/status) and
-open file descriptors (/proc/PID/fd). The end is compared with the state after the warm-up:
-5 minutes in, or, for runs shorter than 10 minutes, half the duration (the output says
-which). `rss_growth_ratio` is rss_mb_end / rss_mb_start - 1 (0.05 is 5% growth);
-`fd_growth` is fds_end - fds_start. A service restarted during the soak is reported with its
-restarts (its figures are then the new process's).
+Starts `colloidnav train --actors N --duration S` on a fresh run folder and, from the
+learner's first updates on, every `--interval` seconds reads each service's resident memory
+(VmRSS of /proc/PID/status) and open file descriptors (/proc/PID/fd). The end is compared
+with the state after the warm-up: 5 minutes in, or, for runs shorter than 10 minutes, half
+the duration (the output says which). `rss_growth_ratio` is rss_mb_end / rss_mb_start - 1
+(0.05 is 5% growth); `fd_growth` is fds_end - fds_start. A service restarted during the
+soak is reported with its restarts (its figures are then the new process's).
 """
 
 from __future__ import annotations
@@ -80,6 +80,7 @@ def run(args: argparse.Namespace) -> int:
     t_end = 0.0
     try:
         live.start()
+        live.wait_progress(120.0)  # the clock starts once the learner learns
         t0 = time.monotonic()
         c0 = live.poll()
         c_start = c0

@@ -65,11 +65,17 @@ def _wait_new_pid(run: LiveRun, name: str, old: int | None, timeout: float = 90.
 
 
 def _kill(ctx: Chaos, service: Service) -> Evidence:
-    ctx.run.metrics(service, 1.0)  # its last counters, read just before it dies
+    before = ctx.run.metrics(service, 1.0) or {}  # its last counters, read just before it dies
     os.kill(service.pid, signal.SIGKILL)
     new = _wait_new_pid(ctx.run, service.name, service.pid)
-    return {"service": service.name, "killed_pid": service.pid, "new_pid": new,
-            "restarts": ctx.run.service(service.name).restarts}
+    evidence: Evidence = {"service": service.name, "killed_pid": service.pid, "new_pid": new,
+                          "restarts": ctx.run.service(service.name).restarts}
+    if service.role == "replay" and new:  # what the restore brought back
+        size = "colloidnav_replay_size"
+        _wait_for(lambda: ctx.run.metrics(ctx.run.service(service.name)) is not None, 30)
+        evidence.update(size_before=total(before, size),
+                        size_after=ctx.counter(service.name, size))
+    return evidence
 
 
 def kill_service(role: str) -> Callable[[Chaos], tuple[bool, Evidence]]:
@@ -128,7 +134,6 @@ def corrupt_snapshot(ctx: Chaos) -> tuple[bool, Evidence]:
     path = ctx.run.run_dir / "replay" / "replay-snapshot.npz"
     if not _wait_for(path.exists, 60):
         return False, {"error": "no replay snapshot"}
-    size_before = ctx.counter("replay", "colloidnav_replay_size")
     _corrupt(path, ctx.rng)
     evidence = _kill(ctx, ctx.run.service("replay"))
     bad = path.with_name(path.name + BAD_SUFFIX)
@@ -136,7 +141,7 @@ def corrupt_snapshot(ctx: Chaos) -> tuple[bool, Evidence]:
     if evidence["new_pid"]:
         errors = _wait_count(ctx, "replay", "colloidnav_replay_snapshot_errors_total",
                              op="restore")
-    evidence.update(set_aside=bad.exists(), restore_errors=errors, size_before=size_before,
+    evidence.update(set_aside=bad.exists(), restore_errors=errors,
                     restored=_last_line(ctx.run.run_dir / "logs" / "replay.log", "restored"))
     return bool(evidence["new_pid"]) and bad.exists() and errors >= 1, evidence
 

@@ -1,0 +1,81 @@
+"""`colloidnav bench chaos` and `bench soak` at tiny scale: real runs, real faults, JSON out."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+import pytest
+
+from services.loopfs import loop_mounts_work
+
+FAST = ["--set", "replay.min_size=500"]
+
+
+def bench(*args: str, timeout: float = 150.0) -> tuple[int, dict | None, str]:
+    proc = subprocess.run([sys.executable, "-m", "services.cli", "bench", *args],
+                          capture_output=True, text=True, timeout=timeout)
+    lines = proc.stdout.strip().splitlines()
+    result = json.loads(lines[-1]) if proc.returncode == 0 and lines else None
+    return proc.returncode, result, proc.stdout + proc.stderr
+
+
+def test_soak_reports_memory_and_descriptors_per_service() -> None:
+    code, result, out = bench("soak", "--duration", "12", "--actors", "1", "--interval", "2",
+                              "--json", *FAST)
+    assert code == 0, out
+    assert "warm-up 6 s: half the duration" in out  # a short soak says so
+    assert set(result["services"]) == {"replay", "learner", "actor-0", "evaluator"}
+    for figures in result["services"].values():
+        for key in ("rss_mb_start", "rss_mb_end", "rss_growth_ratio", "fd_growth"):
+            assert isinstance(figures[key], int | float), (key, figures)
+        assert figures["rss_mb_start"] > 10  # a Python process with numpy at least
+    assert result["learner_updates"] > 0 and result["actor_env_steps"] > 0
+    assert result["rss_growth_ratio_is"] == "rss_mb_end / rss_mb_start - 1"
+
+
+def test_chaos_faults_are_survived_and_reported() -> None:
+    code, result, out = bench("chaos", "--faults", "3", "--duration", "12", "--actors", "1",
+                              "--kinds", "kill_actor,bad_chunks,sigstop_learner", "--no-loop",
+                              "--seed", "3", "--json", *FAST)
+    assert code == 0, out
+    for key in ("faults_injected", "faults_survived", "acknowledged_lost",
+                "nonfinite_updates_applied", "faults"):
+        assert key in result, key
+    assert result["faults_injected"] == 3
+    assert result["faults_survived"] == 3, result["faults"]
+    assert {f["kind"] for f in result["faults"]} == {"kill_actor", "bad_chunks",
+                                                    "sigstop_learner"}
+    for fault in result["faults"]:
+        assert {"kind", "time_s", "survived", "evidence"} <= set(fault)
+        assert fault["evidence"]["updates_after"] > 0
+        assert fault["evidence"]["env_steps_after"] > 0
+    chunks = next(f for f in result["faults"] if f["kind"] == "bad_chunks")["evidence"]
+    assert chunks["counted"] >= chunks["sent"] == 5  # every one refused and counted
+    assert "accepted" not in chunks["replies"].values()
+    assert result["nonfinite_updates_applied"] == 0
+    assert result["acknowledged_lost"] >= 0 and result["acknowledged"] > 0
+
+
+@pytest.mark.skipif(not loop_mounts_work(Path(tempfile.gettempdir())),
+                    reason="cannot mount a loop filesystem here (needs root and loop devices)")
+def test_chaos_full_disk_is_survived_and_cleaned_up() -> None:
+    code, result, out = bench("chaos", "--faults", "1", "--duration", "1", "--actors", "1",
+                              "--kinds", "disk_full", "--disk-full-s", "12", "--loop-mb", "160",
+                              "--json", *FAST, "--set", "replay.capacity=40000")
+    assert code == 0, out
+    assert result["loop_filesystem"] is True
+    fault = result["faults"][0]
+    assert fault["survived"], fault
+    assert fault["evidence"]["write_errors_counted"] >= 1  # checkpoints/snapshots refused
+    mounts = Path("/proc/mounts").read_text()
+    assert "colloidnav-chaos-" not in mounts  # unmounted again
+
+
+def test_chaos_unknown_kind_is_a_usage_error() -> None:
+    code, _, out = bench("chaos", "--kinds", "kill_everything", timeout=30)
+    assert code == 2
+    assert "kill_everything" in out and len(out.strip().splitlines()) == 1

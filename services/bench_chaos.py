@@ -9,11 +9,12 @@ as survived when the run went on and the fault was handled as it should be (see 
 kind's evidence).
 
 At the end the actors are paused and `acknowledged_lost` is computed: transitions the
-replay acknowledged (the actors' colloidnav_actor_transitions_sent_total, over every actor
-process) minus the transitions it still accounts for (its `inserted` count, which a restore
-takes back to the snapshot's; FIFO eviction does not lower it). `nonfinite_updates_applied`
-counts non-finite weights the learner had to hold back after an update
-(colloidnav_learner_withheld_weights_total) and non-finite weights seen on the broadcast.
+replay acknowledged (the actors' colloidnav_actor_acknowledged_transitions_total, over every
+actor process) minus the transitions it still accounts for (its `inserted` count, restored
+from its snapshot and write-ahead log after a restart; FIFO eviction does not lower it).
+`nonfinite_updates_applied` counts non-finite weights the learner had to hold back after an
+update (colloidnav_learner_withheld_weights_total) and non-finite weights seen on the
+broadcast.
 """
 
 from __future__ import annotations

@@ -59,7 +59,8 @@ COUNTED = {
     "learner": ("colloidnav_learner_updates_total",
                 "colloidnav_learner_withheld_weights_total",
                 "colloidnav_learner_skipped_updates_total"),
-    "actor": ("colloidnav_actor_env_steps_total", "colloidnav_actor_transitions_sent_total"),
+    "actor": ("colloidnav_actor_env_steps_total",
+              "colloidnav_actor_acknowledged_transitions_total"),
     "replay": ("colloidnav_replay_inserts_total",),
     "evaluator": ("colloidnav_evaluator_evaluations_total",),
 }
@@ -171,7 +172,7 @@ class LiveRun:
         c = self.counters
         return {"updates": c.total("colloidnav_learner_updates_total"),
                 "env_steps": c.total("colloidnav_actor_env_steps_total"),
-                "acknowledged": c.total("colloidnav_actor_transitions_sent_total")}
+                "acknowledged": c.total("colloidnav_actor_acknowledged_transitions_total")}
 
     def wait_progress(self, timeout: float, min_updates: float = 1.0,
                       min_steps: float = 1.0) -> tuple[bool, dict]:

@@ -6,7 +6,8 @@ learner's first updates on, every `--interval` seconds reads each service's resi
 with the state after the warm-up: 5 minutes in, or, for runs shorter than 10 minutes, half
 the duration (the output says which). `rss_growth_ratio` is rss_mb_end / rss_mb_start - 1
 (0.05 is 5% growth); `fd_growth` is fds_end - fds_start. A service restarted during the
-soak is reported with its restarts (its figures are then the new process's).
+soak is reported with its restarts (its figures are then the new process's). The replay's
+memory grows while its buffer fills: `replay_size_start` and `replay_size_end` show how far.
 """
 
 from __future__ import annotations
@@ -18,6 +19,7 @@ import tempfile
 import time
 from pathlib import Path
 
+from common.metrics import total
 from services.liverun import LiveRun, proc_fds, proc_rss_mb
 
 FULL_WARMUP_S = 300.0
@@ -77,7 +79,7 @@ def run(args: argparse.Namespace) -> int:
     print(f"soak: {duration:.0f} s, {args.actors} actor(s), {note}; run folder {run_dir}",
           flush=True)
     start = end = None
-    t_end = 0.0
+    t_end = size_start = size_end = 0.0
     try:
         live.start()
         live.wait_progress(120.0)  # the clock starts once the learner learns
@@ -88,9 +90,10 @@ def run(args: argparse.Namespace) -> int:
             time.sleep(min(args.interval, max(0.0, duration - elapsed)))
             snap, counts = sample(live), live.poll()
             elapsed = time.monotonic() - t0
+            size = total(live.last_metrics.get("replay", {}), "colloidnav_replay_size")
             if start is None and elapsed >= warm:
-                start, c_start = snap, counts
-            end, t_end = snap, elapsed
+                start, c_start, size_start = snap, counts, size
+            end, t_end, size_end = snap, elapsed, size
             rss = " ".join(f"{n} {v['rss_mb']:.0f}MB/{v['fds']}fd" for n, v in snap.items())
             print(f"[{elapsed:6.0f}s] updates {counts['updates']:8.0f}  env steps "
                   f"{counts['env_steps']:9.0f}  {rss}", flush=True)
@@ -111,6 +114,7 @@ def run(args: argparse.Namespace) -> int:
         "max_rss_growth_ratio": max((s["rss_growth_ratio"] for s in services.values()),
                                     default=None),
         "max_fd_growth": max((s["fd_growth"] for s in services.values()), default=None),
+        "replay_size_start": size_start, "replay_size_end": size_end,
         "train_exit_code": code,
         "services": services,
     }

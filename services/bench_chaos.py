@@ -37,7 +37,7 @@ from common.cliutil import UsageError
 from common.config import Config, load_config
 from common.replay_client import ReplayClient
 from common.weights import WeightsSubscriber
-from services.chaos_faults import FAULTS, REPEATABLE, Chaos
+from services.chaos_faults import FAULTS, REPEATABLE, Chaos, client_keys
 from services.liverun import LiveRun
 from services.loopfs import LoopUnavailable, loop_filesystem
 
@@ -79,9 +79,9 @@ def plan(kinds: list[str], n: int, rng: np.random.Generator) -> list[str]:
 class WeightsWatch(threading.Thread):
     """Reads the weights broadcast as an actor does and counts non-finite versions."""
 
-    def __init__(self, address: str) -> None:
+    def __init__(self, address: str, keys: dict) -> None:
         super().__init__(daemon=True)
-        self.sub = WeightsSubscriber(address)
+        self.sub = WeightsSubscriber(address, **keys)
         self.versions = 0
         self.nonfinite = 0
         self.halt = threading.Event()
@@ -115,7 +115,7 @@ def run_folder(work: Path, use_loop: bool, size_mb: int) -> Iterator[tuple[Path,
     yield work / "run", False
 
 
-def acknowledged_lost(run: LiveRun, replay_address: str) -> dict:
+def acknowledged_lost(run: LiveRun, replay_address: str, keys: dict) -> dict:
     """Pause the actors, then compare what the replay acknowledged with what it holds."""
     actors = [s for s in run.by_role("actor") if s.alive]
     for s in actors:
@@ -126,7 +126,7 @@ def acknowledged_lost(run: LiveRun, replay_address: str) -> dict:
         for s in actors:
             run.metrics(s)
         acked = run.totals()["acknowledged"]
-        with ReplayClient(replay_address, timeout_s=10.0) as client:
+        with ReplayClient(replay_address, timeout_s=10.0, **keys) as client:
             info = client.info(max_wait_s=10.0)
     finally:
         for s in actors:
@@ -189,11 +189,13 @@ def inject(args: argparse.Namespace, live: LiveRun, config: Config, rng: np.rand
            order: list[str], mounted: bool, results: list[dict]) -> dict:
     live.start()
     info = json.loads((live.run_dir / "run.json").read_text())
+    keys_dir = live.run_dir / "keys"  # the key set `train` makes for its run, if any
+    keys_dir = keys_dir if keys_dir.is_dir() else None
     ctx = Chaos(run=live, rng=rng, replay_address=info["replay"],
                 weights_address=info["learner"], arch=config.learner.network,
-                width=config.env.sensor_width, loop_mounted=mounted,
+                width=config.env.sensor_width, loop_mounted=mounted, keys_dir=keys_dir,
                 disk_full_s=args.disk_full_s)
-    watch = WeightsWatch(info["learner"])
+    watch = WeightsWatch(info["learner"], client_keys(keys_dir, "evaluator", "weights"))
     watch.start()
     t0 = time.monotonic()
     _, warm = live.wait_progress(args.check_timeout, min_updates=10)
@@ -221,7 +223,8 @@ def inject(args: argparse.Namespace, live: LiveRun, config: Config, rng: np.rand
               f"{'survived' if survived else 'NOT survived'} {evidence} {progress}", flush=True)
     totals = live.poll()
     try:
-        lost = acknowledged_lost(live, ctx.replay_address)
+        lost = acknowledged_lost(live, ctx.replay_address,
+                                 client_keys(keys_dir, "evaluator", "replay"))
     except Exception as exc:  # the replay is gone: nothing to compare with
         lost = {"acknowledged_lost": None, "acknowledged_lost_error": str(exc)}
     withheld = live.counters.total("colloidnav_learner_withheld_weights_total")

@@ -39,6 +39,7 @@ class Chaos:
     arch: str
     width: int
     loop_mounted: bool
+    keys_dir: Path | None = None
     disk_full_s: float = 20.0
     notes: list[str] = field(default_factory=list)
 
@@ -52,6 +53,28 @@ class Chaos:
         m = self.run.metrics(self.run.service(name)) or {}
         return float(sum(v for lab, v in m.get(metric, [])
                          if all(lab.get(k) == x for k, x in labels.items())))
+
+
+def client_keys(keys_dir: Path | None, role: str, server: str) -> dict:
+    """`{"keys": ...}` for a client of `server` ("replay" or "weights") in `role`, from the
+    run's key set; `{}` for a run without keys."""
+    if keys_dir is None:
+        return {}
+    from common.keys import load_client
+
+    return {"keys": load_client(keys_dir, role, server)}
+
+
+def _client(ctx: Chaos, kind: int, address: str, keys: object = None) -> zmq.Socket:
+    """A raw client socket, a CURVE client with `keys` (common.keys.ClientKeys) if given."""
+    sock = zmq.Context.instance().socket(kind)
+    sock.setsockopt(zmq.LINGER, 0)
+    if keys is not None:
+        from common.keys import secure_client
+
+        secure_client(sock, keys, address)
+    sock.connect(address)
+    return sock
 
 
 def _wait_new_pid(run: LiveRun, name: str, old: int | None, timeout: float = 90.0) -> int | None:
@@ -199,9 +222,8 @@ def bad_chunks(ctx: Chaos) -> tuple[bool, Evidence]:
     """Chunks with non-finite and absurd values sent to the replay: refused and counted."""
     metric = "colloidnav_replay_rejected_messages_total"
     before = {r: ctx.counter("replay", metric, reason=r) for r in ("non_finite", "bad_value")}
-    sock = zmq.Context.instance().socket(zmq.DEALER)
-    sock.setsockopt(zmq.LINGER, 0)
-    sock.connect(ctx.replay_address)
+    keys = client_keys(ctx.keys_dir, "actor", "replay").get("keys")
+    sock = _client(ctx, zmq.DEALER, ctx.replay_address, keys)  # as an actor of the run
     replies: dict[str, str] = {}
     try:
         chunks = _bad_chunks(ctx.width)
@@ -240,6 +262,10 @@ def wrong_shape_weights(ctx: Chaos) -> tuple[bool, Evidence]:
         time.sleep(0.5)
         sock = zmq.Context.instance().socket(zmq.PUB)
         sock.setsockopt(zmq.LINGER, 0)
+        if ctx.keys_dir is not None:  # the stand-in holds the learner's weights key
+            from common.keys import load_server, secure_server
+
+            secure_server(sock, load_server(ctx.keys_dir, "weights"))
         try:
             sock.bind(ctx.weights_address)
             for _ in range(20):
@@ -262,17 +288,32 @@ def wrong_shape_weights(ctx: Chaos) -> tuple[bool, Evidence]:
 
 
 def unauthorised_client(ctx: Chaos) -> tuple[bool, Evidence]:
-    """A client the run does not know asks the replay for a batch."""
-    sock = zmq.Context.instance().socket(zmq.DEALER)
-    sock.setsockopt(zmq.LINGER, 0)
-    sock.connect(ctx.replay_address)
+    """A client with a key the run does not know asks the replay for its info."""
+    if ctx.keys_dir is None:
+        sock = _client(ctx, zmq.DEALER, ctx.replay_address)
+        try:
+            sock.send(p.encode_info_request(1))
+            answered = bool(sock.poll(3000))
+        finally:
+            sock.close(0)
+        return False, {"served": answered,
+                       "note": "no keys: the replay serves any client that reaches its port"}
+    from common.keys import ClientKeys
+
+    metric = "colloidnav_replay_auth_refused_total"
+    before = ctx.counter("replay", metric)
+    public, secret = zmq.curve_keypair()
+    server = client_keys(ctx.keys_dir, "actor", "replay")["keys"].server
+    sock = _client(ctx, zmq.DEALER, ctx.replay_address, ClientKeys("actor", public, secret, server))
     try:
-        sock.send(p.encode_sample_request(1, 32))
+        sock.send(p.encode_info_request(1))
         answered = bool(sock.poll(3000))
     finally:
         sock.close(0)
-    return False, {"served": answered,
-                   "note": "no keys: the replay serves any client that reaches its port"}
+    _wait_for(lambda: ctx.counter("replay", metric) > before, 10)
+    counted = ctx.counter("replay", metric) - before
+    return not answered and counted >= 1, {"served": answered, "refusals_counted": counted,
+                                           "key": "a fresh CURVE key pair"}
 
 
 def sigstop_learner(ctx: Chaos) -> tuple[bool, Evidence]:

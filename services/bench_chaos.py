@@ -22,6 +22,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import json
+import logging
 import os
 import shutil
 import signal
@@ -81,6 +82,7 @@ class WeightsWatch(threading.Thread):
 
     def __init__(self, address: str, keys: dict) -> None:
         super().__init__(daemon=True)
+        logging.getLogger("colloidnav.weights").setLevel(logging.ERROR)  # its own reconnects
         self.sub = WeightsSubscriber(address, **keys)
         self.versions = 0
         self.nonfinite = 0

@@ -281,7 +281,7 @@ def wrong_shape_weights(ctx: Chaos) -> tuple[bool, Evidence]:
                if s.role in ("actor", "evaluator") and s.restarts > restarts0.get(s.name, 0)]
     refused = sum(total(m, name) for s in ctx.run.services() if s.role in ("actor", "evaluator")
                   for m in [ctx.run.metrics(s) or {}] for name in m
-                  if "weights" in name and ("reject" in name or "refus" in name))
+                  if name.endswith("_weights_refused_total"))
     return new is not None and not crashed and refused >= 1, {
         "published_version": int(version), "shapes": "every tensor's first axis doubled",
         "crashed": crashed, "refusals_counted": refused, "learner_new_pid": new}

@@ -36,6 +36,7 @@ import numpy as np
 import zmq
 
 from common import protocol as p
+from common.keys import ClientKeys, secure_client
 from common.protocol import SampleBatch, TransitionChunk
 
 log = logging.getLogger("colloidnav.replay_client")
@@ -81,8 +82,11 @@ class ReplayClient:
         max_in_flight: int = 4,
         prefetch: int = 2,
         stream: int | None = None,
+        keys: ClientKeys | None = None,
     ) -> None:
         self.address = address
+        self.keys = keys
+        """CURVE keys of this client's role (common.keys); None: plain."""
         self.timeout_s = timeout_s
         self.max_in_flight = max(1, max_in_flight)
         self.prefetch = max(1, prefetch)
@@ -119,6 +123,7 @@ class ReplayClient:
         sock = self._ctx.socket(zmq.DEALER)
         sock.setsockopt(zmq.LINGER, 0)
         sock.setsockopt(zmq.SNDTIMEO, int(self.timeout_s * 1000))
+        secure_client(sock, self.keys, self.address)
         sock.connect(self.address)
         self._sock = sock
 
@@ -193,7 +198,9 @@ class ReplayClient:
             if max_wait_s is not None and now - start >= max_wait_s:
                 raise ReplayTimeout(f"replay request not served within {max_wait_s} s")
             next_due = self._resend_due(now)
-            heard = max(self._last_heard, self._busy_since)
+            # silence counts from this call's start too: replies that came while the caller
+            # was busy elsewhere are still waiting in the socket
+            heard = max(self._last_heard, self._busy_since, start)
             silence = now - heard
             if silence >= self.timeout_s:
                 self._reset()
@@ -359,7 +366,9 @@ class PrefetchingSampler:
         depth: int = 4,
         timeout_s: float = 10.0,
         prefetch: int = 2,
+        keys: ClientKeys | None = None,
     ) -> None:
+        self._keys = keys
         self._batches: queue.Queue[SampleBatch | Exception] = queue.Queue(depth)
         self._updates: queue.SimpleQueue[tuple[np.ndarray, np.ndarray]] = queue.SimpleQueue()
         self._stop = threading.Event()
@@ -372,7 +381,8 @@ class PrefetchingSampler:
         self._thread.start()
 
     def _run(self, address: str, batch_size: int, timeout_s: float, prefetch: int) -> None:
-        with ReplayClient(address, timeout_s=timeout_s, prefetch=prefetch) as client:
+        with ReplayClient(address, timeout_s=timeout_s, prefetch=prefetch,
+                          keys=self._keys) as client:
             while not self._stop.is_set():
                 try:
                     while not self._updates.empty():

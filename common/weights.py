@@ -22,12 +22,14 @@ from __future__ import annotations
 
 import logging
 import time
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
 import zmq
 from prometheus_client import CollectorRegistry, Counter, Gauge
 
+from common.keys import ClientKeys, ServerKeys, secure_client, secure_server
 from common.protocol import (
     Heartbeat,
     ProtocolError,
@@ -49,13 +51,18 @@ REFUSAL_LOG_S = 60.0
 
 
 class WeightsPublisher:
+    """With keys (common.keys), a CURVE server that only known subscribers may join; each
+    refused one is reported to on_refused(reason)."""
+
     def __init__(
-        self, bind: str, context: zmq.Context | None = None, heartbeat_s: float = HEARTBEAT_S
+        self, bind: str, context: zmq.Context | None = None, heartbeat_s: float = HEARTBEAT_S,
+        keys: ServerKeys | None = None, on_refused: Callable[[str], None] | None = None,
     ) -> None:
         self._ctx = context or zmq.Context.instance()
         self._socket = self._ctx.socket(zmq.PUB)
         self._socket.setsockopt(zmq.LINGER, 0)
         self._socket.setsockopt(zmq.SNDHWM, 2)  # newer weights supersede older ones anyway
+        secure_server(self._socket, keys, on_refused)
         self._socket.bind(bind)
         self.published = 0
         self.heartbeats = 0
@@ -94,10 +101,12 @@ class WeightsPublisher:
 
 
 class WeightsSubscriber:
-    """Non-blocking reader of the newest weights; malformed frames are counted, not fatal."""
+    """Non-blocking reader of the newest weights; malformed frames are counted, not fatal.
+    With keys it hears only the publisher holding the secret of `keys.server`."""
 
     def __init__(
-        self, address: str, context: zmq.Context | None = None, heartbeat_s: float = HEARTBEAT_S
+        self, address: str, context: zmq.Context | None = None, heartbeat_s: float = HEARTBEAT_S,
+        keys: ClientKeys | None = None,
     ) -> None:
         self._ctx = context or zmq.Context.instance()
         self._socket = self._ctx.socket(zmq.SUB)
@@ -109,6 +118,7 @@ class WeightsSubscriber:
         self._socket.setsockopt(zmq.HEARTBEAT_IVL, int(heartbeat_s * 1000))
         self._socket.setsockopt(zmq.HEARTBEAT_TIMEOUT, 2 * silence_ms)  # after our own check
         self._socket.setsockopt(zmq.HEARTBEAT_TTL, 2 * silence_ms)
+        secure_client(self._socket, keys, address)
         self._socket.connect(address)
         self.address = address
         self.silence_s = SILENT_PERIODS * heartbeat_s

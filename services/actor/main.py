@@ -26,6 +26,7 @@ from common.cliutil import apply_env_defaults
 from common.config import Config, ConfigError, add_config_arguments, load_config
 from common.envs import ColloidNavVectorEnv
 from common.geodesic import EpisodeDistances
+from common.keys import ClientKeys, add_key_arguments, check_bind, is_loopback, load_client
 from common.logsetup import add_logging_arguments, setup_logging
 from common.mapgen import check_training_maps
 from common.memory import reads_memory
@@ -62,6 +63,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--max-steps", type=int, default=None, help="stop after this many vector steps"
     )
+    add_key_arguments(parser)
     add_logging_arguments(parser)
     apply_env_defaults(parser)
 
@@ -177,7 +179,8 @@ class ChunkBuffer:
 
 class Actor:
     def __init__(self, *, config: Config, actor_id: int, replay: str, learner: str,
-                 metrics: ActorMetrics, seed: int) -> None:
+                 metrics: ActorMetrics, seed: int, replay_keys: ClientKeys | None = None,
+                 weights_keys: ClientKeys | None = None) -> None:
         cfg = config.actor
         try:
             check_training_maps(list(cfg.maps))
@@ -216,8 +219,9 @@ class Actor:
         self.incarnation = int.from_bytes(os.urandom(4), "little")
         # The chunk stream: the actor id above the incarnation (the replay lists it per stream)
         stream = ((actor_id & 0xFFFFFFFF) << 32) | self.incarnation
-        self.replay = ReplayClient(replay, timeout_s=10.0, stream=stream)
-        self.weights = WeightsSubscriber(learner, heartbeat_s=config.learner.weights_heartbeat_s)
+        self.replay = ReplayClient(replay, timeout_s=10.0, stream=stream, keys=replay_keys)
+        self.weights = WeightsSubscriber(learner, heartbeat_s=config.learner.weights_heartbeat_s,
+                                         keys=weights_keys)
         self.metrics = metrics
         metrics.weights_link.follow(self.weights)
         self._unsent: list[TransitionChunk] = []  # not taken by the client when SIGTERM came
@@ -480,12 +484,23 @@ def run(args: argparse.Namespace) -> int:
     else:
         actor_id = default_actor_id() if args.actor_id is None else args.actor_id
         seed = actor_id * 7919 + 1 if args.seed is None else args.seed
+    check_bind(args.metrics_addr, keys=args.keys is not None, insecure=args.insecure,
+               what="the metrics endpoint")
+    replay_keys = weights_keys = None
+    if args.keys is not None:
+        replay_keys = load_client(args.keys, "actor", "replay")
+        weights_keys = load_client(args.keys, "actor", "weights")
     registry = CollectorRegistry()
     metrics = ActorMetrics(actor_id, registry)
-    port = serve_metrics(args.metrics_port, registry)
+    port = serve_metrics(args.metrics_port, registry, args.metrics_addr)
     actor = Actor(config=config, actor_id=actor_id, replay=args.replay, learner=args.learner,
-                  metrics=metrics, seed=seed)
+                  metrics=metrics, seed=seed, replay_keys=replay_keys,
+                  weights_keys=weights_keys)
     actor.metrics_address = f"{advertised_host(args.replay)}:{port}"
+    if not actor.metrics_address.startswith("127.0.0.1:") and is_loopback(args.metrics_addr):
+        log.warning("metrics bind %s only, so %s cannot be scraped from elsewhere "
+                    "(--metrics-addr 0.0.0.0 with --keys)", args.metrics_addr,
+                    actor.metrics_address)
 
     def stop(signum: int, _frame: object) -> None:
         actor.stop = True

@@ -271,3 +271,33 @@ def test_log_records_a_snapshot_already_holds_are_not_stored_twice(tmp_path):
         assert again.buffer.size == again.buffer.inserted == 400
     finally:
         again.close()
+
+
+def test_a_damaged_newest_snapshot_falls_back_to_the_previous_one_and_both_logs(tmp_path):
+    """The newest snapshot damaged on restore: the previous snapshot plus the log kept since
+    it (rotated at the newest snapshot) and the current log give back every chunk."""
+    from services.replay.snapshot import SNAPSHOT_NAME
+
+    server = ReplayServer(fresh_config(tmp_path))
+    server.bind()
+    try:
+        seq = 0
+        for _ in range(3):  # chunks, snapshot; chunks, snapshot; chunks
+            for _ in range(2):
+                seq += 1
+                server._handle([b"id", p.encode_insert(seq, stamped(seq, 7, seq))])
+            server._commit()
+            if seq < 6:
+                server.snapshot()
+    finally:
+        server.close()
+    newest = tmp_path / SNAPSHOT_NAME
+    data = bytearray(newest.read_bytes())
+    data[len(data) // 2] ^= 0xFF
+    newest.write_bytes(bytes(data))
+    again = _restored(tmp_path)
+    try:
+        assert again.buffer.size == 600 and again.buffer.inserted == 600
+        assert again.info()["streams"][0]["seq_low"] == 6
+    finally:
+        again.close()

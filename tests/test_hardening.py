@@ -43,7 +43,7 @@ from services.replay.buffer import ReplayBuffer
 from services.replay.rate_limiter import SampleToInsertRatio
 from services.replay.server import ReplayServer, ServerConfig
 from services.replay.snapshot import PREVIOUS_NAME, SNAPSHOT_NAME, load_snapshot, save_snapshot
-from services.replay.wal import WAL_NAME
+from services.replay.wal import PREVIOUS_WAL_NAME, WAL_NAME
 from services.report import training as report_training
 from services.status import run_status
 
@@ -627,7 +627,8 @@ def test_a_full_disk_fails_a_snapshot_without_a_partial_file_and_the_server_goes
         monkeypatch.setattr(snap_mod.np, "savez", full_disk)
         server._handle([b"id", p.encode_insert(2, synthetic_chunk(np.random.default_rng(1), 20))])
         server.snapshot()  # logged and counted, not raised
-        assert sorted(q.name for q in tmp_path.iterdir()) == [SNAPSHOT_NAME, WAL_NAME]
+        assert sorted(q.name for q in tmp_path.iterdir()) == [SNAPSHOT_NAME, WAL_NAME,
+                                                             PREVIOUS_WAL_NAME]
         assert (tmp_path / SNAPSHOT_NAME).read_bytes() == good
         errors = server.metrics.registry.get_sample_value(
             "colloidnav_replay_snapshot_errors_total", {"op": "write"}

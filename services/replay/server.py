@@ -30,6 +30,7 @@ import zmq
 
 from common import keys as k
 from common import protocol as p
+from common.files import set_aside
 from common.params import SENSOR_WIDTH
 from services.replay.buffer import ReplayBuffer, SamplingConfig
 from services.replay.chunk_ledger import ChunkLedger
@@ -137,24 +138,30 @@ class ReplayServer:
         return self.buffer.size
 
     def _replay_log(self) -> None:
-        """Store the log's chunks that the snapshot lacks; cut a torn tail, set a damaged
-        log aside (after snapshotting what it gave)."""
-        wal, reading = self.wal, LogReading()
-        chunks, transitions = replay_log(
-            wal.path, reading, self.buffer.inserted, self._store, self.config.width
-        )
-        if reading.damaged:
-            self.metrics.snapshot_errors.labels(op="restore").inc()
-            bad = wal.set_aside()
-            log.error("write-ahead log damaged (%s); kept %d chunks before it, set aside as %s",
-                      reading.damaged, chunks, bad.name if bad else "-")
-        else:
-            if reading.torn:
-                log.warning("write-ahead log ends in a torn record (a crash mid-append); cut")
-            wal.open(reading.good_bytes if wal.path.exists() else None)
+        """Store the logs' chunks that the snapshot lacks (the previous log, then the current
+        one: the previous matters when the newest snapshot was damaged and the one before it
+        restored); cut a torn tail, set a damaged log aside (after snapshotting what it gave)."""
+        wal = self.wal
+        chunks = transitions = 0
+        damaged = False
+        for path in (wal.previous_path, wal.path):
+            reading = LogReading()
+            got = replay_log(path, reading, self.buffer.inserted, self._store,
+                             self.config.width)
+            chunks, transitions = chunks + got[0], transitions + got[1]
+            if reading.damaged:
+                damaged = True
+                self.metrics.snapshot_errors.labels(op="restore").inc()
+                bad = wal.set_aside() if path == wal.path else set_aside(path)
+                log.error("write-ahead log %s damaged (%s); kept %d chunks before it, set aside "
+                          "as %s", path.name, reading.damaged, got[0], bad.name if bad else "-")
+            elif path == wal.path:
+                if reading.torn:
+                    log.warning("write-ahead log ends in a torn record (a crash mid-append); cut")
+                wal.open(reading.good_bytes if wal.path.exists() else None)
         if chunks:
             log.info("replayed write-ahead log chunks=%d transitions=%d", chunks, transitions)
-        if reading.damaged and chunks:
+        if damaged and chunks:
             self.snapshot()  # the set-aside log held them: make them durable again
 
     def bind(self) -> str:
@@ -483,9 +490,9 @@ class ReplayServer:
         self.last_snapshot_inserted = self.buffer.inserted
         if self.wal is not None:
             try:
-                self.wal.empty()  # the snapshot holds every chunk logged so far
+                self.wal.rotate()  # the snapshot holds every chunk logged so far
             except OSError as exc:  # the log stays; restoring skips what the snapshot holds
-                log.error("could not empty the write-ahead log error=%s", exc)
+                log.error("could not rotate the write-ahead log error=%s", exc)
         self.metrics.snapshot_seconds.set(seconds)
         log.info("snapshot transitions=%d seconds=%.2f path=%s", self.buffer.size, seconds, path)
 

@@ -4,7 +4,11 @@ A record is a header (magic, frame length, the buffer's `inserted` count before 
 CRC-32 of the frame) and the insert frame as it arrived. Appends go to the file at once;
 `sync()` fsyncs them, and the server acknowledges the chunks a sync covers only after it
 (group commit: the chunks of one receive burst, or of `fsync_ms`, share one fsync). A
-snapshot holds everything logged before it, so the server empties the log after each one.
+snapshot holds everything logged before it, so after each one the server rotates the log:
+the current log becomes `replay-wal.prev.log` (replacing the one before) and a new log
+starts. The previous log covers what lies between the previous snapshot and the newest, so a
+newest snapshot found damaged on restore falls back to the previous snapshot plus both logs,
+and still loses nothing acknowledged.
 
 Reading back: a record whose `inserted` count is below the snapshot's was already in it
 (a crash between the snapshot and the emptying), a torn last record (cut short by a crash
@@ -29,6 +33,7 @@ from common.protocol import InsertRequest, ProtocolError, TransitionChunk, decod
 log = logging.getLogger("colloidnav.replay")
 
 WAL_NAME = "replay-wal.log"
+PREVIOUS_WAL_NAME = "replay-wal.prev.log"
 _MAGIC = b"CNW1"
 _HEADER = struct.Struct("<4sIQI")  # magic, frame bytes, inserted before, crc32
 MAX_RECORD_BYTES = 256 * 1024 * 1024
@@ -82,6 +87,7 @@ class WriteAheadLog:
 
     def __init__(self, directory: Path) -> None:
         self.path = directory / WAL_NAME
+        self.previous_path = directory / PREVIOUS_WAL_NAME
         self._fd: int | None = None
         self.bytes = 0
         """Bytes in the log now."""
@@ -115,13 +121,19 @@ class WriteAheadLog:
             os.fdatasync(self._fd)
             self.unsynced = 0
 
-    def empty(self) -> None:
-        """Drop every record (their chunks are in a snapshot now)."""
-        if self._fd is None:
-            self.open()
-        os.ftruncate(self._fd, 0)
-        os.fsync(self._fd)
-        self.bytes = 0
+    def rotate(self) -> None:
+        """Keep the records as the previous log (their chunks are in the newest snapshot,
+        which may yet turn out damaged) and start an empty log."""
+        self.sync()
+        self.close()
+        if self.path.exists():
+            os.replace(self.path, self.previous_path)
+        self.open()
+        dir_fd = os.open(self.path.parent, os.O_RDONLY)
+        try:
+            os.fsync(dir_fd)  # the rename and the new file are durable
+        finally:
+            os.close(dir_fd)
         self.unsynced = 0
 
     def set_aside(self) -> Path | None:

@@ -86,7 +86,8 @@ class ReplayMetrics:
             registry=r,
         )
         self.wal_bytes = Gauge(
-            p + "wal_bytes", "bytes in the write-ahead log (emptied by each snapshot)", registry=r
+            p + "wal_bytes", "bytes in the current write-ahead log (rotated by each snapshot)",
+            registry=r,
         )
         self.evicted = Counter(
             p + "evicted_entries",

@@ -11,7 +11,8 @@ newest snapshot found damaged on restore falls back to the previous snapshot plu
 and still loses nothing acknowledged.
 
 Reading back: a record whose `inserted` count is below the snapshot's was already in it
-(a crash between the snapshot and the emptying), a torn last record (cut short by a crash
+(a crash between the snapshot and the rotation, or the previous log beside a good newest
+snapshot), a torn last record (cut short by a crash
 mid-append) ends the log quietly and is cut off, and a whole record that fails its CRC ends
 the log with an error: the file is set aside as `<name>.bad` (`common.files.set_aside`).
 """

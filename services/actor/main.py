@@ -467,7 +467,8 @@ class Actor:
             self.metrics.policy_lag.set(time.monotonic() - self.weights.received_at)
             if self.steps % 50 == 0:
                 self.update_curriculum()
-        self.finish()
+        if self.stop or max_steps is None:  # stopping: hand over what is left
+            self.finish()
 
     def close(self) -> None:
         self.replay.close()

@@ -133,6 +133,22 @@ def _wait_count(ctx: Chaos, name: str, metric: str, timeout: float = 60.0,
     return ctx.counter(name, metric, **labels)
 
 
+def _damage_then_kill(ctx: Chaos, path: Path, service: str, errors_metric: str,
+                      log_word: str) -> tuple[bool, Evidence]:
+    """Damage `path`, kill `service`: its restart must set the file aside, count a restore
+    error and fall back to the previous good file."""
+    _corrupt(path, ctx.rng)
+    evidence = _kill(ctx, ctx.run.service(service))
+    bad = path.with_name(path.name + BAD_SUFFIX)
+    errors = 0.0
+    if evidence["new_pid"]:
+        errors = _wait_count(ctx, service, errors_metric, op="restore")
+    evidence.update(set_aside=bad.exists(), restore_errors=errors,
+                    **{log_word: _last_line(ctx.run.run_dir / "logs" / f"{service}.log",
+                                            log_word)})
+    return bool(evidence["new_pid"]) and bad.exists() and errors >= 1, evidence
+
+
 def corrupt_checkpoint(ctx: Chaos) -> tuple[bool, Evidence]:
     """The newest checkpoint damaged, then the learner killed: it must restore the previous."""
     folder = ctx.run.run_dir / "checkpoints"
@@ -140,16 +156,10 @@ def corrupt_checkpoint(ctx: Chaos) -> tuple[bool, Evidence]:
     if not _wait_for(lambda: len(listed()) >= 2, 120):
         return False, {"error": "fewer than 2 checkpoints to fall back on"}
     newest = listed()[-1]
-    _corrupt(newest, ctx.rng)
-    evidence = _kill(ctx, ctx.run.service("learner"))
-    bad = newest.with_name(newest.name + BAD_SUFFIX)
-    errors = 0.0
-    if evidence["new_pid"]:
-        errors = _wait_count(ctx, "learner", "colloidnav_learner_checkpoint_errors_total",
-                             op="restore")
-    evidence.update(corrupted=newest.name, set_aside=bad.exists(), restore_errors=errors,
-                    resumed=_last_line(ctx.run.run_dir / "logs" / "learner.log", "resumed"))
-    return bool(evidence["new_pid"]) and bad.exists() and errors >= 1, evidence
+    survived, evidence = _damage_then_kill(
+        ctx, newest, "learner", "colloidnav_learner_checkpoint_errors_total", "resumed")
+    evidence["corrupted"] = newest.name
+    return survived, evidence
 
 
 def corrupt_snapshot(ctx: Chaos) -> tuple[bool, Evidence]:
@@ -157,16 +167,8 @@ def corrupt_snapshot(ctx: Chaos) -> tuple[bool, Evidence]:
     path = ctx.run.run_dir / "replay" / "replay-snapshot.npz"
     if not _wait_for(path.exists, 60):
         return False, {"error": "no replay snapshot"}
-    _corrupt(path, ctx.rng)
-    evidence = _kill(ctx, ctx.run.service("replay"))
-    bad = path.with_name(path.name + BAD_SUFFIX)
-    errors = 0.0
-    if evidence["new_pid"]:
-        errors = _wait_count(ctx, "replay", "colloidnav_replay_snapshot_errors_total",
-                             op="restore")
-    evidence.update(set_aside=bad.exists(), restore_errors=errors,
-                    restored=_last_line(ctx.run.run_dir / "logs" / "replay.log", "restored"))
-    return bool(evidence["new_pid"]) and bad.exists() and errors >= 1, evidence
+    return _damage_then_kill(ctx, path, "replay", "colloidnav_replay_snapshot_errors_total",
+                             "restored")
 
 
 def _last_line(log: Path, word: str) -> str | None:

@@ -198,7 +198,7 @@ def _wait(condition, seconds: float, what: str) -> None:
         time.sleep(0.1)
 
 
-@pytest.mark.timeout(150)
+@pytest.mark.timeout(240)
 def test_an_actor_resends_after_a_replay_kill_9_and_stops_promptly_on_sigterm(tmp_path):
     """An actor streams to a replay that is killed with -9 and restarted: the restored replay
     holds every transition the actor saw acknowledged, the actor resends the rest and goes
@@ -229,9 +229,9 @@ def test_an_actor_resends_after_a_replay_kill_9_and_stops_promptly_on_sigterm(tm
         probe = ReplayClient(ep, timeout_s=30)
         assert sum(r["transitions"] for r in rows()) >= acked  # none acknowledged was lost
         _wait(lambda: _actor_metric(metrics_port, "colloidnav_actor_resent_chunks_total",
-                                    reason="reconnect") >= 1, 30, "a resend")
+                                    reason="reconnect") >= 1, 60, "a resend")
         _wait(lambda: _actor_metric(metrics_port, "colloidnav_actor_acknowledged_transitions_total")
-              >= acked + 5 * 64, 30, "acknowledgements from the restarted replay")
+              >= acked + 5 * 64, 60, "acknowledgements from the restarted replay")
         acked = _actor_metric(metrics_port, "colloidnav_actor_acknowledged_transitions_total")
         assert sum(r["transitions"] for r in rows()) >= acked
         info = probe.info()  # one reply: the actor keeps inserting

@@ -48,13 +48,7 @@ export_pip_index
 DC=(docker compose --ansi never -p "$PROJECT" -f docker-compose.yml -f scripts/compose.smoke.yml)
 dc() { "${DC[@]}" "$@"; }
 
-timeout "$(left)" scripts/docker-setup.sh
-rc=$?
-if [ "$rc" = 77 ]; then
-    echo "SKIP: compose smoke test: no Docker engine can run on this machine" >&2
-    exit 77
-fi
-[ "$rc" = 0 ] || fail "scripts/docker-setup.sh exited $rc"
+require_docker compose
 
 # The services' key set: made below by the `keys` service, removed by the cleanup.
 COLLOIDNAV_KEYS_DIR=$(mktemp -d /tmp/compose-smoke-keys.XXXXXX)

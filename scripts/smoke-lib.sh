@@ -38,3 +38,13 @@ good = all(len(jobs.get(j, [])) == n and set(jobs[j]) == {"up"} for j, n in want
 sys.exit(0 if good and len(targets) == sum(want.values()) else 1)
 EOF
 }
+
+require_docker() {  # NAME: set up the engine where missing; exit 77 (skip) where none can run
+    local rc=0
+    timeout "$(left)" scripts/docker-setup.sh || rc=$?
+    if [ "$rc" = 77 ]; then
+        echo "SKIP: $1 smoke test: no Docker engine can run on this machine" >&2
+        exit 77
+    fi
+    [ "$rc" = 0 ] || fail "scripts/docker-setup.sh exited $rc"
+}

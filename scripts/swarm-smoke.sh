@@ -56,13 +56,7 @@ export REPLAY_PORT LEARNER_PORT PROMETHEUS_PORT GRAFANA_PORT
 source scripts/smoke-lib.sh
 export_pip_index
 
-timeout "$(left)" scripts/docker-setup.sh
-rc=$?
-if [ "$rc" = 77 ]; then
-    echo "SKIP: swarm smoke test: no Docker engine can run on this machine" >&2
-    exit 77
-fi
-[ "$rc" = 0 ] || fail "scripts/docker-setup.sh exited $rc"
+require_docker swarm
 
 # Only the images: the build goes through compose, which knows how (scripts/compose.smoke.yml).
 log "building images (the colloidnav image, Prometheus from Debian)"

@@ -129,14 +129,16 @@ def test_quick_report_scores_the_reference_policies_beside_the_agent(
     _, out = drl_report
     s = json.loads((out / "summary.json").read_text())
     rule, teacher = REFERENCE_LABELS["rule"], REFERENCE_LABELS["geodesic"]
+    explorer = REFERENCE_LABELS["explorer"]
     assert rule == "rule (Eq. 3, no map)"
     assert teacher == "geodesic teacher (knows the map; ceiling)"
+    assert explorer == "explorer (geodesic on what it has seen; memory)"
     maps = set(s["success_rate"]) | set(s["success_rate_training_maps"])
-    assert set(s["success_rate_reference"]) == {rule, teacher}
+    assert set(s["success_rate_reference"]) == {rule, explorer, teacher}
     for rates in s["success_rate_reference"].values():
         assert set(rates) == maps and all(0.0 <= v <= 1.0 for v in rates.values())
     sc = s["sections"]["success"]
-    for who in ("rule", "geodesic"):  # the same tasks: as many episodes per map
+    for who in ("rule", "explorer", "geodesic"):  # the same tasks: as many episodes per map
         assert {k: v["episodes"] for k, v in sc["references"][who]["maps"].items()} == {
             k: v["episodes"] for k, v in sc["maps"].items()}
     assert "baseline" not in sc and s["baseline"] is None
@@ -144,17 +146,20 @@ def test_quick_report_scores_the_reference_policies_beside_the_agent(
     assert rows[0].startswith("map,who,label,success_rate")
     assert sum(",rule," in r and rule in r for r in rows) == len(maps)
     assert sum(",geodesic," in r and teacher in r for r in rows) == len(maps)
+    assert sum(",explorer," in r and explorer in r for r in rows) == len(maps)
     # Fig. 3: reference curves, and their ratios to the MDP on both panels
     header = (out / "fig3_length_time.csv").read_text().splitlines()[0].split(",")
-    assert {"T_policy", "T_mdp", "T_rule", "T_geodesic", "success_geodesic"} <= set(header)
+    assert {"T_policy", "T_mdp", "T_rule", "T_geodesic", "T_explorer",
+            "success_geodesic"} <= set(header)
     assert set(s["T_ratio_reference_mdp"]) == set(s["T_ratio_drl_mdp"])
     for name, ratios in s["T_ratio_reference_mdp"].items():
-        assert set(ratios) == {rule, teacher}
+        assert set(ratios) == {rule, explorer, teacher}
         assert all(len(r) == len(s["L_s"][name]) for r in ratios.values())
     assert all("rule" in v and "geodesic" in v for v in s["speed_L_over_T_vmax"].values())
     report = (out / "report.md").read_text()
     assert f"reference: {rule}" in report and f"reference: {teacher}" in report
     assert "<T>_rule" in report and "geodesic <T>/<T>_MDP" in report
+    assert "explorer <T>/<T>_MDP" in report
     # the run's checkpoint names no teacher: an older run, the paper's method
     assert s["training"]["method"] == PAPER_METHOD
     assert "## Training distribution and method" in report and "an older run" in report

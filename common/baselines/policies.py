@@ -154,7 +154,10 @@ def run_episodes(
 
     Each control step observes and advances the particles not done through
     `common.sim.rollout`, as the environments do. A particle is done (frozen) once its centre
-    is within TARGET_RADIUS of its goal at the end of a control step. Returns success bool
+    is within TARGET_RADIUS of its goal at the end of a control step. A policy with memory
+    (a `focus` method, as `common.baselines.explorer.ExplorerPolicy`) is told `start(N)` once
+    and `focus(rows)` before each step, the rows of the particles it is about to act for.
+    Returns success bool
     (N,), arrival_time float (N,) in tau (nan if not reached), path_length (N,) in a (the
     paper's L: sum of Euclidean step lengths between control updates, up to arrival or the
     cap), steps int (N,), and with record=True also trajectories float64 (max_steps + 1, N, 3)
@@ -166,6 +169,9 @@ def run_episodes(
     done = reached(pose[:, :2], goals)
     steps = np.zeros(n, dtype=np.int64)
     path_length = np.zeros(n)
+    remembers = hasattr(policy, "focus")  # a policy with memory per episode (the explorer)
+    if remembers:
+        policy.start(n)  # type: ignore[attr-defined]
     if record:
         trajectories = np.empty((max_steps + 1, n, 3))
         trajectories[0] = pose
@@ -177,6 +183,8 @@ def run_episodes(
                 trajectories[t + 1 :] = pose
             break
         sub_pose, sub_goal = pose[active], goals[active]
+        if remembers:
+            policy.focus(active)  # type: ignore[attr-defined]
         obs = observe(policy, obstacle_map, sub_pose, sub_goal)
         actions = np.asarray(policy(obs, sub_pose, sub_goal))
         moved, _ = rollout.advance(obstacle_map, sub_pose, actions, params, rng)

@@ -34,15 +34,38 @@ _MOVES: tuple[tuple[int, int, tuple[tuple[int, int], ...]], ...] = (
 )
 
 
-def _free_shifted(free: np.ndarray, dr: int, dc: int) -> np.ndarray:
-    """free[r + dr, c + dc] for every (r, c), False off the map."""
-    out = np.zeros_like(free)
+_MOVE_DR = np.array([m[0] for m in _MOVES], dtype=np.int64)
+_MOVE_DC = np.array([m[1] for m in _MOVES], dtype=np.int64)
+_BESIDE = np.array([[b for b in m[2]] or [(0, 0), (0, 0)] for m in _MOVES], dtype=np.int64)
+_BESIDE_COUNT = np.array([len(m[2]) for m in _MOVES], dtype=np.int64)
+
+
+@njit(cache=True)
+def _graph_bits(free: np.ndarray, move_dr: np.ndarray, move_dc: np.ndarray,
+                beside: np.ndarray, beside_count: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """uint16 (rows, cols) move bits of `GridGraph` and int64 (8,) the forward moves of each
+    kind: move k leaves (r, c) where it, its end and the cells it passes beside are free."""
     rows, cols = free.shape
-    r0, r1 = max(0, -dr), min(rows, rows - dr)
-    c0, c1 = max(0, -dc), min(cols, cols - dc)
-    if r0 < r1 and c0 < c1:
-        out[r0:r1, c0:c1] = free[r0 + dr : r1 + dr, c0 + dc : c1 + dc]
-    return out
+    bits = np.zeros((rows, cols), dtype=np.uint16)
+    count = np.zeros(len(move_dr), dtype=np.int64)
+    for r in range(rows):
+        for c in range(cols):
+            if not free[r, c]:
+                continue
+            for k in range(len(move_dr)):
+                r1, c1 = r + move_dr[k], c + move_dc[k]
+                if r1 < 0 or r1 >= rows or c1 < 0 or c1 >= cols or not free[r1, c1]:
+                    continue
+                ok = True
+                for j in range(beside_count[k]):
+                    rb, cb = r + beside[k, j, 0], c + beside[k, j, 1]
+                    if rb < 0 or rb >= rows or cb < 0 or cb >= cols or not free[rb, cb]:
+                        ok = False
+                if ok:
+                    bits[r, c] |= np.uint16(1 << k)
+                    bits[r1, c1] |= np.uint16(1 << (8 + k))
+                    count[k] += 1
+    return bits, count
 
 
 @dataclass(frozen=True)
@@ -61,20 +84,14 @@ class GridGraph:
     def of(cls, free: np.ndarray, cell: float = 1.0) -> GridGraph:
         """The graph of a (rows, cols) mask of free cells; symmetric: a move back is allowed
         where the move forward from its end is."""
-        bits = np.zeros(free.shape, dtype=np.uint16)
+        bits, forward = _graph_bits(np.ascontiguousarray(free, dtype=np.bool_), _MOVE_DR,
+                                    _MOVE_DC, _BESIDE, _BESIDE_COUNT)
         cols = free.shape[1]
         step, length = np.zeros(16, np.int64), np.zeros(16)
-        count = np.zeros(16, np.int64)
-        for k, (dr, dc, beside) in enumerate(_MOVES):
-            ok = free & _free_shifted(free, dr, dc)
-            for br, bc in beside:
-                ok &= _free_shifted(free, br, bc)
-            bits |= ok.astype(np.uint16) << k
-            r, c = np.nonzero(ok)
-            bits[r + dr, c + dc] |= np.uint16(1 << (8 + k))
+        count = np.concatenate([forward, forward])
+        for k, (dr, dc, _) in enumerate(_MOVES):
             step[k], step[8 + k] = dr * cols + dc, -(dr * cols + dc)
             length[k] = length[8 + k] = cell * np.hypot(dr, dc)
-            count[k] = count[8 + k] = len(r)
         lengths, kind = np.unique(length, return_inverse=True)
         capacity = np.bincount(kind, weights=count, minlength=len(lengths)).astype(np.int64) + 1
         return cls(bits, step, length, kind.astype(np.int64), capacity)

@@ -1,7 +1,8 @@
 """Fig. 3: mean path length <L> and mean first-arrival time <T> against L_s, for the policy
 under test and the MDP baseline planned on the known map, in free space and on an obstacle
 map (a crop of LargeTest, small enough for the MDP to solve in minutes). The rule of Eq. 3 (no
-map) and the geodesic teacher (knows the map) run the same tasks as reference curves."""
+map), the explorer (remembers what it has seen) and the geodesic teacher (knows the map) run
+the same tasks as reference curves."""
 
 from __future__ import annotations
 
@@ -204,6 +205,7 @@ def _draw(ctx: Context, summary: dict[str, Any], example: dict[str, Any]) -> Non
     agent = "DRL" if ctx.policy_name == "drl" else ctx.label
     curves = (("policy", agent, "-", None), ("mdp", "MDP", "--", "none"),
               ("rule", REFERENCE_LABELS["rule"], ":", "none"),
+              ("explorer", REFERENCE_LABELS["explorer"], (0, (5, 1, 1, 1, 1, 1)), "none"),
               ("geodesic", REFERENCE_LABELS["geodesic"], "-.", "none"))
     for name, entry in summary.items():
         tag, colour, marker = styles[name]

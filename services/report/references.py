@@ -1,13 +1,16 @@
 """Reference policies scored beside the agent, and how a trained run is named.
 
-Two references run on the same tasks as the policy under test:
+Three references run on the same tasks as the policy under test:
 
 - the straight-line rule, the paper's Eq. 3 (`RulePolicy`): it reads only the true offset to
   the goal, no image and no map, so an agent that does not beat it has learned nothing
   from its view;
 - the geodesic teacher (`GeodesicPolicy`, with actor.teacher_cone's default cone): it reads
   the whole map and follows the steepest descent of the geodesic distance, a ceiling for a
-  policy that sees only 30 a around itself.
+  policy that sees only 30 a around itself;
+- the explorer (`ExplorerPolicy`): the same teacher on the map as far as the particle has
+  seen it, unseen cells free, with perfect memory of what it saw: a yardstick for an agent
+  with memory and the same view.
 
 A run is named by its method, read from its checkpoint's config: trained with the geodesic
 teacher, or the paper's method (no teacher, no large-margin loss). Keys missing from an older
@@ -20,9 +23,10 @@ from typing import Any
 
 from common.baselines.policies import Policy, RulePolicy
 
-REFERENCES = ("rule", "geodesic")
+REFERENCES = ("rule", "explorer", "geodesic")
 REFERENCE_LABELS = {
     "rule": "rule (Eq. 3, no map)",
+    "explorer": "explorer (geodesic on what it has seen; memory)",
     "geodesic": "geodesic teacher (knows the map; ceiling)",
 }
 PAPER_METHOD = "paper's method (no teacher)"
@@ -32,11 +36,17 @@ def reference_policy(who: str, obstacle_map: Any) -> Policy:
     """A fresh reference policy for one map (the teacher plans on that map)."""
     if who == "rule":
         return RulePolicy()
-    if who == "geodesic":
+    if who in ("geodesic", "explorer"):
         from common.baselines.teacher import GeodesicPolicy, make_cone
         from common.config import ActorConfig
 
-        return GeodesicPolicy(obstacle_map, make_cone(ActorConfig()))
+        cone = make_cone(ActorConfig())
+        if who == "explorer" and not (obstacle_map.unbounded or obstacle_map.periodic):
+            from common.baselines.explorer import ExplorerPolicy
+
+            return ExplorerPolicy(obstacle_map, cone)
+        # nothing to remember in free space; periodic maps: both take the straight line
+        return GeodesicPolicy(obstacle_map, cone)
     raise ValueError(f"unknown reference {who!r}; choose from {', '.join(REFERENCES)}")
 
 

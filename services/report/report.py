@@ -101,6 +101,14 @@ def shortfalls(summary: dict[str, Any]) -> list[str]:
         if bad:
             out.append(f"<T>/<T>_MDP exceeds {RATIO_LIMIT} on {name} at L_s = "
                        + ", ".join(bad) + ".")
+        explorer = summary["T_ratio_reference_mdp"].get(name, {}).get(
+            REFERENCE_LABELS["explorer"], [])
+        over = [f"{length:.0f} a ({r:.2f})" for length, r in zip(ls, explorer, strict=False)
+                if r > RATIO_LIMIT]
+        if bad and over:
+            out.append(f"The explorer, which remembers all it has seen, also exceeds "
+                       f"{RATIO_LIMIT} on {name} at L_s = " + ", ".join(over) + ": there the "
+                       "map beyond the view costs more than memory can win back.")
     for name, ratios in summary["T_ratio_drl_mdp"].items():
         ls = summary["L_s"][name]
         low = [f"{length:.0f} a ({r:.2f})" for length, r in zip(ls, ratios, strict=True)
@@ -274,7 +282,10 @@ def write_report(summary: dict[str, Any], out: Path) -> None:
         refs = "; ".join(f"{w} = {REFERENCE_LABELS[w]}" for w in REFERENCES)
         lines += [f"Reference policies on the same tasks ({refs}), with their <T>/<T>_MDP "
                   "where the MDP ran. Without a distance field (free space) the teacher "
-                  "steers by the straight line to the target.", ""]
+                  "and the explorer steer by the straight line to the target. The explorer "
+                  "knows only what its own view has shown it, so it is what an agent with the "
+                  "same view and perfect memory could do; the teacher, with the whole map, "
+                  "what no agent that sees 30 a can.", ""]
         for entry in s["length_time"].values():
             has_mdp = "mdp" in entry
             header = ["L_s (a)", "<L> (a)", "<T> (tau)", "success"]

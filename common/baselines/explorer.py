@@ -1,0 +1,110 @@
+"""The explorer: the geodesic teacher on the map as far as the particle has seen it.
+
+A reference for what memory could buy an agent that sees only its own view. It starts each
+episode knowing nothing of the map; after every step it adds the obstacle cells its
+body-frame view showed (the very pixels `common.sim.sensing.render_images` samples) to its
+memory, and follows the geodesic teacher's cone on the distance field of that memory, with
+every cell it has not seen taken as free. That is the optimistic planner of navigation in
+unknown terrain: it walks into a pocket it cannot see the end of, remembers the walls once
+seen, and never goes back in.
+
+It needs the world pose to place what it sees, and perfect memory: more than a learned agent
+has. A map-free agent with the same view and memory cannot know more of the map than it does,
+so its <T> is a fair yardstick for an agent with memory, where the geodesic teacher (the whole
+map) is the ceiling for one without.
+
+It keeps one memory per particle of an episode batch: `run_episodes` calls `start(n)` before
+the first step and `focus(rows)` before each, naming the particles still running.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+from common.baselines.teacher import FixedCone, FreeSpaceMDPCone, cone_actions
+from common.params import SENSOR_WIDTH
+from common.sim.geodesic import GridGraph, descent, dijkstra
+from common.sim.maps import ObstacleMap
+
+
+@njit(cache=True)
+def _remember(grid, inv_cell, width, rows_of, x, y, theta, memory, changed):
+    """Add the obstacle cells each particle's view samples to memory[rows_of[p]]; set
+    changed[p] where any was new."""
+    rows, cols = grid.shape
+    half = 0.5 * (width - 1)
+    for p in range(len(rows_of)):
+        i = rows_of[p]
+        c, s = np.cos(theta[p]), np.sin(theta[p])
+        for r in range(width):
+            left = r - half
+            for k in range(width):
+                forward = k - half
+                fx = (x[p] + forward * c - left * s) * inv_cell
+                fy = (y[p] + forward * s + left * c) * inv_cell
+                if fx >= 0.0 and fy >= 0.0 and fx < cols and fy < rows:
+                    row, col = int(fy), int(fx)
+                    if grid[row, col] and not memory[i, row, col]:
+                        memory[i, row, col] = True
+                        changed[p] = True
+
+
+class ExplorerPolicy:
+    """The geodesic cone on each particle's remembered map (unseen cells free); a
+    `common.baselines.policies.Policy` for one bounded, non-periodic map."""
+
+    needs_image = False
+
+    def __init__(self, obstacle_map: ObstacleMap, cone: FixedCone | FreeSpaceMDPCone,
+                 width: int = SENSOR_WIDTH) -> None:
+        if obstacle_map.unbounded or obstacle_map.periodic:
+            raise ValueError("the explorer plans on bounded, non-periodic maps only")
+        self.map = obstacle_map
+        self.cone = cone
+        self.width = int(width)
+        self.rows = np.zeros(0, dtype=np.int64)
+        self.start(0)
+
+    def start(self, n: int) -> None:
+        """Forget everything: n fresh episodes."""
+        shape = (n, self.map.rows, self.map.cols)
+        self.memory = np.zeros(shape, dtype=np.bool_)
+        self.fields = np.full(shape, np.inf, dtype=np.float32)
+        self.planned = np.zeros(n, dtype=bool)
+        self.replans = 0
+
+    def focus(self, rows: np.ndarray) -> None:
+        """The episodes (rows of `start`'s batch) the next call's particles belong to."""
+        self.rows = np.asarray(rows, dtype=np.int64)
+
+    def _plan(self, i: int, goal: np.ndarray) -> None:
+        g = GridGraph.of(~self.memory[i], self.map.cell)
+        row, col, _ = self.map.cell_index(goal)
+        source = int(row) * self.map.cols + int(col)
+        d = dijkstra(g.bits, g.step, g.length, g.kind, g.capacity, source)
+        self.fields[i] = d.reshape(self.map.rows, self.map.cols)
+        self.planned[i] = True
+        self.replans += 1
+
+    def __call__(
+        self, observation: dict[str, np.ndarray], pose: np.ndarray, goal: np.ndarray
+    ) -> np.ndarray:
+        pose = np.ascontiguousarray(pose, dtype=np.float64)
+        goal = np.asarray(goal, dtype=np.float64)
+        if len(self.rows) != len(pose):
+            raise ValueError("call focus(rows) with one row per particle before each step")
+        changed = ~self.planned[self.rows]
+        _remember(self.map.grid, 1.0 / self.map.cell, self.width, self.rows, pose[:, 0],
+                  pose[:, 1], pose[:, 2], self.memory, changed)
+        for p in np.flatnonzero(changed):
+            self._plan(int(self.rows[p]), goal[p])
+        cell = np.full(len(pose), self.map.cell)
+        direction, distance = descent(self.fields, self.rows, cell, pose[:, :2])
+        straight = goal - pose[:, :2]
+        norm = np.maximum(np.hypot(straight[:, 0], straight[:, 1]), 1e-9)
+        lost = ~np.isfinite(direction[:, 0])
+        direction[lost] = straight[lost] / norm[lost, None]
+        distance[lost] = norm[lost]
+        return cone_actions(pose[:, 2], direction,
+                            self.cone.half_angle(distance)).astype(np.int64)

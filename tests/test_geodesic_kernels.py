@@ -13,12 +13,22 @@ from common.sim.geodesic import (
     _MOVES,
     EpisodeDistances,
     GoalDistance,
-    _free_shifted,
     descent,
     interpolate,
 )
 from common.sim.mapgen import get_map, procedural_map
 from common.sim.maps import ObstacleMap
+
+
+def free_shifted(free: np.ndarray, dr: int, dc: int) -> np.ndarray:
+    """free[r + dr, c + dc] for every (r, c), False off the map: numpy, as a reference."""
+    out = np.zeros_like(free)
+    rows, cols = free.shape
+    r0, r1 = max(0, -dr), min(rows, rows - dr)
+    c0, c1 = max(0, -dc), min(cols, cols - dc)
+    if r0 < r1 and c0 < c1:
+        out[r0:r1, c0:c1] = free[r0 + dr : r1 + dr, c0 + dc : c1 + dc]
+    return out
 
 
 def scipy_field(m: ObstacleMap, goal: np.ndarray) -> np.ndarray:
@@ -28,9 +38,9 @@ def scipy_field(m: ObstacleMap, goal: np.ndarray) -> np.ndarray:
     index = np.arange(rows * cols).reshape(rows, cols)
     src, dst, weight = [], [], []
     for dr, dc, beside in _MOVES:
-        ok = free & _free_shifted(free, dr, dc)
+        ok = free & free_shifted(free, dr, dc)
         for br, bc in beside:
-            ok &= _free_shifted(free, br, bc)
+            ok &= free_shifted(free, br, bc)
         r, c = np.nonzero(ok)
         src.append(index[r, c])
         dst.append(index[r + dr, c + dc])

@@ -16,6 +16,7 @@ NETWORK_NAMES = (
     "fast-ray-dueling",
     "fast-ray-dau",
     "fast-ray-hl",
+    "fast-ray-memory",
 )
 """learner.network: the keys of common.agent.network.NETWORKS."""
 

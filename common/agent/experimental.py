@@ -11,7 +11,11 @@ trained at the plateau on one seed only (level on success).
   advantage is learned at its own scale, 1/dt times the gap between Q(ON) and Q(OFF);
 - `fast-ray-hl`: a histogram over `VALUE_BINS` values per action (`ValueHistogramHead`),
   learned by classification (HL-Gauss, `services.learner.experimental.HLGaussLoss`); Q is
-  each histogram's mean everywhere else (acting, the TD target, the priorities).
+  each histogram's mean everywhere else (acting, the TD target, the priorities);
+- `fast-ray-memory`: `fast-ray` that also reads the obstacle memory (`common.sim.memory`),
+  every obstacle seen this episode at 2 a per pixel over twice the view, and the goal's
+  segment at that scale (`MemoryOverlay`): the actors and the evaluated policy draw the
+  memory into the image, so the agent still acts from what it has seen itself.
 """
 
 from __future__ import annotations
@@ -20,8 +24,9 @@ from collections.abc import Callable
 
 import torch
 
-from common.agent.qnetwork import N_ACTIONS, QHead, QNetwork, fast_network
+from common.agent.qnetwork import N_ACTIONS, GoalOverlay, QHead, QNetwork, fast_network
 from common.params import SENSOR_WIDTH, PhysicsParams
+from common.sim.memory import MEMORY_SCALE, MEMORY_VALUE
 
 VALUE_BINS = 101
 VALUE_RANGE = (-0.05, 1.05)
@@ -73,6 +78,25 @@ class ValueHistogramHead(QHead):
         return (self.logits(out_BO).softmax(dim=-1) * self._support).sum(dim=-1)
 
 
+class MemoryOverlay(GoalOverlay):
+    """(B, 5, W, W): `GoalOverlay`'s three channels, the remembered obstacles (bit 1 of the
+    image, drawn at MEMORY_SCALE a per pixel) and the goal's segment at that scale, so the
+    memory and the way to the goal line up as the view and its segment do."""
+
+    channels = 5
+    memory = True
+
+    def forward(self, image_BWW: torch.Tensor, goal_B2: torch.Tensor) -> torch.Tensor:
+        near = super().forward(image_BWW, goal_B2)
+        far = super().forward(image_BWW, goal_B2.float() / MEMORY_SCALE)
+        remembered = (image_BWW.to(torch.uint8) & MEMORY_VALUE > 0).float().unsqueeze(1)
+        return torch.cat([near, remembered, far[:, 1:2]], dim=1)
+
+
+def fast_ray_memory_network(width: int = SENSOR_WIDTH) -> QNetwork:
+    return fast_network(width, inputs=MemoryOverlay(width))
+
+
 def fast_ray_wide_network(width: int = SENSOR_WIDTH) -> QNetwork:
     return fast_network(width, goal_overlay=True, channels_out=(32, 64), hidden=256)
 
@@ -94,4 +118,5 @@ EXPERIMENTAL_NETWORKS: dict[str, Callable[[int], QNetwork]] = {
     "fast-ray-dueling": fast_ray_dueling_network,
     "fast-ray-dau": fast_ray_dau_network,
     "fast-ray-hl": fast_ray_hl_network,
+    "fast-ray-memory": fast_ray_memory_network,
 }

@@ -24,12 +24,19 @@ from common.agent.network import (
 )
 from common.agent.qnetwork import QNetwork
 from common.params import SENSOR_WIDTH
+from common.sim.memory import ObstacleMemory, reads_memory
 
 _CKPT = re.compile(r"^ckpt-(\d+)\.pt$")
 
 
 class QNetworkPolicy:
-    """Greedy in the learned Q: argmax over Q(OFF), Q(ON) from the body-frame observation."""
+    """Greedy in the learned Q: argmax over Q(OFF), Q(ON) from the body-frame observation.
+
+    A network that reads the obstacle memory (`common.sim.memory`) gets it drawn into its
+    images from what each particle's own views showed this episode, placed by its pose:
+    `run_episodes` calls `start(n)` and `focus(rows)` as for any policy with memory.
+    Without `start`, such a network acts with an empty memory.
+    """
 
     needs_image = True
 
@@ -37,6 +44,16 @@ class QNetworkPolicy:
         self.net = net.eval()
         self.arch = arch
         self.version = version
+        self.memory: ObstacleMemory | None = None
+        self.rows = np.zeros(0, dtype=np.int64)
+
+    def start(self, n: int) -> None:
+        """n fresh episodes: an empty memory each, if the network reads one."""
+        self.memory = ObstacleMemory(n) if reads_memory(self.net) else None
+
+    def focus(self, rows: np.ndarray) -> None:
+        """The episodes (rows of `start`'s batch) the next call's particles belong to."""
+        self.rows = np.asarray(rows, dtype=np.int64)
 
     @classmethod
     def untrained(cls, arch: str, seed: int = 0, width: int = SENSOR_WIDTH) -> QNetworkPolicy:
@@ -64,7 +81,11 @@ class QNetworkPolicy:
         self, observation: dict[str, np.ndarray], pose: np.ndarray | None = None,
         goal: np.ndarray | None = None,
     ) -> np.ndarray:
-        return greedy_actions(self.net, observation["image"], observation["goal_offset"])
+        image = observation["image"]
+        if self.memory is not None and pose is not None and reads_memory(self.net):
+            image = image.copy()
+            self.memory.draw(image, pose, self.rows)
+        return greedy_actions(self.net, image, observation["goal_offset"])
 
     def q(self, observation: dict[str, np.ndarray]) -> np.ndarray:
         return q_values(self.net, observation["image"], observation["goal_offset"])

@@ -176,6 +176,7 @@ def fast_network(
     channels_out: tuple[int, int] = (16, 32),
     hidden: int = 128,
     head: type[QHead] = QHead,
+    inputs: ImageOnly | GoalOverlay | None = None,
 ) -> QNetwork:
     """Non-overlapping strided convolutions 30 -> 10 -> 5 pixels, ~110k parameters, bf16.
 
@@ -189,9 +190,11 @@ def fast_network(
     channels) 75, the same with BatchNorm 54. Run 2: overlapping 46, k3s3-k2s2 (this one)
     123 (fp32: 114), with 32-64 channels 92, k2s2-k3s3 84, a single k5s5 140. Two layers
     cost little over one and compose 6x6-pixel features. `colloidnav bench learner`
-    measures paper against this net.
+    measures paper against this net. `inputs`, if given, replaces the image encoding that
+    `goal_overlay` chooses.
     """
-    inputs = GoalOverlay(width) if goal_overlay else ImageOnly()
+    if inputs is None:
+        inputs = GoalOverlay(width) if goal_overlay else ImageOnly()
     layers: list[nn.Module] = []
     size, channels = width, inputs.channels
     for out_channels, kernel in zip(channels_out, (3, 2), strict=True):

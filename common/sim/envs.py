@@ -19,6 +19,7 @@ from gymnasium.vector.utils import batch_space
 from common.params import SENSOR_WIDTH, PhysicsParams, physics_preset
 from common.sim.mapgen import MAP_FAMILIES, get_map
 from common.sim.maps import ObstacleMap, load_map
+from common.sim.memory import MEMORY_PLANES, ObstacleMemory
 from common.sim.reward import compute_reward, reached
 from common.sim.rollout import advance, observe
 from common.sim.tasks import DEFAULT_DISTANCE_RANGE, FreshMaps, sample_tasks
@@ -42,14 +43,14 @@ def resolve_physics(physics: PhysicsParams | str) -> PhysicsParams:
     return physics_preset(physics) if isinstance(physics, str) else physics
 
 
-def observation_space(sensor_width: int, channel_first: bool) -> spaces.Dict:
-    """The space of `common.sim.rollout.observe`'s observations: a 0/1 obstacle image and
-    the body-frame goal offset."""
+def observation_space(sensor_width: int, channel_first: bool, planes: int = 1) -> spaces.Dict:
+    """The space of `common.sim.rollout.observe`'s observations: a 0/1 obstacle image (with
+    `planes` 2, the obstacle memory in bit 1) and the body-frame goal offset."""
     shape = (1, sensor_width, sensor_width) if channel_first else (sensor_width, sensor_width)
     lim = float(sensor_width)
     return spaces.Dict(
         {
-            "image": spaces.Box(0, 1, shape=shape, dtype=np.uint8),
+            "image": spaces.Box(0, 2**planes - 1, shape=shape, dtype=np.uint8),
             "goal_offset": spaces.Box(-lim, lim, shape=(2,), dtype=np.float32),
         }
     )
@@ -201,6 +202,7 @@ class ColloidNavVectorEnv(VectorEnv):
         channel_first: bool = False,
         fresh_map_slots: int = 4,
         episodes_per_map: int = 8,
+        obstacle_memory: bool = False,
     ) -> None:
         if obstacle_map is not None:  # the keyword gymnasium.make_vec passes from the registry
             maps = obstacle_map
@@ -229,7 +231,11 @@ class ColloidNavVectorEnv(VectorEnv):
         self.detour_fraction = float(detour_fraction)
         self.sensor_width = int(sensor_width)
         self.channel_first = channel_first
-        self.single_observation_space = observation_space(self.sensor_width, channel_first)
+        # what each particle has seen this episode, for networks that read it
+        self.memory = ObstacleMemory(int(num_envs)) if obstacle_memory else None
+        self.image_planes = MEMORY_PLANES if obstacle_memory else 1
+        self.single_observation_space = observation_space(self.sensor_width, channel_first,
+                                                          self.image_planes)
         self.single_action_space = spaces.Discrete(2)
         self.observation_space = batch_space(self.single_observation_space, self.num_envs)
         self.action_space = batch_space(self.single_action_space, self.num_envs)
@@ -264,6 +270,8 @@ class ColloidNavVectorEnv(VectorEnv):
         if "goal" in options:
             self.goal[idx] = np.broadcast_to(np.asarray(options["goal"], float), (idx.size, 2))
         self.steps[idx] = 0
+        if self.memory is not None:
+            self.memory.reset(idx)
         self.episode_ids[idx] = self._episodes_started + np.arange(idx.size)
         self._episodes_started += idx.size
 
@@ -278,6 +286,8 @@ class ColloidNavVectorEnv(VectorEnv):
             sel = np.flatnonzero(map_index == m)
             obs = observe(self.maps[m], pose[sel], goal[sel], w)
             image[sel], offset[sel] = obs["image"], obs["goal_offset"]
+        if self.memory is not None:
+            self.memory.draw(image, pose, idx)
         if self.channel_first:
             image = image[:, None]
         return {"image": image, "goal_offset": offset}

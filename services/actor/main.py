@@ -36,6 +36,7 @@ from common.metrics import serve_metrics
 from common.sim.envs import ColloidNavVectorEnv
 from common.sim.geodesic import EpisodeDistances
 from common.sim.mapgen import check_training_maps
+from common.sim.memory import reads_memory
 from common.wire.keys import ClientKeys, add_key_arguments, check_bind, is_loopback, load_client
 from common.wire.protocol import NO_LABEL, TransitionChunk, Weights, make_chunk
 from common.wire.replay_client import ReplayClient, ReplayTimeout, ReplayUnavailable
@@ -142,6 +143,7 @@ class Actor:
             sensor_width=config.env.sensor_width,
             fresh_map_slots=cfg.fresh_map_slots,
             episodes_per_map=cfg.episodes_per_map,
+            obstacle_memory=reads_memory(self.net),
         )
         self.version = -1
         self.learner_updates = 0
@@ -227,6 +229,9 @@ class Actor:
                 net = build_network(weights.arch, self.config.env.sensor_width).eval()
             except ValueError as e:  # a network this version does not know
                 raise WeightsMismatch(str(e)) from None
+            if reads_memory(net) != reads_memory(self.net):
+                raise WeightsMismatch(f"network {weights.arch} reads the obstacle memory "
+                                      "differently from this actor's images")
         load_numpy_state_dict(net, weights.tensors)
         if net is not self.net:
             log.info("learner switched network to %s", weights.arch)
@@ -309,8 +314,8 @@ class Actor:
             actor_id=self.actor_id,
             weights_version=self.version,
             width=self.config.env.sensor_width,
-            radius=None,  # the default proxy radius, one bit plane per pixel
-            planes=1,
+            radius=None,  # the default proxy radius
+            planes=self.env.image_planes,  # 2 where the obstacle memory is drawn in
             **arrays,
         )
 

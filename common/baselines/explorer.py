@@ -22,7 +22,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from common.baselines.teacher import FixedCone, FreeSpaceMDPCone, cone_actions
+from common.baselines.teacher import FixedCone, FreeSpaceMDPCone, GeodesicPolicy, cone_actions
 from common.params import SENSOR_WIDTH
 from common.sim.geodesic import GridGraph, descent, dijkstra
 from common.sim.maps import ObstacleMap
@@ -108,3 +108,12 @@ class ExplorerPolicy:
         distance[lost] = norm[lost]
         return cone_actions(pose[:, 2], direction,
                             self.cone.half_angle(distance)).astype(np.int64)
+
+
+def explorer_for(obstacle_map: ObstacleMap,
+                 cone: FixedCone | FreeSpaceMDPCone) -> ExplorerPolicy | GeodesicPolicy:
+    """The explorer on a bounded map; in free space (nothing to see) and on periodic maps
+    the geodesic teacher, which takes the straight line there."""
+    if obstacle_map.unbounded or obstacle_map.periodic:
+        return GeodesicPolicy(obstacle_map, cone)
+    return ExplorerPolicy(obstacle_map, cone)

@@ -1,11 +1,13 @@
 """`colloidnav bench teacher`: how well each teacher navigates, map by map.
 
 Teachers know the map; the agent never does. On every map the straight-line rule (the
-paper's Eq. 3, no map) and the geodesic teacher run the evaluator's fixed tasks (300 at
-20-40 a, seed 5, as `colloidnav evaluator --episodes 300 --seed 5`). The MDP teacher plans a
-bank of targets per map (cached on disk, `common.baselines.teacher.mdp_cache_dir`) and runs
-starts at 20-40 a from them; the geodesic teacher runs the same bank tasks beside it. Held-out test
-maps are scored as a ceiling only: no teacher is tuned or trained on them.
+paper's Eq. 3, no map), the explorer (the teacher on what its own view has shown it, with
+memory: a yardstick for an agent with memory) and the geodesic teacher run the evaluator's
+fixed tasks (300 at 20-40 a, seed 5, as `colloidnav evaluator --episodes 300 --seed 5`).
+The MDP teacher plans a bank of targets per map (cached on disk,
+`common.baselines.teacher.mdp_cache_dir`) and runs starts at 20-40 a from them; the geodesic
+teacher runs the same bank tasks beside it. Held-out test maps are scored as a ceiling
+only: no teacher is tuned or trained on them.
 """
 
 from __future__ import annotations
@@ -16,6 +18,7 @@ import time
 
 import numpy as np
 
+from common.baselines.explorer import explorer_for
 from common.baselines.policies import Policy, RulePolicy, censored_mean_time, run_episodes
 from common.baselines.teacher import TEACHER_CONES, GeodesicPolicy, MDPBankPolicy, make_cone
 from common.config import Config
@@ -96,6 +99,7 @@ def run(args: argparse.Namespace) -> int:
         starts, goals = sample_tasks(m, args.episodes, np.random.default_rng(args.seed), distance)
         row: dict = {"split": "held-out (ceiling only)" if name in TEST_MAPS else "training"}
         row["rule"] = _score(RulePolicy(), m, starts, goals, args.seed, max_steps)
+        row["explorer"] = _score(explorer_for(m, cone), m, starts, goals, args.seed, max_steps)
         row["geodesic"] = _score(GeodesicPolicy(m, cone), m, starts, goals, args.seed,
                                  max_steps)
         if args.mdp_targets > 0 and not m.unbounded and m.grid.size <= MDP_MAX_CELLS:

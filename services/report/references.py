@@ -37,15 +37,13 @@ def reference_policy(who: str, obstacle_map: Any) -> Policy:
     if who == "rule":
         return RulePolicy()
     if who in ("geodesic", "explorer"):
+        from common.baselines.explorer import explorer_for
         from common.baselines.teacher import GeodesicPolicy, make_cone
         from common.config import ActorConfig
 
         cone = make_cone(ActorConfig())
-        if who == "explorer" and not (obstacle_map.unbounded or obstacle_map.periodic):
-            from common.baselines.explorer import ExplorerPolicy
-
-            return ExplorerPolicy(obstacle_map, cone)
-        # nothing to remember in free space; periodic maps: both take the straight line
+        if who == "explorer":
+            return explorer_for(obstacle_map, cone)
         return GeodesicPolicy(obstacle_map, cone)
     raise ValueError(f"unknown reference {who!r}; choose from {', '.join(REFERENCES)}")
 

@@ -20,34 +20,18 @@ the first step and `focus(rows)` before each, naming the particles still running
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
 
-from common.baselines.teacher import FixedCone, FreeSpaceMDPCone, GeodesicPolicy, cone_actions
+from common.baselines.teacher import (
+    FixedCone,
+    FreeSpaceMDPCone,
+    GeodesicPolicy,
+    cone_or_straight,
+)
 from common.params import SENSOR_WIDTH
 from common.sim.geodesic import GridGraph, descent, dijkstra
 from common.sim.maps import ObstacleMap
-
-
-@njit(cache=True)
-def _remember(grid, inv_cell, width, rows_of, x, y, theta, memory, changed):
-    """Add the obstacle cells each particle's view samples to memory[rows_of[p]]; set
-    changed[p] where any was new."""
-    rows, cols = grid.shape
-    half = 0.5 * (width - 1)
-    for p in range(len(rows_of)):
-        i = rows_of[p]
-        c, s = np.cos(theta[p]), np.sin(theta[p])
-        for r in range(width):
-            left = r - half
-            for k in range(width):
-                forward = k - half
-                fx = (x[p] + forward * c - left * s) * inv_cell
-                fy = (y[p] + forward * s + left * c) * inv_cell
-                if fx >= 0.0 and fy >= 0.0 and fx < cols and fy < rows:
-                    row, col = int(fy), int(fx)
-                    if grid[row, col] and not memory[i, row, col]:
-                        memory[i, row, col] = True
-                        changed[p] = True
+from common.sim.memory import paint_kernel
+from common.sim.sensing import render_images
 
 
 class ExplorerPolicy:
@@ -72,6 +56,7 @@ class ExplorerPolicy:
         self.memory = np.zeros(shape, dtype=np.bool_)
         self.fields = np.full(shape, np.inf, dtype=np.float32)
         self.planned = np.zeros(n, dtype=bool)
+        self._origin = np.zeros((n, 2))
         self.replans = 0
 
     def focus(self, rows: np.ndarray) -> None:
@@ -95,19 +80,16 @@ class ExplorerPolicy:
         if len(self.rows) != len(pose):
             raise ValueError("call focus(rows) with one row per particle before each step")
         changed = ~self.planned[self.rows]
-        _remember(self.map.grid, 1.0 / self.map.cell, self.width, self.rows, pose[:, 0],
-                  pose[:, 1], pose[:, 2], self.memory, changed)
+        x, y, theta = (np.ascontiguousarray(pose[:, k]) for k in range(3))
+        image = render_images(self.map, x, y, theta, self.width)
+        # the map's own cells are the canvas, as the view samples them
+        paint_kernel(image, x, y, theta, self.memory, self._origin, self.rows,
+                     1.0 / self.map.cell, changed)
         for p in np.flatnonzero(changed):
             self._plan(int(self.rows[p]), goal[p])
         cell = np.full(len(pose), self.map.cell)
         direction, distance = descent(self.fields, self.rows, cell, pose[:, :2])
-        straight = goal - pose[:, :2]
-        norm = np.maximum(np.hypot(straight[:, 0], straight[:, 1]), 1e-9)
-        lost = ~np.isfinite(direction[:, 0])
-        direction[lost] = straight[lost] / norm[lost, None]
-        distance[lost] = norm[lost]
-        return cone_actions(pose[:, 2], direction,
-                            self.cone.half_angle(distance)).astype(np.int64)
+        return cone_or_straight(self.cone, pose, goal, direction, distance)
 
 
 def explorer_for(obstacle_map: ObstacleMap,

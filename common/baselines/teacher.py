@@ -119,6 +119,19 @@ def teacher_actions(cone: FixedCone | FreeSpaceMDPCone, heading: np.ndarray,
     return cone_actions(heading, direction, cone.half_angle(distance))
 
 
+def cone_or_straight(cone: FixedCone | FreeSpaceMDPCone, pose: np.ndarray, goal: np.ndarray,
+                     direction: np.ndarray, distance: np.ndarray) -> np.ndarray:
+    """int64 (n,) actions of the cone about `direction` (n, 2) at `distance` (n,) for poses
+    (n, 3); rows without a direction (NaN) take the straight line to their goal (n, 2), so
+    the cone acts everywhere. `direction` and `distance` are filled in place."""
+    straight = goal - pose[:, :2]
+    norm = np.maximum(np.hypot(straight[:, 0], straight[:, 1]), 1e-9)
+    unknown = ~np.isfinite(direction[:, 0])
+    direction[unknown] = straight[unknown] / norm[unknown, None]
+    distance[unknown] = norm[unknown]
+    return cone_actions(pose[:, 2], direction, cone.half_angle(distance)).astype(np.int64)
+
+
 class GeodesicPolicy:
     """The geodesic teacher as a `common.baselines.policies.Policy`, for benchmarks and the report.
 
@@ -166,14 +179,7 @@ class GeodesicPolicy:
             cell = np.full(int(known.sum()), self.map.cell)
             direction[known], distance[known] = descent(self._stack, which[known], cell,
                                                         pose[known, :2])
-        straight = goal - pose[:, :2]
-        norm = np.maximum(np.hypot(straight[:, 0], straight[:, 1]), 1e-9)
-        unknown = ~np.isfinite(direction[:, 0])
-        direction[unknown] = straight[unknown] / norm[unknown, None]
-        distance[unknown] = norm[unknown]
-        # every position gets a direction here, so the cone acts everywhere
-        return cone_actions(pose[:, 2], direction,
-                            self.cone.half_angle(distance)).astype(np.int64)
+        return cone_or_straight(self.cone, pose, goal, direction, distance)
 
 
 def mdp_cache_dir() -> Path:

@@ -32,10 +32,12 @@ RECENTRE = 48.0
 
 
 @njit(cache=True)
-def _paint_kernel(image, x, y, theta, canvas, origin, rows):
-    """Obstacle pixels (bit 0) of image p into the canvas of particle rows[p]."""
+def paint_kernel(image, x, y, theta, canvas, origin, rows, inv_cell, changed):
+    """Obstacle pixels (bit 0) of image p, rendered at pose (x, y, theta)[p], into the
+    (H, W) canvas rows[p] of `canvas` (cells 1 / inv_cell a wide, in canvas cells from
+    origin[rows[p]]); changed[p] is set where a cell was new."""
     n, width = image.shape[0], image.shape[1]
-    side = canvas.shape[1]
+    height, side = canvas.shape[1], canvas.shape[2]
     half = 0.5 * (width - 1)
     for p in range(n):
         q = rows[p]
@@ -46,10 +48,11 @@ def _paint_kernel(image, x, y, theta, canvas, origin, rows):
                 if image[p, r, k] & 1 == 0:
                     continue
                 forward = k - half
-                i = math.floor(x[p] + forward * c - left * s - origin[q, 0])
-                j = math.floor(y[p] + forward * s + left * c - origin[q, 1])
-                if 0 <= i < side and 0 <= j < side:
+                i = math.floor((x[p] + forward * c - left * s) * inv_cell - origin[q, 0])
+                j = math.floor((y[p] + forward * s + left * c) * inv_cell - origin[q, 1])
+                if 0 <= i < side and 0 <= j < height and not canvas[q, j, i]:
                     canvas[q, j, i] = True
+                    changed[p] = True
 
 
 @njit(cache=True)
@@ -122,7 +125,8 @@ class ObstacleMemory:
         pose = np.asarray(pose, dtype=np.float64)
         self._recentre(pose[:, :2], rows)
         x, y, theta = (np.ascontiguousarray(pose[:, k]) for k in range(3))
-        _paint_kernel(image, x, y, theta, self.canvas, self.origin, rows)
+        paint_kernel(image, x, y, theta, self.canvas, self.origin, rows, 1.0,
+                     np.zeros(len(rows), dtype=np.bool_))
         _draw_kernel(image, x, y, theta, self.canvas, self.origin, rows, MEMORY_SCALE,
                      np.uint8(MEMORY_VALUE))
 

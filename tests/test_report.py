@@ -208,6 +208,9 @@ def test_training_setup_reads_the_method_from_the_config():
     assert setup["teacher_beta"] == 0.5 and setup["margin_weight"] == 1.0
     assert setup["maps"][1] == "Procedural" and setup["map_weights"][1] == 0.5
     assert training_setup(PAPER_CONFIG)["method"] == PAPER_METHOD
+    # `--set actor.teacher=none` alone: the margin weight stays, with no labels to act on
+    no_teacher = {"actor": {"teacher": "none"}, "learner": {"margin_weight": 1.0}}
+    assert training_setup(no_teacher)["method"] == PAPER_METHOD
     assert training_setup(PAPER_CONFIG)["teacher_beta"] is None  # no teacher: no share
     no_margin = {"actor": {"teacher": "geodesic"}, "learner": {"margin_weight": 0}}
     assert training_setup(no_margin)["method"] == "with teacher (geodesic), no margin loss"

@@ -1,8 +1,8 @@
 """Network options outside the default: `--set learner.network=NAME`. `fast-ray-wide`,
 `fast-ray-dueling` and `fast-ray-hl` were measured and did not help (docs/experiments.md,
-screen 3 and screen 7), and are kept to reproduce those results; `fast-ray-dau` has been
-trained at the plateau on one seed only (level on success); `fast-ray-memory`, on one seed,
-was lower (it gets half the updates on 2 cores).
+screen 3 and screen 7), and are kept to reproduce those results; `fast-ray-dau`, on two
+seeds at the plateau, is level on success and loses less time in a trap of a held-out map;
+`fast-ray-memory`, on one seed, was lower (it gets half the updates on 2 cores).
 
 - `fast-ray-wide`: `fast-ray` with twice the channels (32, 64) and a 256-unit hidden layer;
 - `fast-ray-dueling`: a dueling head, Q = V + A - mean(A) (`DuelingHead`);

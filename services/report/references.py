@@ -77,9 +77,10 @@ def training_setup(config: Any) -> dict[str, Any]:
 
 
 def method_label(teacher: str, margin_weight: float) -> str:
-    """'with teacher (geodesic)' or "paper's method (no teacher)"."""
+    """'with teacher (geodesic)' or "paper's method (no teacher)": without a teacher there
+    are no labels, so the large-margin weight does nothing."""
     if teacher == "none":
-        return PAPER_METHOD + (f", margin weight {margin_weight:g}" if margin_weight else "")
+        return PAPER_METHOD
     return f"with teacher ({teacher})" + ("" if margin_weight else ", no margin loss")
 
 

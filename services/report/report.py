@@ -101,7 +101,7 @@ def shortfalls(summary: dict[str, Any]) -> list[str]:
         if bad:
             out.append(f"<T>/<T>_MDP exceeds {RATIO_LIMIT} on {name} at L_s = "
                        + ", ".join(bad) + ".")
-        explorer = summary["T_ratio_reference_mdp"].get(name, {}).get(
+        explorer = summary.get("T_ratio_reference_mdp", {}).get(name, {}).get(
             REFERENCE_LABELS["explorer"], [])
         over = [f"{length:.0f} a ({r:.2f})" for length, r in zip(ls, explorer, strict=False)
                 if r > RATIO_LIMIT]

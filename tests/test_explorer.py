@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from common.baselines.explorer import ExplorerPolicy
-from common.baselines.policies import run_episodes
+from common.baselines.policies import EpisodicPolicy, RulePolicy, run_episodes
 from common.baselines.teacher import FreeSpaceMDPCone, GeodesicPolicy
 from common.params import PhysicsParams
 from common.sim.maps import ObstacleMap
@@ -49,6 +49,7 @@ def test_the_explorer_walks_into_an_unseen_pocket_and_remembers_its_end() -> Non
 def test_the_explorer_gets_out_of_the_pocket_in_episodes_beside_others() -> None:
     m = deep_u()
     explorer = ExplorerPolicy(m, FreeSpaceMDPCone())
+    assert isinstance(explorer, EpisodicPolicy) and not isinstance(RulePolicy(), EpisodicPolicy)
     rng = np.random.default_rng(0)
     n = 8
     starts = np.column_stack([np.full(n, 20.0), np.full(n, 30.0), rng.uniform(0, 2 * np.pi, n)])

@@ -318,6 +318,14 @@ def test_shortfalls_follow_from_the_numbers():
     assert any("exceeds 1.2 on FreeSpace at L_s = 40 a (1.31)" in x for x in lines)
     assert any("Moon is 90.0%" in x for x in lines)
     assert not any("Rectangles" in x or "far mode" in x or "MSD" in x for x in lines)
+    assert not any("explorer" in x for x in lines)  # no reference ratios: nothing said
+    # where the explorer misses the bar too, the report says so, at its own L_s only
+    explorer = REFERENCE_LABELS["explorer"]
+    summary["T_ratio_reference_mdp"] = {"FreeSpace": {explorer: [1.25, 1.1]}}
+    said = [x for x in shortfalls(summary) if "explorer" in x]
+    assert len(said) == 1 and "10 a (1.25)" in said[0] and "40 a" not in said[0]
+    summary["T_ratio_reference_mdp"] = {"FreeSpace": {explorer: [1.0, 1.1]}}
+    assert not any("explorer" in x for x in shortfalls(summary))
 
 
 def test_eval_log_reader_skips_damaged_lines(tmp_path: Path):

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from typing import Any, Protocol
+from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
@@ -34,6 +34,17 @@ class Policy(Protocol):
     def __call__(
         self, observation: dict[str, np.ndarray], pose: np.ndarray, goal: np.ndarray
     ) -> np.ndarray: ...
+
+
+@runtime_checkable
+class EpisodicPolicy(Policy, Protocol):
+    """A policy with memory of each episode (the explorer, a network that reads the obstacle
+    memory): `run_episodes` calls `start(n)` before the first step of n episodes and
+    `focus(rows)` before each call, naming the episodes its particles belong to."""
+
+    def start(self, n: int) -> None: ...
+
+    def focus(self, rows: np.ndarray) -> None: ...
 
 
 class RandomPolicy:
@@ -154,9 +165,9 @@ def run_episodes(
 
     Each control step observes and advances the particles not done through
     `common.sim.rollout`, as the environments do. A particle is done (frozen) once its centre
-    is within TARGET_RADIUS of its goal at the end of a control step. A policy with memory
-    (a `focus` method, as `common.baselines.explorer.ExplorerPolicy`) is told `start(N)` once
-    and `focus(rows)` before each step, the rows of the particles it is about to act for.
+    is within TARGET_RADIUS of its goal at the end of a control step. An `EpisodicPolicy` is
+    told `start(N)` once and `focus(rows)` before each step, the rows of the particles it is
+    about to act for.
     Returns success bool
     (N,), arrival_time float (N,) in tau (nan if not reached), path_length (N,) in a (the
     paper's L: sum of Euclidean step lengths between control updates, up to arrival or the
@@ -169,9 +180,9 @@ def run_episodes(
     done = reached(pose[:, :2], goals)
     steps = np.zeros(n, dtype=np.int64)
     path_length = np.zeros(n)
-    remembers = hasattr(policy, "focus")  # a policy with memory per episode (the explorer)
-    if remembers:
-        policy.start(n)  # type: ignore[attr-defined]
+    episodic = policy if isinstance(policy, EpisodicPolicy) else None
+    if episodic is not None:
+        episodic.start(n)
     if record:
         trajectories = np.empty((max_steps + 1, n, 3))
         trajectories[0] = pose
@@ -183,8 +194,8 @@ def run_episodes(
                 trajectories[t + 1 :] = pose
             break
         sub_pose, sub_goal = pose[active], goals[active]
-        if remembers:
-            policy.focus(active)  # type: ignore[attr-defined]
+        if episodic is not None:
+            episodic.focus(active)
         obs = observe(policy, obstacle_map, sub_pose, sub_goal)
         actions = np.asarray(policy(obs, sub_pose, sub_goal))
         moved, _ = rollout.advance(obstacle_map, sub_pose, actions, params, rng)

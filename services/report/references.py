@@ -36,16 +36,15 @@ def reference_policy(who: str, obstacle_map: Any) -> Policy:
     """A fresh reference policy for one map (the teacher plans on that map)."""
     if who == "rule":
         return RulePolicy()
-    if who in ("geodesic", "explorer"):
-        from common.baselines.explorer import explorer_for
-        from common.baselines.teacher import GeodesicPolicy, make_cone
-        from common.config import ActorConfig
+    if who not in ("geodesic", "explorer"):
+        raise ValueError(f"unknown reference {who!r}; choose from {', '.join(REFERENCES)}")
+    from common.baselines.explorer import explorer_for
+    from common.baselines.teacher import GeodesicPolicy, make_cone
+    from common.config import ActorConfig
 
-        cone = make_cone(ActorConfig())
-        if who == "explorer":
-            return explorer_for(obstacle_map, cone)
-        return GeodesicPolicy(obstacle_map, cone)
-    raise ValueError(f"unknown reference {who!r}; choose from {', '.join(REFERENCES)}")
+    cone = make_cone(ActorConfig())
+    return explorer_for(obstacle_map, cone) if who == "explorer" else GeodesicPolicy(
+        obstacle_map, cone)
 
 
 def _section(config: Any, name: str) -> dict[str, Any]:

@@ -142,7 +142,10 @@ class LearnerConfig:
     keep_checkpoints: int = opt(3, "newest checkpoints kept")
     prefetch: int = opt(4, "sample requests kept in flight")
     device: str = opt("cpu", "'cpu' or 'cuda'")
-    bf16: bool = opt(True, "bf16 autocast on CPU (AMX/AVX-512)")
+    bf16: bool = opt(
+        True, "bf16 autocast on a CPU with AVX-512 or AMX; a CPU without them runs float32 "
+        "(its bf16 kernels are about 5x slower)"
+    )
     seed: int = opt(0, "seed of network initialisation")
     advantage_alpha: float = opt(
         0.0,

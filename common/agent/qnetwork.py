@@ -91,11 +91,18 @@ class QHead(nn.Sequential):
         return out_BO
 
 
+FAST_BF16 = torch.backends.cpu.get_cpu_capability() == "AVX512"
+"""Whether this CPU's bf16 kernels are fast (AVX-512, AMX): measured on an AVX2-only AMD
+EPYC, the default update at batch 128 ran 7.6 updates/s with bf16 autocast, 37 without."""
+
+
 class QNetwork(nn.Module):
     """inputs -> image_net, beside goal_net, -> head: observation (image, goal) -> Q (B, 2).
 
-    `bf16` runs the forward pass under bf16 autocast when on the CPU (AMX-BF16 makes
-    convolutions and matmuls several times faster there); Q-values come back float32.
+    `bf16` runs the forward pass under bf16 autocast on a CPU with AVX-512 (AMX-BF16 makes
+    convolutions and matmuls several times faster there); Q-values come back float32. A CPU
+    with AVX2 at most (`FAST_BF16` false) runs float32 whatever `bf16` says: its bf16
+    kernels make the learner's update about 5x slower than float32.
     """
 
     def __init__(
@@ -129,7 +136,7 @@ class QNetwork(nn.Module):
         if self.channels_last:
             image_BCWW = image_BCWW.contiguous(memory_format=torch.channels_last)
         goal_B2 = goal.float() / self.width
-        use_bf16 = self.bf16 and image_BCWW.device.type == "cpu"
+        use_bf16 = self.bf16 and FAST_BF16 and image_BCWW.device.type == "cpu"
         with torch.autocast("cpu", dtype=torch.bfloat16, enabled=use_bf16):
             features_BF = torch.cat(
                 [self.image_net(image_BCWW).flatten(1), self.goal_net(goal_B2)], dim=1

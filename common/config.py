@@ -156,10 +156,6 @@ class LearnerConfig:
     margin_weight: float = opt(
         1.0, "lambda of the large-margin loss; 0 = TD loss only (the paper's method)"
     )
-    margin_anneal_updates: int = opt(
-        0, "updates over which lambda falls linearly from margin_weight to 0, after which "
-        "the TD loss is alone; 0 = lambda stays fixed (DQfD)"
-    )
 
 
 @dataclass

@@ -359,30 +359,3 @@ def test_bad_config_values_are_rejected() -> None:
             DoubleDQN(config=LearnerConfig(**bad))
     with pytest.raises(TypeError):
         DoubleDQN(LearnerConfig())  # keyword-only
-
-
-def test_an_annealed_margin_weight_falls_to_zero_and_leaves_the_td_loss_alone() -> None:
-    """`learner.margin_anneal_updates`: lambda falls linearly with the learner's updates, and
-    once it is 0 the update's loss is the TD loss whatever the teacher says."""
-    from services.learner.losses import LargeMarginLoss
-
-    schedule = LargeMarginLoss(0.05, 2.0, anneal_updates=100)
-    assert [schedule.weight_at(u) for u in (0, 25, 100, 500)] == [2.0, 1.5, 0.0, 0.0]
-    assert LargeMarginLoss(0.05, 2.0).weight_at(10**9) == 2.0  # 0: fixed, as DQfD
-
-    batch = make_batch(32, seed=3)
-    teacher = 1 - batch.action  # the teacher disagrees with every taken action
-    labelled = {**vars(batch), "teacher_action": teacher}
-    fresh = fp32_learner(margin_weight=1.0, margin_anneal_updates=4)
-    td_only = fp32_learner(margin_weight=0.0)
-    td_only.online.load_state_dict(fresh.online.state_dict())
-    td_only.target_net.load_state_dict(fresh.target_net.state_dict())
-    first = fresh.update(labelled)
-    assert first["margin_weight"] == 1.0 and first["margin_loss"] > 0
-    fresh.updates = 4  # the end of the schedule, with the same weights as td_only
-    fresh.online.load_state_dict(td_only.online.state_dict())
-    late = fresh.update(labelled)
-    assert late["margin_weight"] == 0.0 and late["margin_loss"] > 0  # still measured
-    assert late["loss"] == pytest.approx(td_only.update(labelled)["loss"], rel=1e-5)
-    with pytest.raises(ValueError, match="margin_anneal_updates"):
-        fp32_learner(margin_anneal_updates=-1)

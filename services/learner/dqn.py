@@ -68,8 +68,8 @@ def check_config(cfg: LearnerConfig) -> None:
     if not alpha_ok:
         raise ValueError(f"advantage_alpha={cfg.advantage_alpha} needs target "
                          "'advantage-learning' and a value in (0, 1)")
-    if cfg.margin < 0.0 or cfg.margin_weight < 0.0 or cfg.margin_anneal_updates < 0:
-        raise ValueError("margin, margin_weight and margin_anneal_updates must be >= 0")
+    if cfg.margin < 0.0 or cfg.margin_weight < 0.0:
+        raise ValueError("margin and margin_weight must be >= 0")
 
 
 def make_td_target(cfg: LearnerConfig) -> TDTarget:
@@ -85,7 +85,7 @@ def make_td_loss(cfg: LearnerConfig, net: QNetwork) -> TDLoss:
 
 def make_margin_loss(cfg: LearnerConfig) -> LargeMarginLoss | NoMarginLoss:
     if cfg.margin_weight > 0:
-        return LargeMarginLoss(cfg.margin, cfg.margin_weight, cfg.margin_anneal_updates)
+        return LargeMarginLoss(cfg.margin, cfg.margin_weight)
     return NoMarginLoss()
 
 
@@ -173,9 +173,7 @@ class DoubleDQN:
         pred = Prediction(out_BO, q_BA, q_BA.gather(1, t.action[:, None]).squeeze(1), t.action)
         loss = (t.weights * self.td_loss(pred, y_B)).mean()
         priority_B = (pred.q_B.detach() - y_B).abs().float()
-        loss, priority_B, stats = self.margin_loss.add_to(
-            loss, priority_B, pred, t, self.updates
-        )
+        loss, priority_B, stats = self.margin_loss.add_to(loss, priority_B, pred, t)
 
         self.optimizer.zero_grad(set_to_none=True)
         loss.backward()

@@ -51,17 +51,9 @@ class LargeMarginLoss:
     (free space, hindsight goals) learn from the TD loss alone. J_E joins the priorities
     sent back, so the states where Q still disagrees with the teacher come back."""
 
-    def __init__(self, margin: float, weight: float = 1.0, anneal_updates: int = 0) -> None:
+    def __init__(self, margin: float, weight: float = 1.0) -> None:
         self.margin = margin
         self.weight = weight
-        self.anneal_updates = anneal_updates
-
-    def weight_at(self, updates: int) -> float:
-        """lambda after `updates` updates: fixed, or falling linearly to 0 over
-        `anneal_updates` (`learner.margin_anneal_updates`)."""
-        if self.anneal_updates <= 0:
-            return self.weight
-        return self.weight * max(0.0, 1.0 - updates / self.anneal_updates)
 
     def __call__(
         self, q_BA: torch.Tensor, teacher_B: torch.Tensor
@@ -77,20 +69,16 @@ class LargeMarginLoss:
         return torch.where(labelled_B, loss_B, torch.zeros_like(loss_B)), labelled_B
 
     def add_to(
-        self, loss: torch.Tensor, priority_B: torch.Tensor, pred: Prediction, t: Transitions,
-        updates: int = 0,
+        self, loss: torch.Tensor, priority_B: torch.Tensor, pred: Prediction, t: Transitions
     ) -> tuple[torch.Tensor, torch.Tensor, dict[str, Any]]:
-        """The TD loss and priorities with J_E added (weighted by lambda after `updates`),
-        and the batch's teacher statistics."""
+        """The TD loss and priorities with J_E added, and the batch's teacher statistics."""
         margin_B, labelled_B = self(pred.q_BA.float(), t.teacher_action)
         labelled = int(labelled_B.sum())
         priority_B = priority_B + margin_B.detach()
-        weight = self.weight_at(updates)
-        stats: dict[str, Any] = {"margin_weight": weight}
+        stats: dict[str, Any] = {}
         if labelled:
             margin = (t.weights * margin_B).sum() / labelled
-            if weight > 0:
-                loss = loss + weight * margin
+            loss = loss + self.weight * margin
             greedy_B = pred.q_BA.detach().argmax(dim=1)
             stats["margin_loss"] = float(margin.detach())
             stats["teacher_agreement"] = float(
@@ -104,7 +92,6 @@ class NoMarginLoss:
     """`learner.margin_weight = 0` (the paper's method): the TD loss alone."""
 
     def add_to(
-        self, loss: torch.Tensor, priority_B: torch.Tensor, pred: Prediction, t: Transitions,
-        updates: int = 0,
+        self, loss: torch.Tensor, priority_B: torch.Tensor, pred: Prediction, t: Transitions
     ) -> tuple[torch.Tensor, torch.Tensor, dict[str, Any]]:
         return loss, priority_B, {}

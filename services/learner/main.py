@@ -120,11 +120,6 @@ class LearnerMetrics:
             "colloidnav_learner_margin_loss",
             "Large-margin (teacher) loss of the latest batch's labelled transitions", registry=r,
         )
-        self.margin_weight = Gauge(
-            "colloidnav_learner_margin_weight",
-            "lambda of the large-margin loss now (learner.margin_anneal_updates anneals it)",
-            registry=r,
-        )
         self.teacher_agreement = Gauge(
             "colloidnav_learner_teacher_agreement_ratio",
             "Share of the latest batch's labelled states whose greedy action is the teacher's",
@@ -322,8 +317,6 @@ class Learner:
         self.metrics.samples.inc(len(batch))
         self.metrics.loss.set(out["loss"])
         self.metrics.mean_q.set(out["mean_q"])
-        if "margin_weight" in out:
-            self.metrics.margin_weight.set(out["margin_weight"])
         if "margin_loss" in out:
             self.metrics.margin_loss.set(out["margin_loss"])
             self.metrics.teacher_agreement.set(out["teacher_agreement"])

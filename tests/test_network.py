@@ -173,3 +173,22 @@ def test_the_goal_branch_reads_checkpoints_that_named_it_target_net() -> None:
     copy.load_state_dict(old)
     image, goal = observations(4, seed=6)
     np.testing.assert_array_equal(q_values(copy, image, goal), q_values(source, image, goal))
+
+
+def test_bf16_is_float32_where_the_cpu_lacks_fast_bf16_kernels(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    import common.agent.qnetwork as qnetwork
+
+    net = trained_a_little("fast-ray").eval()
+    image, goal = (torch.as_tensor(a) for a in observations(8, seed=2))
+    with torch.no_grad():
+        net.bf16 = False
+        fp32 = net(image, goal)
+        net.bf16 = True
+        monkeypatch.setattr(qnetwork, "FAST_BF16", True)
+        autocast = net(image, goal)
+        monkeypatch.setattr(qnetwork, "FAST_BF16", False)
+        gated = net(image, goal)
+    assert not torch.equal(autocast, fp32)  # bf16 really rounds where it is on
+    assert torch.equal(gated, fp32)

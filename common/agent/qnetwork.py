@@ -92,8 +92,9 @@ class QHead(nn.Sequential):
 
 
 FAST_BF16 = torch.backends.cpu.get_cpu_capability() == "AVX512"
-"""Whether this CPU's bf16 kernels are fast (AVX-512, AMX): measured on an AVX2-only AMD
-EPYC, the default update at batch 128 ran 7.6 updates/s with bf16 autocast, 37 without."""
+"""Whether this CPU's bf16 kernels are fast (AVX-512, AMX). On an AVX2-only AMD EPYC,
+`colloidnav bench learner` ran the default network's update at batch 64 4.9x slower with
+bf16 autocast than without (24.6 against 120.7 updates/s)."""
 
 
 class QNetwork(nn.Module):
@@ -102,7 +103,7 @@ class QNetwork(nn.Module):
     `bf16` runs the forward pass under bf16 autocast on a CPU with AVX-512 (AMX-BF16 makes
     convolutions and matmuls several times faster there); Q-values come back float32. A CPU
     with AVX2 at most (`FAST_BF16` false) runs float32 whatever `bf16` says: its bf16
-    kernels make the learner's update about 5x slower than float32.
+    kernels make the learner's update about 5x slower than float32's.
     """
 
     def __init__(

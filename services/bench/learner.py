@@ -2,7 +2,8 @@
 
 One core (torch threads = 1; rates per CPU second), synthetic batches whose images hold
 random disc-shaped obstacles. Rows: `paper` as the paper ran it (fp32), `paper_bf16` (the
-same net with bf16 autocast and channels_last, for a fair comparison), `fast` and the
+same net with bf16 autocast and channels_last, for a fair comparison; float32 on a CPU
+without AVX-512, where `bf16` in the JSON is false), `fast` and the
 default network, each updated as training does (the [learner] defaults of
 `common.config`). The last line is a JSON object with `--json`.
 """
@@ -21,6 +22,7 @@ import numpy as np
 import torch
 
 from common.agent.network import DEFAULT_NETWORK, NETWORKS, greedy_actions
+from common.agent.qnetwork import FAST_BF16
 from common.config import LearnerConfig
 from common.params import SENSOR_WIDTH
 from services.learner.dqn import DoubleDQN
@@ -172,6 +174,7 @@ def run(args: argparse.Namespace) -> int:
         "speedup": fast["samples_per_s"] / paper["samples_per_s"],
         "speedup_vs_paper_bf16": fast["samples_per_s"] / paper_bf16["samples_per_s"],
         "inference_speedup": fast["inference_per_s"] / paper["inference_per_s"],
+        "bf16": FAST_BF16,
         "threads": torch.get_num_threads(),
         "clock": "thread CPU time, best of 3 interleaved rounds",
     }
@@ -179,6 +182,7 @@ def run(args: argparse.Namespace) -> int:
         f"{DEFAULT_NETWORK} vs paper: {results['speedup']:.1f}x learner samples/s at batch 64 "
         f"({results['speedup_vs_paper_bf16']:.1f}x vs paper_bf16), "
         f"{results['inference_speedup']:.1f}x inference at batch 256"
+        + ("" if FAST_BF16 else "; bf16 off on this CPU (no AVX-512): every row is float32")
     )
     if getattr(args, "json", False):
         print(json.dumps(results))

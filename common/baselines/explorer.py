@@ -20,6 +20,7 @@ the first step and `focus(rows)` before each, naming the particles still running
 from __future__ import annotations
 
 import numpy as np
+from numba import njit
 
 from common.baselines.teacher import (
     FixedCone,
@@ -99,3 +100,140 @@ def explorer_for(obstacle_map: ObstacleMap,
     if obstacle_map.unbounded or obstacle_map.periodic:
         return GeodesicPolicy(obstacle_map, cone)
     return ExplorerPolicy(obstacle_map, cone)
+
+
+REPLAN_SLACK = 2.0
+"""Cells (of the map's size) by which a remembered cell may lie off the particle's planned
+way and still make `ExplorerDistances` replan."""
+
+
+@njit(cache=True)
+def _on_the_way(memory: np.ndarray, fields: np.ndarray, shape: np.ndarray, cell: np.ndarray,
+                xy: np.ndarray, rows: np.ndarray, slack: float) -> np.ndarray:
+    """bool (len(rows),): whether particle rows[k] at xy[k] remembers an obstacle cell that
+    its field still plans through (finite there) within `slack` cells of its way to the
+    goal: d(c) + |c - p| <= d(p) + slack cell. Only then can its descent change."""
+    out = np.zeros(len(rows), dtype=np.bool_)
+    for k in range(len(rows)):
+        i, h = rows[k], cell[rows[k]]
+        nr, nc = shape[i, 0], shape[i, 1]
+        pr = min(max(int(np.floor(xy[k, 1] / h)), 0), nr - 1)
+        pc = min(max(int(np.floor(xy[k, 0] / h)), 0), nc - 1)
+        here = fields[i, pr, pc]
+        if not np.isfinite(here):
+            out[k] = True
+            continue
+        bound = here + slack * h
+        for r in range(nr):
+            for c in range(nc):
+                if memory[i, r, c] and fields[i, r, c] < bound:
+                    dx, dy = (c + 0.5) * h - xy[k, 0], (r + 0.5) * h - xy[k, 1]
+                    if fields[i, r, c] + np.sqrt(dx * dx + dy * dy) <= bound:
+                        out[k] = True
+                        break
+            if out[k]:
+                break
+    return out
+
+
+class ExplorerDistances:
+    """The explorer's fields for the particles of a vector env, as the actors' teacher
+    (`actor.teacher = explorer`): each particle remembers the obstacle cells its own views
+    have shown it this episode, and its field is replanned on that memory (unseen cells
+    free) whenever a view adds a cell. A teacher that knows no more of the map than what
+    the particle has seen, so an agent that remembers its views can do as it does.
+
+    `refresh` starts the memory of particles whose episode changed; `see` adds their views;
+    `descent` reads the fields as `EpisodeDistances.descent` does: the straight line in free
+    space, NaN on periodic maps.
+    """
+
+    def __init__(self, maps: list[ObstacleMap], num_envs: int) -> None:
+        self.maps = maps
+        self.memory = np.zeros((num_envs, 1, 1), dtype=np.bool_)
+        self.fields = np.full((num_envs, 1, 1), np.inf, dtype=np.float32)
+        self.shape = np.ones((num_envs, 2), dtype=np.int64)  # each particle's map (rows, cols)
+        self.cell = np.ones(num_envs)
+        self.bounded = np.zeros(num_envs, dtype=bool)  # the explorer plans here
+        self.open = np.zeros(num_envs, dtype=bool)  # free space: the straight line
+        self.goal = np.zeros((num_envs, 2))
+        self.episode = np.full(num_envs, -1, dtype=np.int64)
+        self._origin = np.zeros((num_envs, 2))
+        self.pending = np.zeros(num_envs, dtype=bool)  # remembers cells its field ignores
+        self.replans = 0
+
+    def _grow(self, rows: int, cols: int) -> None:
+        if rows <= self.memory.shape[1] and cols <= self.memory.shape[2]:
+            return
+        rows, cols = max(rows, self.memory.shape[1]), max(cols, self.memory.shape[2])
+        n = len(self.memory)
+        self.memory = np.zeros((n, rows, cols), dtype=np.bool_)
+        self.fields = np.full((n, rows, cols), np.inf, dtype=np.float32)
+        self.episode[:] = -1  # every memory starts again
+
+    def refresh(self, episode_ids: np.ndarray, map_index: np.ndarray, goals: np.ndarray) -> None:
+        """Forget the particles whose episode changed: their new episode has seen nothing."""
+        for i in np.flatnonzero(episode_ids.astype(np.int64) != self.episode):
+            m = self.maps[int(map_index[i])]
+            self.open[i] = m.unbounded
+            self.bounded[i] = not (m.unbounded or m.periodic)
+            self.cell[i] = m.cell
+            self.goal[i] = goals[i]
+            if self.bounded[i]:
+                self._grow(m.rows, m.cols)
+                self.shape[i] = (m.rows, m.cols)
+                self.memory[i] = False
+                self._plan(int(i))
+            self.episode[i] = episode_ids[i]
+
+    def _plan(self, i: int) -> None:
+        rows, cols = self.shape[i]
+        cell = float(self.cell[i])
+        free = ~self.memory[i, :rows, :cols]
+        graph = GridGraph.of(free, cell)
+        row = min(max(int(np.floor(self.goal[i, 1] / cell)), 0), rows - 1)
+        col = min(max(int(np.floor(self.goal[i, 0] / cell)), 0), cols - 1)
+        d = dijkstra(graph.bits, graph.step, graph.length, graph.kind, graph.capacity,
+                     row * cols + col)
+        self.fields[i] = np.inf
+        self.fields[i, :rows, :cols] = d.reshape(rows, cols)
+        self.pending[i] = False
+        self.replans += 1
+
+    def see(self, image: np.ndarray, pose: np.ndarray) -> None:
+        """Remember the obstacle pixels (bit 0) of each particle's view `image` (n, W, W),
+        rendered at `pose` (n, 3), and replan the fields that gained a cell."""
+        rows = np.flatnonzero(self.bounded)
+        if rows.size == 0:
+            return
+        pose = np.asarray(pose, dtype=np.float64)[rows]
+        x, y, theta = (np.ascontiguousarray(pose[:, k]) for k in range(3))
+        changed = np.zeros(rows.size, dtype=np.bool_)
+        view = np.ascontiguousarray(image[rows])
+        for cell in np.unique(self.cell[rows]):
+            sel = self.cell[rows] == cell
+            gained = np.zeros(int(sel.sum()), dtype=np.bool_)
+            paint_kernel(view[sel], x[sel], y[sel], theta[sel], self.memory, self._origin,
+                         rows[sel], 1.0 / float(cell), gained)
+            changed[sel] = gained
+        stale = rows[changed | self.pending[rows]]
+        self.pending[stale] = True
+        for i in stale[_on_the_way(self.memory, self.fields, self.shape, self.cell, pose[:, :2]
+                                   [np.searchsorted(rows, stale)], stale, REPLAN_SLACK)]:
+            self._plan(int(i))
+
+    def descent(self, xy: np.ndarray, goals: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(n, 2) unit vectors of steepest descent of each particle's remembered-map field
+        and (n,) the distance there; the straight line in free space, NaN elsewhere."""
+        n = len(xy)
+        direction, distance = np.full((n, 2), np.nan), np.full(n, np.nan)
+        rows = np.flatnonzero(self.bounded)
+        if rows.size:
+            direction[rows], distance[rows] = descent(self.fields, rows, self.cell[rows],
+                                                      xy[rows])
+        if self.open.any():
+            offset = goals[self.open] - xy[self.open]
+            norm = np.maximum(np.hypot(offset[:, 0], offset[:, 1]), 1e-9)
+            direction[self.open] = offset / norm[:, None]
+            distance[self.open] = norm
+        return direction, distance

@@ -29,9 +29,8 @@ TD_TARGETS = ("double-dqn", "advantage-learning")
 DEVICE_PATTERN = re.compile(r"cpu|auto|cuda(:\d+)?|mps")
 """learner.device: cpu, cuda, cuda:N, auto (cuda when available), mps."""
 
-TEACHERS = ("geodesic", "explorer", "none")
-"""actor.teacher: the geodesic teacher (common.baselines.teacher), the explorer
-(common.baselines.explorer), or none (the paper's method)."""
+TEACHERS = ("geodesic", "none")
+"""actor.teacher: the geodesic teacher (common.baselines.teacher), or none (the paper's method)."""
 
 TEACHER_CONES = ("free-space-mdp", "fixed")
 """actor.teacher_cone: the keys of common.baselines.teacher.TEACHER_CONES."""

@@ -46,9 +46,7 @@ class ActorConfig:
     teacher: str = opt(
         "geodesic",
         "map-aware teacher that labels transitions and acts in a share of episodes: 'geodesic' "
-        "(ON within teacher_angle of the geodesic descent), 'explorer' (the same cone on the map "
-        "as far as the particle's own views have shown it this episode, unseen cells free; for "
-        "networks that remember, learner.network=fast-ray-memory), or 'none' (the paper's method)",
+        "(ON within teacher_angle of the geodesic descent), or 'none' (the paper's method)",
     )
     teacher_cone: str = opt(
         "free-space-mdp",

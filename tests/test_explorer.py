@@ -69,31 +69,3 @@ def test_the_explorer_refuses_maps_without_walls_and_calls_without_focus() -> No
     explorer.start(2)
     with pytest.raises(ValueError, match="focus"):
         explorer(None, np.zeros((2, 3)), np.tile(GOAL, (2, 1)))  # type: ignore[arg-type]
-
-
-def test_the_explorer_as_the_actors_teacher_labels_what_each_particle_has_seen() -> None:
-    from common.baselines.explorer import ExplorerDistances
-    from common.baselines.teacher import teacher_actions
-    from common.sim.sensing import render_images
-
-    maps, cone = [deep_u(), ObstacleMap.free_space()], FreeSpaceMDPCone()
-    teacher = ExplorerDistances(maps, 2)
-    goals = np.array([GOAL[0], [10.0, 0.0]])
-    episodes, map_index = np.array([0, 1]), np.array([0, 1])
-
-    def label(x: float, y: float) -> np.ndarray:
-        pose = np.array([[x, y, 0.0], [0.0, 0.0, 0.0]])
-        image = np.zeros((2, 30, 30), dtype=np.uint8)
-        image[:1] = render_images(maps[0], pose[:1, 0].copy(), pose[:1, 1].copy(),
-                                  pose[:1, 2].copy(), 30)
-        teacher.see(image, pose)
-        direction, distance = teacher.descent(pose[:, :2], goals)
-        return teacher_actions(cone, pose[:, 2], direction, distance, teacher.open)
-
-    teacher.refresh(episodes, map_index, goals)
-    assert list(label(16.0, 30.0)) == [1, 1]  # into the pocket; free space: straight on
-    assert label(45.0, 30.0)[0] == 0  # its closed end seen: turn back
-    assert label(16.0, 30.0)[0] == 0  # and at the mouth too, remembering it
-    teacher.refresh(episodes + np.array([2, 0]), map_index, goals)  # particle 0: a new episode
-    assert label(16.0, 30.0)[0] == 1
-    assert teacher.replans >= 3

@@ -28,7 +28,6 @@ from common.agent.network import (
     greedy_actions,
     load_numpy_state_dict,
 )
-from common.baselines.explorer import ExplorerDistances
 from common.baselines.teacher import TEACHERS, make_cone, teacher_actions
 from common.cliutil import apply_env_defaults
 from common.config import Config, ConfigError, add_config_arguments, load_config
@@ -174,11 +173,7 @@ class Actor:
         self.send_distances = config.replay.shaping > 0 and config.replay.shaping_geodesic
         self.distances = (
             EpisodeDistances(self.env.maps, cfg.num_envs)
-            if self.send_distances or cfg.teacher == "geodesic" else None
-        )
-        # the explorer teacher: a field per particle on what its own views have shown it
-        self.explorer = (
-            ExplorerDistances(self.env.maps, cfg.num_envs) if cfg.teacher == "explorer" else None
+            if self.send_distances or self.teacher else None
         )
         self.goal_distance = self._fresh_distances()
         # particles whose episode the teacher acts in (a share teacher_beta of new episodes)
@@ -188,8 +183,6 @@ class Actor:
 
     def _fresh_distances(self) -> np.ndarray:
         env = self.env
-        if self.explorer is not None:
-            self.explorer.refresh(env.episode_ids, env.map_index, env.goal)
         if self.distances is None:
             return np.full(env.num_envs, np.nan, dtype=np.float32)
         self.distances.refresh(env.episode_ids, env.map_index, env.goal)
@@ -213,11 +206,6 @@ class Actor:
         """uint8 (n,): the teacher's action in each particle's current state, NO_LABEL
         where it does not know the map (free space) or has no teacher."""
         env = self.env
-        if self.explorer is not None:
-            self.explorer.see(self.obs["image"], env.pose)
-            direction, distance = self.explorer.descent(env.pose[:, :2], env.goal)
-            return teacher_actions(self.cone, env.pose[:, 2], direction, distance,
-                                   self.explorer.open)
         if not self.teacher or self.distances is None:
             return np.full(env.num_envs, NO_LABEL, dtype=np.uint8)
         direction, distance = self.distances.descent(env.pose[:, :2], env.goal)

@@ -29,6 +29,9 @@ TD_TARGETS = ("double-dqn", "advantage-learning")
 DEVICE_PATTERN = re.compile(r"cpu|auto|cuda(:\d+)?|mps")
 """learner.device: cpu, cuda, cuda:N, auto (cuda when available), mps."""
 
+PROXY_MODES = ("seen", "straight")
+"""env.proxy: the keys of common.sim.proxy.make_proxy (common.sim.proxy.PROXY_MODES)."""
+
 TEACHERS = ("geodesic", "none")
 """actor.teacher: the geodesic teacher (common.baselines.teacher), or none (the paper's method)."""
 

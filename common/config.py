@@ -27,6 +27,12 @@ class EnvConfig:
     physics: str = opt("default", "physics preset: 'default' (Dt = 4/3) or 'low-noise' (0.133)")
     max_episode_steps: int = opt(500, "control steps before an episode is truncated (50 tau)")
     sensor_width: int = opt(30, "W: body-frame image size in a")
+    proxy: str = opt(
+        "seen",
+        "proxy target the network observes: 'seen' (PROXY_RADIUS along the shortest way "
+        "through what the particle's own views showed it this episode, unseen cells free) or "
+        "'straight' (the paper's: PROXY_RADIUS along the straight line to the target)",
+    )
 
 
 @dataclass
@@ -256,6 +262,7 @@ def validate_choices(config: Config) -> None:
         DEVICE_PATTERN,
         LOSSES,
         NETWORK_NAMES,
+        PROXY_MODES,
         TD_TARGETS,
         TEACHER_CONES,
         TEACHERS,
@@ -271,6 +278,7 @@ def validate_choices(config: Config) -> None:
     check("learner.loss", config.learner.loss, LOSSES)
     check("learner.td_target", config.learner.td_target, TD_TARGETS)
     check("env.physics", config.env.physics, sorted(PRESETS))
+    check("env.proxy", config.env.proxy, PROXY_MODES)
     check("actor.teacher", config.actor.teacher, TEACHERS)
     check("actor.teacher_cone", config.actor.teacher_cone, TEACHER_CONES)
     for section, names, known in (("actor", config.actor.maps, (*MAP_NAMES, *MAP_FAMILIES)),

@@ -2,6 +2,7 @@
 through common.sim.rollout, so what an agent sees in training is what it sees when scored."""
 
 import numpy as np
+import pytest
 
 from common.baselines.policies import AlwaysOnPolicy, observe, run_episodes
 from common.params import PROXY_RADIUS, PhysicsParams
@@ -26,7 +27,7 @@ class _Seeing:
 
 
 def test_the_vector_env_shows_each_particle_what_rollout_observe_gives() -> None:
-    env = ColloidNavVectorEnv(12, ["FreeSpace", "TrainA", "Moon"])
+    env = ColloidNavVectorEnv(12, ["FreeSpace", "TrainA", "Moon"], proxy="straight")
     obs, _ = env.reset(seed=4)
     for _ in range(3):
         obs, *_ = env.step(np.ones(12, dtype=np.int64))
@@ -37,9 +38,10 @@ def test_the_vector_env_shows_each_particle_what_rollout_observe_gives() -> None
         np.testing.assert_array_equal(obs["goal_offset"][i], one["goal_offset"][0])
 
 
-def test_run_episodes_steps_and_observes_as_the_vector_env() -> None:
+@pytest.mark.parametrize("proxy", ["straight", "seen"])
+def test_run_episodes_steps_and_observes_as_the_vector_env(proxy: str) -> None:
     moon = get_map("Moon")
-    env = ColloidNavVectorEnv(6, moon, max_episode_steps=1000)
+    env = ColloidNavVectorEnv(6, moon, max_episode_steps=1000, proxy=proxy)
     starts = np.column_stack([moon.sample_free(np.random.default_rng(1), 6), np.arange(6.0)])
     goals = starts[:, :2] + 500.0  # off the map: never reached
     env.reset(seed=0, options={"start": starts, "goal": goals})
@@ -50,6 +52,7 @@ def test_run_episodes_steps_and_observes_as_the_vector_env() -> None:
         images.append(obs["image"])
         offsets.append(obs["goal_offset"])
     policy = _Seeing()
+    policy.proxy = proxy
     out = run_episodes(policy, moon, starts, goals, PhysicsParams(), np.random.default_rng(7),
                        max_steps=21, record=True)
     np.testing.assert_array_equal(out["trajectories"][20], env.pose)

@@ -25,6 +25,7 @@ from common.agent.network import (
 from common.agent.qnetwork import QNetwork
 from common.params import SENSOR_WIDTH
 from common.sim.memory import ObstacleMemory, reads_memory
+from common.sim.proxy import DEFAULT_PROXY, PROXY_MODES
 
 _CKPT = re.compile(r"^ckpt-(\d+)\.pt$")
 
@@ -36,14 +37,24 @@ class QNetworkPolicy:
     images from what each particle's own views showed this episode, placed by its pose:
     `run_episodes` calls `start(n)` and `focus(rows)` as for any policy with memory.
     Without `start`, such a network acts with an empty memory.
+
+    `proxy` is the proxy planner the network was trained with (`common.sim.proxy`, a
+    checkpoint's env.proxy): `run_episodes` plans its observations' proxy targets with it,
+    and a user's own loop gets the same agent from an env made with
+    `proxy=policy.proxy` and `policy.act(observation)`.
     """
 
     needs_image = True
 
-    def __init__(self, net: QNetwork, arch: str, version: int = -1) -> None:
+    def __init__(self, net: QNetwork, arch: str, version: int = -1,
+                 proxy: str = DEFAULT_PROXY) -> None:
+        if proxy not in PROXY_MODES:
+            raise ValueError(f"unknown proxy mode {proxy!r}; choose one of "
+                             f"{', '.join(PROXY_MODES)}")
         self.net = net.eval()
         self.arch = arch
         self.version = version
+        self.proxy = proxy
         self.memory: ObstacleMemory | None = None
         self.rows = np.zeros(0, dtype=np.int64)
 
@@ -56,9 +67,10 @@ class QNetworkPolicy:
         self.rows = np.asarray(rows, dtype=np.int64)
 
     @classmethod
-    def untrained(cls, arch: str, seed: int = 0, width: int = SENSOR_WIDTH) -> QNetworkPolicy:
+    def untrained(cls, arch: str, seed: int = 0, width: int = SENSOR_WIDTH,
+                  proxy: str = DEFAULT_PROXY) -> QNetworkPolicy:
         torch.manual_seed(seed)
-        return cls(build_network(arch, width), arch)
+        return cls(build_network(arch, width), arch, proxy=proxy)
 
     @property
     def sensor_width(self) -> int:
@@ -86,6 +98,13 @@ class QNetworkPolicy:
             image = image.copy()
             self.memory.draw(image, pose, self.rows)
         return greedy_actions(self.net, image, observation["goal_offset"])
+
+    def act(self, observation: dict[str, np.ndarray]) -> int:
+        """The greedy action (0 OFF, 1 ON) for one observation of a `ColloidNavEnv`."""
+        image = np.asarray(observation["image"], dtype=np.uint8)
+        image = image.reshape(1, *image.shape[-2:])
+        offset = np.asarray(observation["goal_offset"], dtype=np.float32).reshape(1, 2)
+        return int(greedy_actions(self.net, image, offset)[0])
 
     def q(self, observation: dict[str, np.ndarray]) -> np.ndarray:
         return q_values(self.net, observation["image"], observation["goal_offset"])
@@ -122,4 +141,6 @@ def load_policy(path: str | Path) -> QNetworkPolicy:
     net = build_network(arch, int(learner["config"].get("sensor_width", SENSOR_WIDTH)))
     net.load_state_dict(learner.get("acting", learner["online"]))  # what actors act on
     version = int(payload.get("counters", {}).get("weights_version", learner.get("updates", -1)))
-    return QNetworkPolicy(net, arch, version)
+    # checkpoints from before the proxy planner were trained on the straight proxy
+    proxy = (payload.get("config") or {}).get("env", {}).get("proxy", "straight")
+    return QNetworkPolicy(net, arch, version, proxy)

@@ -16,6 +16,7 @@ import numpy as np
 from common.params import SENSOR_WIDTH, PhysicsParams
 from common.sim import rollout
 from common.sim.physics import GridMap
+from common.sim.proxy import ProxyPlanner, make_proxy
 from common.sim.reward import reached
 from common.sim.sensing import body_frame_goal_offset
 
@@ -142,13 +143,21 @@ register_policy("rule", RulePolicy)
 register_policy("mdp", _mdp_policy)
 
 
+def proxy_mode(policy: Policy) -> str:
+    """The proxy planner a policy acts on (`common.sim.proxy`): its `proxy` attribute, else
+    "straight" (reference policies read the pose and goal themselves)."""
+    return str(getattr(policy, "proxy", "straight"))
+
+
 def observe(
-    policy: Policy, obstacle_map: GridMap, pose: np.ndarray, goal: np.ndarray
+    policy: Policy, obstacle_map: GridMap, pose: np.ndarray, goal: np.ndarray,
+    planner: ProxyPlanner | None = None, rows: np.ndarray | None = None,
 ) -> dict[str, np.ndarray]:
     """The observation `common.sim.rollout.observe` gives `policy`: images (of the policy's
-    `sensor_width`, default SENSOR_WIDTH) only if the policy needs them."""
+    `sensor_width`, default SENSOR_WIDTH) only if the policy needs them; the proxy of
+    `planner` (particles `rows` of its batch) where one is given."""
     width = getattr(policy, "sensor_width", SENSOR_WIDTH) if policy.needs_image else None
-    return rollout.observe(obstacle_map, pose, goal, width)
+    return rollout.observe(obstacle_map, pose, goal, width, planner, rows)
 
 
 def run_episodes(
@@ -167,7 +176,8 @@ def run_episodes(
     `common.sim.rollout`, as the environments do. A particle is done (frozen) once its centre
     is within TARGET_RADIUS of its goal at the end of a control step. An `EpisodicPolicy` is
     told `start(N)` once and `focus(rows)` before each step, the rows of the particles it is
-    about to act for.
+    about to act for. The observations' proxy targets are planned by the policy's
+    `proxy_mode`, one planner per call, as the environments plan them.
     Returns success bool
     (N,), arrival_time float (N,) in tau (nan if not reached), path_length (N,) in a (the
     paper's L: sum of Euclidean step lengths between control updates, up to arrival or the
@@ -183,6 +193,8 @@ def run_episodes(
     episodic = policy if isinstance(policy, EpisodicPolicy) else None
     if episodic is not None:
         episodic.start(n)
+    planner = make_proxy(proxy_mode(policy), n)
+    planner.reset(np.arange(n), pose, goals)
     if record:
         trajectories = np.empty((max_steps + 1, n, 3))
         trajectories[0] = pose
@@ -196,7 +208,7 @@ def run_episodes(
         sub_pose, sub_goal = pose[active], goals[active]
         if episodic is not None:
             episodic.focus(active)
-        obs = observe(policy, obstacle_map, sub_pose, sub_goal)
+        obs = observe(policy, obstacle_map, sub_pose, sub_goal, planner, active)
         actions = np.asarray(policy(obs, sub_pose, sub_goal))
         moved, _ = rollout.advance(obstacle_map, sub_pose, actions, params, rng)
         path_length[active] += np.hypot(moved[:, 0] - sub_pose[:, 0],
@@ -232,6 +244,7 @@ __all__ = [
     "censored_mean_time",
     "make_policy",
     "observe",
+    "proxy_mode",
     "register_policy",
     "run_episodes",
 ]

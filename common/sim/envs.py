@@ -20,6 +20,7 @@ from common.params import SENSOR_WIDTH, PhysicsParams, physics_preset
 from common.sim.mapgen import MAP_FAMILIES, get_map
 from common.sim.maps import ObstacleMap, load_map
 from common.sim.memory import MEMORY_PLANES, ObstacleMemory
+from common.sim.proxy import DEFAULT_PROXY, make_proxy
 from common.sim.reward import compute_reward, reached
 from common.sim.rollout import advance, observe
 from common.sim.tasks import DEFAULT_DISTANCE_RANGE, FreshMaps, sample_tasks
@@ -60,6 +61,9 @@ class ColloidNavEnv(gym.Env):
     """One colloidal robot: actions 0 = OFF, 1 = ON; reward 1 on reaching the goal.
 
     `reset(options=...)` takes "start" (x, y, theta) and "goal" (x, y) to set the task.
+    `proxy` is the proxy target's planner (`common.sim.proxy`): "seen" (default: the
+    shortest way through what the particle has seen this episode) or "straight" (the
+    paper's); `info["proxy"]` is the world point the observation's goal offset points to.
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 10}
@@ -75,8 +79,11 @@ class ColloidNavEnv(gym.Env):
         sensor_width: int = SENSOR_WIDTH,
         channel_first: bool = False,
         render_mode: str | None = None,
+        proxy: str = DEFAULT_PROXY,
     ) -> None:
         self.map = resolve_map(obstacle_map, map_path)
+        self.planner = make_proxy(proxy, 1)
+        self.proxy = self.planner.mode
         self.params = resolve_physics(physics)
         self.max_episode_steps = int(max_episode_steps)
         self.distance_range = (float(distance_range[0]), float(distance_range[1]))
@@ -87,10 +94,12 @@ class ColloidNavEnv(gym.Env):
         self.action_space = spaces.Discrete(2)
         self._pose = np.zeros((1, 3))
         self._goal = np.zeros((1, 2))
+        self._proxy = np.zeros((1, 2))
         self._steps = 0
 
     def _observation(self) -> dict[str, np.ndarray]:
-        obs = observe(self.map, self._pose, self._goal, self.sensor_width)
+        obs = observe(self.map, self._pose, self._goal, self.sensor_width, self.planner)
+        self._proxy = obs["proxy"]
         image = obs["image"][0]
         if self.channel_first:
             image = image[None]
@@ -103,6 +112,7 @@ class ColloidNavEnv(gym.Env):
             "position": position,
             "orientation": float(self._pose[0, 2]),
             "goal": goal,
+            "proxy": self._proxy[0].copy(),
             "collided": bool(collided),
             "distance": float(np.hypot(*(goal - position))),
             "is_success": bool(reached(position, goal)),
@@ -124,6 +134,7 @@ class ColloidNavEnv(gym.Env):
         self._pose[0] = start
         self._goal[0] = goal
         self._steps = 0
+        self.planner.reset(np.zeros(1, dtype=np.int64), self._pose, self._goal)
         return self._observation(), self._info()
 
     def step(self, action: int) -> tuple[dict[str, np.ndarray], float, bool, bool, dict]:
@@ -133,10 +144,11 @@ class ColloidNavEnv(gym.Env):
         self._pose, collided = advance(self.map, self._pose, actions, self.params,
                                        self.np_random)
         self._steps += 1
+        obs = self._observation()
         info = self._info(bool(collided[0]))
         terminated = info["is_success"]
         truncated = not terminated and self._steps >= self.max_episode_steps
-        return self._observation(), float(terminated), terminated, truncated, info
+        return obs, float(terminated), terminated, truncated, info
 
     # The reward for relabelling is the module-level `compute_reward` (common.sim.reward), not a
     # method: a `compute_reward` method makes Stable-Baselines3 treat the env as a GoalEnv.
@@ -203,6 +215,7 @@ class ColloidNavVectorEnv(VectorEnv):
         fresh_map_slots: int = 4,
         episodes_per_map: int = 8,
         obstacle_memory: bool = False,
+        proxy: str = DEFAULT_PROXY,
     ) -> None:
         if obstacle_map is not None:  # the keyword gymnasium.make_vec passes from the registry
             maps = obstacle_map
@@ -242,6 +255,9 @@ class ColloidNavVectorEnv(VectorEnv):
         n = self.num_envs
         self.pose = np.zeros((n, 3))
         self.goal = np.zeros((n, 2))
+        self.planner = make_proxy(proxy, n)
+        self.proxy = self.planner.mode
+        self.proxy_point = np.zeros((n, 2))
         self.map_index = np.zeros(n, dtype=np.int64)
         self.steps = np.zeros(n, dtype=np.int64)
         self.episode_ids = np.zeros(n, dtype=np.int64)
@@ -270,6 +286,7 @@ class ColloidNavVectorEnv(VectorEnv):
         if "goal" in options:
             self.goal[idx] = np.broadcast_to(np.asarray(options["goal"], float), (idx.size, 2))
         self.steps[idx] = 0
+        self.planner.reset(idx, self.pose[idx], self.goal[idx])
         if self.memory is not None:
             self.memory.reset(idx)
         self.episode_ids[idx] = self._episodes_started + np.arange(idx.size)
@@ -284,8 +301,9 @@ class ColloidNavVectorEnv(VectorEnv):
         offset = np.empty((idx.size, 2), dtype=np.float32)
         for m in np.unique(map_index):
             sel = np.flatnonzero(map_index == m)
-            obs = observe(self.maps[m], pose[sel], goal[sel], w)
+            obs = observe(self.maps[m], pose[sel], goal[sel], w, self.planner, idx[sel])
             image[sel], offset[sel] = obs["image"], obs["goal_offset"]
+            self.proxy_point[idx[sel]] = obs["proxy"]
         if self.memory is not None:
             self.memory.draw(image, pose, idx)
         if self.channel_first:
@@ -333,6 +351,7 @@ class ColloidNavVectorEnv(VectorEnv):
             "map_index": self.map_index.copy(),
         }
         obs = self._observe()
+        info["proxy"] = self.proxy_point.copy()
         if done.any():
             # Render once: the reached states are the final observations; only the particles
             # that start a new episode need a fresh one.

@@ -2,8 +2,9 @@
 (the Gymnasium environments), evaluation and the report all take.
 
 An observation is a dict of
-- "goal_offset": float32 (N, 2), the goal's body-frame offset (forward, left) in a, clipped
-  to PROXY_RADIUS (the paper's local proxy goal: no global planner);
+- "goal_offset": float32 (N, 2), the body-frame offset (forward, left) in a of the proxy
+  target within PROXY_RADIUS: by default the paper's (the goal clipped to PROXY_RADIUS along
+  the straight line), or that of a `common.sim.proxy` planner;
 - "image": uint8 (N, W, W) of 0/1, the body-frame neighbourhood (`common.sim.sensing`);
   left out where the caller needs no image (reference policies that ignore it).
 """
@@ -14,6 +15,7 @@ import numpy as np
 
 from common.params import PROXY_RADIUS, SENSOR_WIDTH, PhysicsParams
 from common.sim.physics import GridMap, advance_actions
+from common.sim.proxy import ProxyPlanner
 from common.sim.sensing import body_frame_goal_offset, render_images
 
 __all__ = ["advance", "goal_offset", "observe"]
@@ -28,13 +30,32 @@ def goal_offset(pose: np.ndarray, goal: np.ndarray) -> np.ndarray:
 
 
 def observe(
-    obstacle_map: GridMap, pose: np.ndarray, goal: np.ndarray, width: int | None = SENSOR_WIDTH
+    obstacle_map: GridMap,
+    pose: np.ndarray,
+    goal: np.ndarray,
+    width: int | None = SENSOR_WIDTH,
+    planner: ProxyPlanner | None = None,
+    rows: np.ndarray | None = None,
 ) -> dict[str, np.ndarray]:
     """The observation of N particles at `pose` (N, 3) with goals `goal` (N, 2) on one map;
-    with `width` None, the goal offset only."""
-    obs = {"goal_offset": goal_offset(pose, goal)}
-    if width is not None:
-        obs["image"] = render_images(obstacle_map, pose[:, 0], pose[:, 1], pose[:, 2], width)
+    with `width` None, the goal offset only. With a `planner`, the offset is that of its
+    proxy for particles `rows` of its batch (default 0..N-1), which also go in the
+    observation as "proxy", float64 (N, 2) world points; its images are rendered even
+    where `width` is None (and then left out)."""
+    obs: dict[str, np.ndarray] = {}
+    w = width if width is not None or planner is None or not planner.needs_image else SENSOR_WIDTH
+    image = None
+    if w is not None:
+        image = render_images(obstacle_map, pose[:, 0], pose[:, 1], pose[:, 2], w)
+        if width is not None:
+            obs["image"] = image
+    if planner is None:
+        obs["goal_offset"] = goal_offset(pose, goal)
+        return obs
+    rows = np.arange(len(pose)) if rows is None else rows
+    proxy = planner.points(rows, image, pose, goal)
+    obs["goal_offset"] = goal_offset(pose, proxy)
+    obs["proxy"] = proxy
     return obs
 
 

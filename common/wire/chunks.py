@@ -53,6 +53,8 @@ MAX_DISTANCE = 1e7
 
 _XY = abs_at_most(MAX_POSITION, f"{{name}}: |x| or |y| > {MAX_POSITION:g}", slice(0, 2))
 _THETA = abs_at_most(MAX_ANGLE, f"{{name}}: |theta| > {MAX_ANGLE:g}", 2)
+_PROXY = nan_or_within(
+    -MAX_POSITION, MAX_POSITION, f"{{name}}: NaN or |x|, |y| <= {MAX_POSITION:g}")
 _DISTANCE = nan_or_within(
     0.0, MAX_DISTANCE, f"{{name}} must be NaN or a distance in [0, {MAX_DISTANCE:g}]"
 )
@@ -72,6 +74,9 @@ class TransitionChunk:
     they may be absent on the wire (senders from before reward shaping) and then read NaN.
     `teacher_action` is the action a map-aware teacher would take in `pose` (0, 1), or
     NO_LABEL where no teacher knows the map; the agent's network never reads it.
+    `proxy` / `next_proxy` are the world points the observations of pose / next_pose point
+    to for the episode's goal (`common.sim.proxy`); NaN (or absent on the wire): the goal,
+    clipped to `radius` along the straight line.
     `stream` and `seq` are the chunk's identity: its sender's random 64-bit stream id and the
     chunk's number in that stream (from 1). The replay stores a chunk id once and
     acknowledges repeats without storing them, so a sender may resend what it has not seen
@@ -100,6 +105,9 @@ class TransitionChunk:
         "<f4", checks=(_DISTANCE,), default=np.nan, optional=True)
     teacher_action: np.ndarray = column("|u1", checks=(at_most(
         NO_LABEL, f"teacher_action not in {{0, 1, {NO_LABEL} (none)}}"),), default=NO_LABEL)
+    proxy: np.ndarray = column("<f8", (2,), checks=(_PROXY,), default=np.nan, optional=True)
+    next_proxy: np.ndarray = column(
+        "<f8", (2,), checks=(_PROXY,), default=np.nan, optional=True)
     width: int = SENSOR_WIDTH
     radius: float = PROXY_RADIUS
     planes: int = 1
@@ -194,7 +202,10 @@ def make_chunk(
         if col.image:
             arrays[name] = pack_images(value, planes)
         elif col.trail:
-            arrays[name] = np.ascontiguousarray(value, dtype=col.dtype)
+            value = np.asarray(value, dtype=col.dtype)
+            if value.ndim == 0:  # a default: every row
+                value = np.broadcast_to(value, (n, *col.trail))
+            arrays[name] = np.ascontiguousarray(value)
         else:  # one value per row; a scalar broadcasts
             arrays[name] = np.empty(n, dtype=col.dtype)
             arrays[name][...] = value
@@ -237,7 +248,7 @@ class ChunkSpec(Spec):
         arrays = {
             key: decode_array(fields[key], key, col.dtype, col.shape(n, w, planes))
             if key in fields
-            else np.full(n, col.default, dtype=col.dtype)
+            else np.full(col.shape(n, w, planes), col.default, dtype=col.dtype)
             for key, col in CHUNK_COLUMNS.items()
         }
         return TransitionChunk(

@@ -90,7 +90,7 @@ class ChunkBuffer:
 
     FIELDS = ("episode_id", "step", "image", "next_image", "pose", "next_pose", "goal",
               "action", "reward", "terminated", "truncated", "goal_distance",
-              "next_goal_distance", "teacher_action")
+              "next_goal_distance", "teacher_action", "proxy", "next_proxy")
 
     def __init__(self) -> None:
         self.clear()
@@ -144,6 +144,7 @@ class Actor:
             fresh_map_slots=cfg.fresh_map_slots,
             episodes_per_map=cfg.episodes_per_map,
             obstacle_memory=reads_memory(self.net),
+            proxy=config.env.proxy,
         )
         self.version = -1
         self.learner_updates = 0
@@ -253,7 +254,7 @@ class Actor:
         teacher_action = self.teacher_actions()
         by_teacher = self.by_teacher & (teacher_action != NO_LABEL)
         actions = np.where(by_teacher, teacher_action, actions)
-        pose, goal = env.pose.copy(), env.goal.copy()
+        pose, goal, proxy = env.pose.copy(), env.goal.copy(), env.proxy_point.copy()
         episode_id, step_index = env.episode_ids.copy(), env.steps.copy()
         map_index = env.map_index.copy()
         obs, reward, terminated, truncated, info = env.step(actions)
@@ -294,6 +295,8 @@ class Actor:
             goal_distance=goal_distance,
             next_goal_distance=next_goal_distance,
             teacher_action=teacher_action,
+            proxy=proxy,
+            next_proxy=info["proxy"],
         )
         self.metrics.labelled.inc(int((teacher_action != NO_LABEL).sum()))
         self.buffer.add(**transitions)

@@ -172,7 +172,7 @@ def imitate(maps: list[ObstacleMap], s: Settings, params: PhysicsParams | None =
     rng = np.random.default_rng(s.seed + 1)
     plans = plan_targets(maps, s, params, progress)
     net = build_network(s.network)
-    policy = QNetworkPolicy(net, s.network)
+    policy = QNetworkPolicy(net, s.network, proxy="straight")
     opt = torch.optim.Adam(net.parameters(), lr=s.lr)
     parts: dict[str, list[np.ndarray]] = {"image": [], "target": [], "label": []}
     rounds = []

@@ -160,7 +160,8 @@ def run_service(args: argparse.Namespace, config: Config) -> int:
     subscriber = WeightsSubscriber(args.learner, heartbeat_s=config.learner.weights_heartbeat_s,
                                    keys=keys)
     metrics.weights_link.follow(subscriber)
-    policy = QNetworkPolicy.untrained(config.learner.network, width=config.env.sensor_width)
+    policy = QNetworkPolicy.untrained(config.learner.network, width=config.env.sensor_width,
+                                      proxy=config.env.proxy)
     stop = False
 
     def request_stop(signum: int, _frame: object) -> None:

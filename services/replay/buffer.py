@@ -222,9 +222,13 @@ class ReplayBuffer:
         goal = d["goal"][slots]
         relabelled = self._hindsight_goals(slots, goal)
         ret = self._n_step_return(slots, goal, relabelled, pose)
-        # s and s_n in one call: the proxy projection of the goal seen from both poses.
+        # s and s_n in one call: the proxy target seen from both poses. The actor's planned
+        # proxy holds for the episode's own goal; a relabelled goal (or a sender without
+        # proxies, NaN) takes the straight line, clipped to the radius.
         both = np.concatenate([pose, d["next_pose"][ret.last]])
-        goals = np.concatenate([goal, goal])
+        planned = np.concatenate([d["proxy"][slots], d["next_proxy"][ret.last]])
+        own = (np.tile(~relabelled, 2) & np.isfinite(planned).all(axis=1))[:, None]
+        goals = np.where(own, planned, np.concatenate([goal, goal]))
         radius = np.tile(d["radius"][slots].astype(np.float64), 2)
         offsets = body_frame_goal_offset(
             both[:, 0], both[:, 1], both[:, 2], goals[:, 0], goals[:, 1], radius=radius

@@ -226,7 +226,8 @@ def save_policy(policy: QNetworkPolicy, path: Path, updates: int) -> None:
     config = {"network": policy.arch, "sensor_width": policy.sensor_width}
     payload = {"learner": {"online": policy.net.state_dict(), "config": config,
                            "updates": updates},
-               "counters": {"weights_version": updates}, "config": {}}
+               "counters": {"weights_version": updates},
+               "config": {"env": {"proxy": policy.proxy}}}
     torch.save(payload, path)
 
 

@@ -32,8 +32,9 @@ DEVICE_PATTERN = re.compile(r"cpu|auto|cuda(:\d+)?|mps")
 PROXY_MODES = ("seen", "straight")
 """env.proxy: the keys of common.sim.proxy.make_proxy (common.sim.proxy.PROXY_MODES)."""
 
-TEACHERS = ("geodesic", "none")
-"""actor.teacher: the geodesic teacher (common.baselines.teacher), or none (the paper's method)."""
+TEACHERS = ("geodesic", "proxy", "none")
+"""actor.teacher: the geodesic teacher or the cone towards the seen proxy
+(common.baselines.teacher), or none (the paper's method)."""
 
 TEACHER_CONES = ("free-space-mdp", "fixed")
 """actor.teacher_cone: the keys of common.baselines.teacher.TEACHER_CONES."""

@@ -51,8 +51,10 @@ class ActorConfig:
     episodes_per_map: int = opt(8, "episodes a family's map serves before a fresh one replaces it")
     teacher: str = opt(
         "geodesic",
-        "map-aware teacher that labels transitions and acts in a share of episodes: 'geodesic' "
-        "(ON within teacher_angle of the geodesic descent), or 'none' (the paper's method)",
+        "teacher that labels transitions and acts in a share of episodes: 'geodesic' (knows "
+        "the map: ON within the cone about the geodesic descent), 'proxy' (knows what the "
+        "particle has seen: ON within the cone towards the seen proxy target), or 'none' "
+        "(the paper's method)",
     )
     teacher_cone: str = opt(
         "free-space-mdp",

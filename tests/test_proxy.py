@@ -132,7 +132,7 @@ def test_the_straight_proxy_is_the_papers() -> None:
 def test_env_proxy_is_a_setting() -> None:
     assert load_config(None, ["env.proxy=straight"]).env.proxy == "straight"
     assert load_config(None, []).env.proxy == "seen"
-    with pytest.raises(ConfigError, match="env.proxy"):
+    with pytest.raises(ConfigError, match=r"env\.proxy"):
         load_config(None, ["env.proxy=curved"])
 
 

@@ -10,6 +10,11 @@ distance to the goal (`common.sim.geodesic`), else OFF to let rotational diffusi
 particle. One Dijkstra per episode; a step costs five field look-ups per particle. On maps
 without a distance field (free space, periodic maps) it gives no label.
 
+`proxy`: ON when the heading lies within the cone about the direction to the proxy target
+planned on what the particle has seen (`common.sim.proxy`, env.proxy=seen), at the distance
+to that point. It knows only what the agent could know: it labels every step, free space
+included.
+
 `mdp`: the MDP planner's policy for a bank of targets (`MDPBankPolicy`), planned per map and
 target and cached on disk. It is a reference for `colloidnav bench teacher`: planning takes
 seconds per target, too slow for maps drawn fresh every few episodes.
@@ -130,6 +135,33 @@ def cone_or_straight(cone: FixedCone | FreeSpaceMDPCone, pose: np.ndarray, goal:
     direction[unknown] = straight[unknown] / norm[unknown, None]
     distance[unknown] = norm[unknown]
     return cone_actions(pose[:, 2], direction, cone.half_angle(distance)).astype(np.int64)
+
+
+def proxy_cone_actions(cone: FixedCone | FreeSpaceMDPCone, pose: np.ndarray,
+                       proxy: np.ndarray) -> np.ndarray:
+    """uint8 (n,): the `proxy` teacher's actions for poses (n, 3) heading for world proxy
+    points (n, 2): the cone about the direction to each point at the distance to it."""
+    offset = np.asarray(proxy, dtype=np.float64) - pose[:, :2]
+    distance = np.hypot(offset[:, 0], offset[:, 1])
+    direction = offset / np.maximum(distance, 1e-9)[:, None]
+    return cone_actions(pose[:, 2], direction, cone.half_angle(distance))
+
+
+class ProxyConePolicy:
+    """The `proxy` teacher as a policy (`common.baselines.policies.Policy`): the cone about
+    the direction to the seen proxy, which `run_episodes` plans because of `proxy`."""
+
+    needs_image = False
+    proxy = "seen"
+
+    def __init__(self, cone: FixedCone | FreeSpaceMDPCone) -> None:
+        self.cone = cone
+
+    def __call__(
+        self, observation: dict[str, np.ndarray], pose: np.ndarray, goal: np.ndarray
+    ) -> np.ndarray:
+        pose = np.asarray(pose, dtype=np.float64)
+        return proxy_cone_actions(self.cone, pose, observation["proxy"]).astype(np.int64)
 
 
 class GeodesicPolicy:

@@ -28,7 +28,7 @@ from common.agent.network import (
     greedy_actions,
     load_numpy_state_dict,
 )
-from common.baselines.teacher import TEACHERS, make_cone, teacher_actions
+from common.baselines.teacher import TEACHERS, make_cone, proxy_cone_actions, teacher_actions
 from common.cliutil import apply_env_defaults
 from common.config import Config, ConfigError, add_config_arguments, load_config
 from common.logsetup import add_logging_arguments, setup_logging
@@ -174,7 +174,7 @@ class Actor:
         self.send_distances = config.replay.shaping > 0 and config.replay.shaping_geodesic
         self.distances = (
             EpisodeDistances(self.env.maps, cfg.num_envs)
-            if self.send_distances or self.teacher else None
+            if self.send_distances or cfg.teacher == "geodesic" else None
         )
         self.goal_distance = self._fresh_distances()
         # particles whose episode the teacher acts in (a share teacher_beta of new episodes)
@@ -205,8 +205,11 @@ class Actor:
 
     def teacher_actions(self) -> np.ndarray:
         """uint8 (n,): the teacher's action in each particle's current state, NO_LABEL
-        where it does not know the map (free space) or has no teacher."""
+        where it does not know the map (free space) or has no teacher; the `proxy` teacher
+        labels every state, by the cone towards the observation's proxy point."""
         env = self.env
+        if self.config.actor.teacher == "proxy":
+            return proxy_cone_actions(self.cone, env.pose, env.proxy_point)
         if not self.teacher or self.distances is None:
             return np.full(env.num_envs, NO_LABEL, dtype=np.uint8)
         direction, distance = self.distances.descent(env.pose[:, :2], env.goal)

@@ -20,7 +20,13 @@ import numpy as np
 
 from common.baselines.explorer import explorer_for
 from common.baselines.policies import Policy, RulePolicy, censored_mean_time, run_episodes
-from common.baselines.teacher import TEACHER_CONES, GeodesicPolicy, MDPBankPolicy, make_cone
+from common.baselines.teacher import (
+    TEACHER_CONES,
+    GeodesicPolicy,
+    MDPBankPolicy,
+    ProxyConePolicy,
+    make_cone,
+)
 from common.config import Config
 from common.params import physics_preset
 from common.sim.mapgen import TEST_MAPS, get_map, procedural_map
@@ -100,6 +106,8 @@ def run(args: argparse.Namespace) -> int:
         row: dict = {"split": "held-out (ceiling only)" if name in TEST_MAPS else "training"}
         row["rule"] = _score(RulePolicy(), m, starts, goals, args.seed, max_steps)
         row["explorer"] = _score(explorer_for(m, cone), m, starts, goals, args.seed, max_steps)
+        row["proxy_cone"] = _score(ProxyConePolicy(cone), m, starts, goals, args.seed,
+                                   max_steps)
         row["geodesic"] = _score(GeodesicPolicy(m, cone), m, starts, goals, args.seed,
                                  max_steps)
         if args.mdp_targets > 0 and not m.unbounded and m.grid.size <= MDP_MAX_CELLS:

@@ -54,8 +54,10 @@ def _section(config: Any, name: str) -> dict[str, Any]:
 
 def training_setup(config: Any) -> dict[str, Any]:
     """What a checkpoint's run was trained on and how: its training maps and their weights,
-    the teacher, its episode share, the large-margin weight, and the method's label."""
+    the teacher, its episode share, the large-margin weight, the proxy target it observed
+    (runs from before env.proxy had the straight one) and the method's label."""
     actor, learner = _section(config, "actor"), _section(config, "learner")
+    proxy = str(_section(config, "env").get("proxy", "straight") or "straight")
     teacher = str(actor.get("teacher", "none") or "none")
     margin_weight = float(learner.get("margin_weight", 0.0) or 0.0)
     maps = actor.get("maps")
@@ -69,18 +71,21 @@ def training_setup(config: Any) -> dict[str, Any]:
         "teacher_angle": actor.get("teacher_angle") if teacher != "none" else None,
         "teacher_beta": actor.get("teacher_beta") if teacher != "none" else None,
         "margin_weight": margin_weight,
+        "proxy": proxy,
         "recorded": "teacher" in actor or "margin_weight" in learner,
     }
-    setup["method"] = method_label(teacher, margin_weight)
+    setup["method"] = method_label(teacher, margin_weight, proxy)
     return setup
 
 
-def method_label(teacher: str, margin_weight: float) -> str:
+def method_label(teacher: str, margin_weight: float, proxy: str = "straight") -> str:
     """'with teacher (geodesic)' or "paper's method (no teacher)": without a teacher there
-    are no labels, so the large-margin weight does nothing."""
+    are no labels, so the large-margin weight does nothing; ', seen proxy' where the agent
+    observed the proxy planned on what it had seen (env.proxy=seen)."""
+    suffix = "" if proxy == "straight" else f", {proxy} proxy"
     if teacher == "none":
-        return PAPER_METHOD
-    return f"with teacher ({teacher})" + ("" if margin_weight else ", no margin loss")
+        return PAPER_METHOD + suffix
+    return f"with teacher ({teacher})" + ("" if margin_weight else ", no margin loss") + suffix
 
 
 def describe_maps(setup: dict[str, Any]) -> str:

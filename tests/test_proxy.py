@@ -68,6 +68,25 @@ def test_the_proxy_goes_round_a_remembered_u() -> None:
         assert point[1] > 50.0 or point[0] < x, (x, point)
 
 
+def test_the_sighted_proxy_points_where_the_particle_can_go_straight() -> None:
+    m = u_trap()
+    planner = SeenProxy(1, sight=True)
+    planner.reset(np.zeros(1, dtype=np.int64), np.array([[20.0, 40.0, 0.0]]), GOAL)
+    look(planner, m, 40.0)
+    # at x = 40, back in the U: the path point 30 a along lies behind its upper arm ...
+    plain = SeenProxy(1)
+    plain.reset(np.zeros(1, dtype=np.int64), np.array([[20.0, 40.0, 0.0]]), GOAL)
+    for x, theta in ((40.0, 0.0), (50.0, 0.0), (40.0, np.pi)):
+        behind = look(plain, m, x, theta)
+    assert m.blocked(np.linspace([40.0, 40.0], behind, 50)).any()
+    look(planner, m, 50.0)
+    point = look(planner, m, 40.0, np.pi)
+    # ... the sighted one lies the same distance away, in a direction with no wall before it
+    assert np.hypot(*(point - [40.0, 40.0])) == pytest.approx(PROXY_RADIUS, abs=1e-6)
+    toward = np.linspace([40.0, 40.0], [40.0, 40.0] + 0.35 * (point - [40.0, 40.0]), 50)
+    assert not m.blocked(toward).any() and point[0] < 40.0
+
+
 def test_the_memory_is_empty_at_the_start_of_each_episode() -> None:
     m = u_trap()
     env = ColloidNavVectorEnv(1, m, proxy="seen", max_episode_steps=1000)

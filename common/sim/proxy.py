@@ -20,6 +20,11 @@ see its nearest cell past what it remembers, or when it had no plan. A particle 
 path heads for the path's point PROXY_RADIUS along from the path cell nearest to it, less
 its distance from that cell. Everything per step runs in one numba kernel for all particles.
 
+"seen-sight" (`SeenProxy(sight=True)`) plans the same way but points to the farthest of the
+path's points within PROXY_RADIUS that the particle can see past what it remembers, at the
+path's length to the target (at most PROXY_RADIUS): a direction it can follow straight away,
+where the path point itself may lie behind a wall it has seen.
+
 Both are called the same way by everything that builds observations: the Gymnasium envs
 (and so the actors), `common.baselines.policies.run_episodes` (the evaluator and the
 report) and, through `QNetworkPolicy.proxy`, a loaded policy's own mode.
@@ -193,8 +198,8 @@ def _path_ok(canvas, q, path, start, count, moves, beside, nbeside) -> bool:
 
 @njit(cache=True)
 def _seen_kernel(image, x, y, theta, goal, rows, canvas, origin, path, count, cursor,
-                 radius, moves, beside, nbeside, length, g, parent, seen, hkey, hcell, out,
-                 stats):
+                 radius, sight, moves, beside, nbeside, length, g, parent, seen, hkey, hcell,
+                 out, stats):
     """`SeenProxy.points` for particles p (rows[p] of the planner's batch): remember the
     obstacle pixels of image p, then write its proxy point (world x, y) into out[p].
     stats: [plans, lines of sight taken]."""
@@ -251,6 +256,7 @@ def _seen_kernel(image, x, y, theta, goal, rows, canvas, origin, path, count, cu
         ax, ay = path[q, nearest, 0] + 0.5, path[q, nearest, 1] + 0.5
         last = count[q] - 1
         reached_end = True
+        within = nearest  # the last path point within the budget
         for m in range(nearest + 1, count[q]):
             bx, by = (gx, gy) if m == last else (path[q, m, 0] + 0.5, path[q, m, 1] + 0.5)
             step = math.hypot(bx - ax, by - ay)
@@ -261,9 +267,34 @@ def _seen_kernel(image, x, y, theta, goal, rows, canvas, origin, path, count, cu
                 break
             budget -= step
             ax, ay = bx, by
-        if reached_end:
-            continue  # the target is nearer than the radius along the path
-        out[p, 0], out[p, 1] = ax + ox, ay + oy
+            within = m
+        if not sight:
+            if not reached_end:  # else the target is nearer than the radius along the path
+                out[p, 0], out[p, 1] = ax + ox, ay + oy
+            continue
+        # in sight: towards the farthest of those points it can see past what it remembers,
+        # as far as the way to the target (at most the radius)
+        vx, vy = ax, ay
+        m = within
+        while m > nearest and not _clear_line(canvas, q, px, py, vx, vy):
+            vx, vy = (gx, gy) if m == last else (path[q, m, 0] + 0.5, path[q, m, 1] + 0.5)
+            m -= 1
+        if not _clear_line(canvas, q, px, py, vx, vy):
+            vx, vy = path[q, nearest, 0] + 0.5, path[q, nearest, 1] + 0.5
+        togo = best
+        bx, by = path[q, nearest, 0] + 0.5, path[q, nearest, 1] + 0.5
+        for m in range(nearest + 1, count[q]):
+            cx, cy = (gx, gy) if m == last else (path[q, m, 0] + 0.5, path[q, m, 1] + 0.5)
+            togo += math.hypot(cx - bx, cy - by)
+            bx, by = cx, cy
+            if togo >= radius:
+                break
+        norm = math.hypot(vx - px, vy - py)
+        if norm > 1e-6:
+            reach = min(radius, togo) / norm
+            out[p, 0], out[p, 1] = px + reach * (vx - px) + ox, py + reach * (vy - py) + oy
+        elif not reached_end:
+            out[p, 0], out[p, 1] = ax + ox, ay + oy
 
 
 class ProxyPlanner(Protocol):
@@ -304,9 +335,11 @@ class SeenProxy:
     mode = "seen"
     needs_image = True
 
-    def __init__(self, n: int, radius: float = PROXY_RADIUS) -> None:
+    def __init__(self, n: int, radius: float = PROXY_RADIUS, sight: bool = False) -> None:
         self.n = int(n)
         self.radius = float(radius)
+        self.sight = bool(sight)
+        self.mode = "seen-sight" if sight else "seen"
         self.plans = 0  # A* searches so far
         self.lines = 0  # proxies taken on the straight line (nothing remembered in between)
         self._allocate(CANVAS)
@@ -361,7 +394,7 @@ class SeenProxy:
         stats = np.zeros(2, dtype=np.int64)
         x, y, theta = (np.ascontiguousarray(pose[:, k]) for k in range(3))
         _seen_kernel(image, x, y, theta, goal, rows, self.canvas, self.origin, self.path,
-                     self.count, self.cursor, self.radius, _MOVES, _BESIDE, _NBESIDE,
+                     self.count, self.cursor, self.radius, self.sight, _MOVES, _BESIDE, _NBESIDE,
                      _LENGTH, *self._scratch, out, stats)
         self.plans += int(stats[0])
         self.lines += int(stats[1])
@@ -383,6 +416,8 @@ def make_proxy(mode: str, n: int) -> StraightProxy | SeenProxy:
     """The planner of `mode` (one of PROXY_MODES) for a batch of n particles."""
     if mode == "seen":
         return SeenProxy(n)
+    if mode == "seen-sight":
+        return SeenProxy(n, sight=True)
     if mode == "straight":
         return StraightProxy(n)
     raise ValueError(f"unknown proxy mode {mode!r}; choose one of {', '.join(PROXY_MODES)}")

@@ -82,7 +82,8 @@ def _blocked(canvas: np.ndarray, q: int, i: int, j: int) -> bool:
 
 
 @njit(cache=True)
-def _move_ok(canvas, q, i, j, k, moves, beside, nbeside) -> bool:
+def _move_ok(canvas: np.ndarray, q: int, i: int, j: int, k: int, moves: np.ndarray,
+             beside: np.ndarray, nbeside: np.ndarray) -> bool:
     """Move k from cell (i, j) stays on the canvas and neither ends in nor cuts the corner of
     a remembered obstacle."""
     side = canvas.shape[1]
@@ -96,8 +97,10 @@ def _move_ok(canvas, q, i, j, k, moves, beside, nbeside) -> bool:
 
 
 @njit(cache=True)
-def _astar(canvas, q, si, sj, ti, tj, moves, beside, nbeside, length, path, g, parent, seen,
-           hkey, hcell) -> int:
+def _astar(canvas: np.ndarray, q: int, si: int, sj: int, ti: int, tj: int, moves: np.ndarray,
+           beside: np.ndarray, nbeside: np.ndarray, length: np.ndarray, path: np.ndarray,
+           g: np.ndarray, parent: np.ndarray, seen: np.ndarray, hkey: np.ndarray,
+           hcell: np.ndarray) -> int:
     """A* over the free cells of canvas q from cell (si, sj) to (ti, tj); writes the path's
     cells (source first) into path (P, 2) and returns their count, 0 if none fits.
     g, parent, seen (one per cell) and hkey, hcell (the heap) are scratch: seen[0] counts
@@ -171,7 +174,8 @@ def _astar(canvas, q, si, sj, ti, tj, moves, beside, nbeside, length, path, g, p
 
 
 @njit(cache=True)
-def _clear_line(canvas, q, x0, y0, x1, y1) -> bool:
+def _clear_line(canvas: np.ndarray, q: int, x0: float, y0: float, x1: float,
+                y1: float) -> bool:
     """The segment between canvas points (x0, y0) and (x1, y1) crosses no remembered
     obstacle cell (sampled every 0.25 a, ends included)."""
     steps = math.ceil(4.0 * math.hypot(x1 - x0, y1 - y0)) + 1
@@ -184,7 +188,8 @@ def _clear_line(canvas, q, x0, y0, x1, y1) -> bool:
 
 
 @njit(cache=True)
-def _path_ok(canvas, q, path, start, count, moves, beside, nbeside) -> bool:
+def _path_ok(canvas: np.ndarray, q: int, path: np.ndarray, start: int, count: int,
+             moves: np.ndarray, beside: np.ndarray, nbeside: np.ndarray) -> bool:
     """Every move of the path from index `start` on is still allowed by the canvas."""
     for p in range(max(start, 0), count - 1):
         di, dj = path[p + 1, 0] - path[p, 0], path[p + 1, 1] - path[p, 1]

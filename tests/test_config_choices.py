@@ -60,7 +60,7 @@ def test_the_teacher_choices_match_the_teacher_module():
     from common.baselines.teacher import TEACHERS as used
     from common.choices import TEACHERS
 
-    assert TEACHERS == used == ("geodesic", "none")
+    assert TEACHERS == used == ("geodesic", "proxy", "none")
 
 
 def test_the_teacher_cones_match_the_teacher_module():

@@ -25,7 +25,7 @@ from services.replay.snapshot import SNAPSHOT_NAME, save_snapshot
 from services.replay.wal import WAL_NAME, LogReading, WriteAheadLog, read_log
 
 from conftest import PLAIN_REPLAY as PLAIN
-from conftest import flip_middle_byte
+from conftest import flip_middle_byte, flip_snapshot_byte
 
 
 def kill9(proc: subprocess.Popen) -> None:
@@ -301,7 +301,7 @@ def test_a_damaged_newest_snapshot_falls_back_to_the_previous_one_and_both_logs(
     finally:
         server.close()
     newest = tmp_path / SNAPSHOT_NAME
-    flip_middle_byte(newest)
+    flip_snapshot_byte(newest)
     again = _restored(tmp_path)
     try:
         assert again.buffer.size == 600 and again.buffer.inserted == 600

@@ -39,7 +39,7 @@ from services.replay.wal import PREVIOUS_WAL_NAME, WAL_NAME
 from services.report import training as report_training
 from services.status import run_status
 
-from conftest import flip_middle_byte
+from conftest import flip_snapshot_byte
 
 torch.set_num_threads(1)
 W = SENSOR_WIDTH
@@ -343,7 +343,7 @@ def test_a_flipped_byte_is_caught_by_the_zip_crc(tmp_path):
     save_snapshot(tmp_path, *_filled(1, 30))
     save_snapshot(tmp_path, *_filled(2, 50))
     newest = tmp_path / SNAPSHOT_NAME
-    flip_middle_byte(newest)
+    flip_snapshot_byte(newest)
     assert load_snapshot(tmp_path, *_empty()) == 30
 
 

@@ -29,7 +29,7 @@ TD_TARGETS = ("double-dqn", "advantage-learning")
 DEVICE_PATTERN = re.compile(r"cpu|auto|cuda(:\d+)?|mps")
 """learner.device: cpu, cuda, cuda:N, auto (cuda when available), mps."""
 
-PROXY_MODES = ("seen", "seen-sight", "straight")
+PROXY_MODES = ("seen", "straight")
 """env.proxy: the keys of common.sim.proxy.make_proxy (common.sim.proxy.PROXY_MODES)."""
 
 TEACHERS = ("geodesic", "proxy", "none")

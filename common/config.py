@@ -29,9 +29,10 @@ class EnvConfig:
     sensor_width: int = opt(30, "W: body-frame image size in a")
     proxy: str = opt(
         "seen",
-        "proxy target the network observes: 'seen' (PROXY_RADIUS along the shortest way "
-        "through what the particle's own views showed it this episode, unseen cells free) or "
-        "'straight' (the paper's: PROXY_RADIUS along the straight line to the target)",
+        "proxy target the network observes: 'seen' (towards the farthest point it can see of "
+        "the first PROXY_RADIUS of the shortest way through what its own views showed it this "
+        "episode, unseen cells free, as far as that way's length) or 'straight' (the "
+        "paper's: PROXY_RADIUS along the straight line to the target)",
     )
 
 

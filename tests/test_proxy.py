@@ -68,23 +68,32 @@ def test_the_proxy_goes_round_a_remembered_u() -> None:
         assert point[1] > 50.0 or point[0] < x, (x, point)
 
 
-def test_the_sighted_proxy_points_where_the_particle_can_go_straight() -> None:
+def along(path: np.ndarray, start: np.ndarray, length: float) -> np.ndarray:
+    """The point `length` along the polyline `path` from its cell nearest to `start`."""
+    k = int(np.argmin(np.hypot(*(path - start).T)))
+    for a, b in zip(path[k:], path[k + 1 :], strict=False):
+        step = float(np.hypot(*(b - a)))
+        if step >= length:
+            return a + (b - a) * length / step
+        length -= step
+    return path[-1]
+
+
+def test_the_proxy_points_where_the_particle_can_go_straight() -> None:
     m = u_trap()
-    planner = SeenProxy(1, sight=True)
+    planner = SeenProxy(1)
     planner.reset(np.zeros(1, dtype=np.int64), np.array([[20.0, 40.0, 0.0]]), GOAL)
     look(planner, m, 40.0)
-    # at x = 40, back in the U: the path point 30 a along lies behind its upper arm ...
-    plain = SeenProxy(1)
-    plain.reset(np.zeros(1, dtype=np.int64), np.array([[20.0, 40.0, 0.0]]), GOAL)
-    for x, theta in ((40.0, 0.0), (50.0, 0.0), (40.0, np.pi)):
-        behind = look(plain, m, x, theta)
-    assert m.blocked(np.linspace([40.0, 40.0], behind, 50)).any()
     look(planner, m, 50.0)
+    here = np.array([40.0, 40.0])
     point = look(planner, m, 40.0, np.pi)
-    # ... the sighted one lies the same distance away, in a direction with no wall before it
-    assert np.hypot(*(point - [40.0, 40.0])) == pytest.approx(PROXY_RADIUS, abs=1e-6)
-    toward = np.linspace([40.0, 40.0], [40.0, 40.0] + 0.35 * (point - [40.0, 40.0]), 50)
-    assert not m.blocked(toward).any() and point[0] < 40.0
+    # back in the U, the plan's point 30 a along lies behind its upper arm ...
+    behind = along(planner.planned_path(0), here, PROXY_RADIUS)
+    assert m.blocked(np.linspace(here, behind, 50)).any()
+    # ... the proxy lies the same distance away, in a direction with no wall before it
+    assert np.hypot(*(point - here)) == pytest.approx(PROXY_RADIUS, abs=1e-6)
+    assert not m.blocked(np.linspace(here, here + 0.35 * (point - here), 50)).any()
+    assert point[0] < here[0]  # towards the mouth
 
 
 def test_the_memory_is_empty_at_the_start_of_each_episode() -> None:

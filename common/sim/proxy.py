@@ -5,10 +5,13 @@ Two planners make it, chosen by `env.proxy` (`make_proxy`):
 
 - "straight" (`StraightProxy`): the paper's proxy, the point PROXY_RADIUS along the straight
   line to the target (or the target itself where it is nearer);
-- "seen" (`SeenProxy`): the point PROXY_RADIUS along the shortest path to the target through
-  what the particle's own views have shown it this episode, cells it has not seen taken as
-  free (the target itself where that path is shorter). Wherever the straight line to the
-  target crosses no remembered obstacle, that is the straight proxy.
+- "seen" (`SeenProxy`): on the shortest path to the target through what the particle's own
+  views have shown it this episode (cells it has not seen taken as free), the farthest of
+  the path's points within PROXY_RADIUS of path length that the particle can see past what
+  it remembers; the proxy lies in that direction, as far as the path's length to the target
+  (at most PROXY_RADIUS). So it always points where the particle can go straight away, and
+  its distance is the way's. Wherever the straight line to the target crosses no
+  remembered obstacle, that is the straight proxy.
 
 `SeenProxy` remembers, per particle, every obstacle pixel of its body-frame images, placed
 by its own pose (what a tracking microscope gives) on a world-aligned canvas of 1 a cells
@@ -19,11 +22,6 @@ obstacle lies on the planned way, when the particle is more than DRIFT from it o
 see its nearest cell past what it remembers, or when it had no plan. A particle off its
 path heads for the path's point PROXY_RADIUS along from the path cell nearest to it, less
 its distance from that cell. Everything per step runs in one numba kernel for all particles.
-
-"seen-sight" (`SeenProxy(sight=True)`) plans the same way but points to the farthest of the
-path's points within PROXY_RADIUS that the particle can see past what it remembers, at the
-path's length to the target (at most PROXY_RADIUS): a direction it can follow straight away,
-where the path point itself may lie behind a wall it has seen.
 
 Both are called the same way by everything that builds observations: the Gymnasium envs
 (and so the actors), `common.baselines.policies.run_episodes` (the evaluator and the
@@ -203,8 +201,8 @@ def _path_ok(canvas: np.ndarray, q: int, path: np.ndarray, start: int, count: in
 
 @njit(cache=True)
 def _seen_kernel(image, x, y, theta, goal, rows, canvas, origin, path, count, cursor,
-                 radius, sight, moves, beside, nbeside, length, g, parent, seen, hkey, hcell,
-                 out, stats):
+                 radius, moves, beside, nbeside, length, g, parent, seen, hkey, hcell, out,
+                 stats):
     """`SeenProxy.points` for particles p (rows[p] of the planner's batch): remember the
     obstacle pixels of image p, then write its proxy point (world x, y) into out[p].
     stats: [plans, lines of sight taken]."""
@@ -256,11 +254,10 @@ def _seen_kernel(image, x, y, theta, goal, rows, canvas, origin, path, count, cu
                 continue  # no way through what it remembers: the straight proxy
             nearest, best = 0, math.hypot(path[q, 0, 0] + 0.5 - px, path[q, 0, 1] + 0.5 - py)
         cursor[q] = nearest
-        # walk the path's cell centres (the target itself last) for radius less the offset
+        # walk the path's cell centres (the target itself last) for the radius less the offset
         budget = radius - best
         ax, ay = path[q, nearest, 0] + 0.5, path[q, nearest, 1] + 0.5
         last = count[q] - 1
-        reached_end = True
         within = nearest  # the last path point within the budget
         for m in range(nearest + 1, count[q]):
             bx, by = (gx, gy) if m == last else (path[q, m, 0] + 0.5, path[q, m, 1] + 0.5)
@@ -268,17 +265,12 @@ def _seen_kernel(image, x, y, theta, goal, rows, canvas, origin, path, count, cu
             if step >= budget:
                 f = budget / step if step > 0 else 0.0
                 ax, ay = ax + f * (bx - ax), ay + f * (by - ay)
-                reached_end = False
                 break
             budget -= step
             ax, ay = bx, by
             within = m
-        if not sight:
-            if not reached_end:  # else the target is nearer than the radius along the path
-                out[p, 0], out[p, 1] = ax + ox, ay + oy
-            continue
-        # in sight: towards the farthest of those points it can see past what it remembers,
-        # as far as the way to the target (at most the radius)
+        # the farthest of those points it can see past what it remembers (the nearest cell
+        # it can, by the check above) ...
         vx, vy = ax, ay
         m = within
         while m > nearest and not _clear_line(canvas, q, px, py, vx, vy):
@@ -286,6 +278,8 @@ def _seen_kernel(image, x, y, theta, goal, rows, canvas, origin, path, count, cu
             m -= 1
         if not _clear_line(canvas, q, px, py, vx, vy):
             vx, vy = path[q, nearest, 0] + 0.5, path[q, nearest, 1] + 0.5
+        # ... in whose direction the proxy lies as far as the way to the target, at most
+        # the radius
         togo = best
         bx, by = path[q, nearest, 0] + 0.5, path[q, nearest, 1] + 0.5
         for m in range(nearest + 1, count[q]):
@@ -298,7 +292,7 @@ def _seen_kernel(image, x, y, theta, goal, rows, canvas, origin, path, count, cu
         if norm > 1e-6:
             reach = min(radius, togo) / norm
             out[p, 0], out[p, 1] = px + reach * (vx - px) + ox, py + reach * (vy - py) + oy
-        elif not reached_end:
+        else:
             out[p, 0], out[p, 1] = ax + ox, ay + oy
 
 
@@ -340,11 +334,9 @@ class SeenProxy:
     mode = "seen"
     needs_image = True
 
-    def __init__(self, n: int, radius: float = PROXY_RADIUS, sight: bool = False) -> None:
+    def __init__(self, n: int, radius: float = PROXY_RADIUS) -> None:
         self.n = int(n)
         self.radius = float(radius)
-        self.sight = bool(sight)
-        self.mode = "seen-sight" if sight else "seen"
         self.plans = 0  # A* searches so far
         self.lines = 0  # proxies taken on the straight line (nothing remembered in between)
         self._allocate(CANVAS)
@@ -399,7 +391,7 @@ class SeenProxy:
         stats = np.zeros(2, dtype=np.int64)
         x, y, theta = (np.ascontiguousarray(pose[:, k]) for k in range(3))
         _seen_kernel(image, x, y, theta, goal, rows, self.canvas, self.origin, self.path,
-                     self.count, self.cursor, self.radius, self.sight, _MOVES, _BESIDE, _NBESIDE,
+                     self.count, self.cursor, self.radius, _MOVES, _BESIDE, _NBESIDE,
                      _LENGTH, *self._scratch, out, stats)
         self.plans += int(stats[0])
         self.lines += int(stats[1])
@@ -421,8 +413,6 @@ def make_proxy(mode: str, n: int) -> StraightProxy | SeenProxy:
     """The planner of `mode` (one of PROXY_MODES) for a batch of n particles."""
     if mode == "seen":
         return SeenProxy(n)
-    if mode == "seen-sight":
-        return SeenProxy(n, sight=True)
     if mode == "straight":
         return StraightProxy(n)
     raise ValueError(f"unknown proxy mode {mode!r}; choose one of {', '.join(PROXY_MODES)}")

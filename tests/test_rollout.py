@@ -62,7 +62,7 @@ def test_run_episodes_steps_and_observes_as_the_vector_env(proxy: str) -> None:
 
 
 def test_the_single_env_matches_the_shared_step() -> None:
-    env = ColloidNavEnv("Reentrant")
+    env = ColloidNavEnv("Reentrant", proxy="straight")
     obs, info = env.reset(seed=2)
     pose = np.array([[*info["position"], info["orientation"]]])
     goal = info["goal"][None]

@@ -19,6 +19,8 @@ import math
 import numpy as np
 from numba import njit
 
+from common.sim.proxy import paint_view
+
 MEMORY_VALUE = 2
 """Bit of a remembered-obstacle pixel in the image (obstacles in view are bit 0, value 1)."""
 MEMORY_PLANES = 2
@@ -36,23 +38,11 @@ def paint_kernel(image, x, y, theta, canvas, origin, rows, inv_cell, changed):
     """Obstacle pixels (bit 0) of image p, rendered at pose (x, y, theta)[p], into the
     (H, W) canvas rows[p] of `canvas` (cells 1 / inv_cell a wide, in canvas cells from
     origin[rows[p]]); changed[p] is set where a cell was new."""
-    n, width = image.shape[0], image.shape[1]
-    height, side = canvas.shape[1], canvas.shape[2]
-    half = 0.5 * (width - 1)
-    for p in range(n):
+    for p in range(image.shape[0]):
         q = rows[p]
-        c, s = math.cos(theta[p]), math.sin(theta[p])
-        for r in range(width):
-            left = r - half
-            for k in range(width):
-                if image[p, r, k] & 1 == 0:
-                    continue
-                forward = k - half
-                i = math.floor((x[p] + forward * c - left * s) * inv_cell - origin[q, 0])
-                j = math.floor((y[p] + forward * s + left * c) * inv_cell - origin[q, 1])
-                if 0 <= i < side and 0 <= j < height and not canvas[q, j, i]:
-                    canvas[q, j, i] = True
-                    changed[p] = True
+        if paint_view(image, p, x[p], y[p], theta[p], canvas, q, inv_cell, origin[q, 0],
+                      origin[q, 1]):
+            changed[p] = True
 
 
 @njit(cache=True)

@@ -73,6 +73,32 @@ _LENGTH = np.hypot(_MOVES[:, 0], _MOVES[:, 1])
 
 
 @njit(cache=True)
+def paint_view(image: np.ndarray, p: int, x: float, y: float, theta: float,
+               canvas: np.ndarray, q: int, inv_cell: float, ox: float, oy: float) -> bool:
+    """Remember the obstacle pixels (bit 0) of image p, seen at pose (x, y, theta), in the
+    (H, W) canvas q of `canvas`: cell (j, i) holds world points with
+    floor(world x * inv_cell - ox) = i and floor(world y * inv_cell - oy) = j. Whether a
+    cell was new."""
+    width = image.shape[1]
+    height, side = canvas.shape[1], canvas.shape[2]
+    half = 0.5 * (width - 1)
+    c, s = math.cos(theta), math.sin(theta)
+    changed = False
+    for r in range(width):
+        left = r - half
+        for k in range(width):
+            if image[p, r, k] & 1 == 0:
+                continue
+            forward = k - half
+            i = math.floor((x + forward * c - left * s) * inv_cell - ox)
+            j = math.floor((y + forward * s + left * c) * inv_cell - oy)
+            if 0 <= i < side and 0 <= j < height and not canvas[q, j, i]:
+                canvas[q, j, i] = True
+                changed = True
+    return changed
+
+
+@njit(cache=True)
 def _blocked(canvas: np.ndarray, q: int, i: int, j: int) -> bool:
     """Cell (i, j) (x, y) of canvas q is a remembered obstacle; off the canvas is not."""
     side = canvas.shape[1]
@@ -206,25 +232,12 @@ def _seen_kernel(image, x, y, theta, goal, rows, canvas, origin, path, count, cu
     """`SeenProxy.points` for particles p (rows[p] of the planner's batch): remember the
     obstacle pixels of image p, then write its proxy point (world x, y) into out[p].
     stats: [plans, lines of sight taken]."""
-    n, width = image.shape[0], image.shape[1]
+    n = image.shape[0]
     side = canvas.shape[1]
-    half = 0.5 * (width - 1)
     for p in range(n):
         q = rows[p]
         ox, oy = origin[q, 0], origin[q, 1]
-        c, s = math.cos(theta[p]), math.sin(theta[p])
-        changed = False
-        for r in range(width):
-            left = r - half
-            for k in range(width):
-                if image[p, r, k] & 1 == 0:
-                    continue
-                forward = k - half
-                i = math.floor(x[p] + forward * c - left * s - ox)
-                j = math.floor(y[p] + forward * s + left * c - oy)
-                if 0 <= i < side and 0 <= j < side and not canvas[q, j, i]:
-                    canvas[q, j, i] = True
-                    changed = True
+        changed = paint_view(image, p, x[p], y[p], theta[p], canvas, q, 1.0, ox, oy)
         if changed and count[q] > 0 and not _path_ok(canvas, q, path[q], cursor[q] - 1,
                                                      count[q], moves, beside, nbeside):
             count[q] = 0  # a new obstacle lies on the planned way

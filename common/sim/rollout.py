@@ -43,10 +43,12 @@ def observe(
     observation as "proxy", float64 (N, 2) world points; its images are rendered even
     where `width` is None (and then left out)."""
     obs: dict[str, np.ndarray] = {}
-    w = width if width is not None or planner is None or not planner.needs_image else SENSOR_WIDTH
+    render = width
+    if render is None and planner is not None and planner.needs_image:
+        render = SENSOR_WIDTH  # the planner remembers what the view shows
     image = None
-    if w is not None:
-        image = render_images(obstacle_map, pose[:, 0], pose[:, 1], pose[:, 2], w)
+    if render is not None:
+        image = render_images(obstacle_map, pose[:, 0], pose[:, 1], pose[:, 2], render)
         if width is not None:
             obs["image"] = image
     if planner is None:

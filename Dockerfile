@@ -56,6 +56,7 @@ d = tomllib.load(open('/src/pyproject.toml', 'rb'))['project']['dependencies']; 
 open('/tmp/requirements.txt', 'w').write('\n'.join(d))" \
     && pip install -r /tmp/requirements.txt && rm /tmp/requirements.txt
 
+COPY colloidnav /src/colloidnav
 COPY common /src/common
 COPY services /src/services
 RUN pip install --no-deps /src && rm -rf /src

@@ -27,9 +27,9 @@ train: $(STAMP)
 	$(VENV)/bin/colloidnav train $(ARGS)
 
 test: $(STAMP)
-	$(VENV)/bin/ruff check common services tests
-	$(VENV)/bin/mypy common services
+	$(VENV)/bin/ruff check colloidnav common services tests
+	$(VENV)/bin/mypy
 	$(PY) -m pytest -q $(PYTEST_ARGS)
 
 lint: $(STAMP)
-	$(VENV)/bin/ruff check common services tests
+	$(VENV)/bin/ruff check colloidnav common services tests

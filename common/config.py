@@ -261,7 +261,7 @@ def parse_assignments(items: list[str]) -> dict[str, dict[str, Any]]:
 
 def validate_choices(config: Config) -> None:
     """Settings that name one of a fixed set of choices must name a known one."""
-    from common.choices import (
+    from colloidnav.common.choices import (
         DEVICE_PATTERN,
         LOSSES,
         NETWORK_NAMES,
@@ -270,8 +270,8 @@ def validate_choices(config: Config) -> None:
         TEACHER_CONES,
         TEACHERS,
     )
-    from common.params import PRESETS
-    from common.sim.mapgen import MAP_FAMILIES, MAP_NAMES, check_training_maps
+    from colloidnav.common.params import PRESETS
+    from colloidnav.common.sim.mapgen import MAP_FAMILIES, MAP_NAMES, check_training_maps
 
     def check(name: str, value: str, choices: tuple[str, ...] | list[str]) -> None:
         if value not in choices:

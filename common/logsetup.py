@@ -16,7 +16,7 @@ import sys
 import time
 from typing import IO, Any
 
-from common.cliutil import UsageError
+from colloidnav.common.cliutil import UsageError
 
 LOG_LEVELS = ("DEBUG", "INFO", "WARNING", "ERROR", "CRITICAL")
 LOG_FORMATS = ("text", "json")

@@ -32,7 +32,7 @@ def register_service_metrics(registry: CollectorRegistry) -> Gauge:
     """Add `colloidnav_build_info` (value 1; labels: the package version and the wire
     protocol version) and the process collector (CPU, memory, file descriptors, start time)
     to a service's registry; return the build_info gauge."""
-    from common.wire.protocol import PROTOCOL_VERSION
+    from colloidnav.common.wire.protocol import PROTOCOL_VERSION
 
     info = Gauge(
         BUILD_INFO,

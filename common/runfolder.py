@@ -118,7 +118,7 @@ class TensorBoardWriter:
         try:
             from torch.utils.tensorboard import SummaryWriter
         except ImportError as e:  # torch's module imports tensorboard
-            from common.cliutil import UsageError
+            from colloidnav.common.cliutil import UsageError
 
             raise UsageError(
                 "--tensorboard needs the tensorboard package: pip install tensorboard "

@@ -15,16 +15,17 @@ import importlib
 import os
 import sys
 
-from common.cliutil import HelpFormatter, UsageError
+from colloidnav.common.cliutil import HelpFormatter, UsageError
 
-# name -> (module with `add_arguments(parser)` and `run(args) -> int`, one-line help)
+# name -> (module under colloidnav.services with `add_arguments(parser)` and `run(args) ->
+# int`, one-line help)
 SUBCOMMANDS: dict[str, tuple[str, str]] = {}
 # old name -> the subcommand it now stands for: it works the same, with a note on stderr
 DEPRECATED: dict[str, str] = {}
 
 
 def register(name: str, module: str, help_text: str) -> None:
-    SUBCOMMANDS[name] = (module, help_text)
+    SUBCOMMANDS[name] = (f"colloidnav.services.{module}", help_text)
 
 
 def deprecate(old: str, new: str) -> None:
@@ -32,23 +33,26 @@ def deprecate(old: str, new: str) -> None:
     DEPRECATED[old] = new
 
 
-register("train", "services.launcher.train",
+register("train", "launcher.train",
          "run replay, learner, actors and evaluator locally (no Docker)")
-register("status", "services.status", "how a run stands: processes, counters, last evaluation")
-register("plot", "services.plot", "plot a run's learning curves against env steps (PNG)")
-register("actor", "services.actor.main", "simulate particles epsilon-greedily, stream transitions")
-register("evaluator", "services.evaluator.main", "greedy evaluation of weights or a checkpoint")
-register("mdp", "services.plan_mdp", "plan the model-based MDP baseline on a known map and save it")
-register("replay", "services.replay.main", "replay server: stores transitions, serves batches")
-register("learner", "services.learner.main", "Double-DQN learner: pulls batches, publishes weights")
-register("report", "services.report.main",
+register("status", "status", "how a run stands: processes, counters, last evaluation")
+register("plot", "plot", "plot a run's learning curves against env steps (PNG)")
+register("render", "render_cmd", "watch a trained agent: greedy episodes on a map as GIF or MP4")
+register("actor", "actor.main", "simulate particles epsilon-greedily, stream transitions")
+register("evaluator", "evaluator.main", "greedy evaluation of weights or a checkpoint")
+register("mdp", "plan_mdp", "plan the model-based MDP baseline on a known map and save it")
+register("replay", "replay.main", "replay server: stores transitions, serves batches")
+register("learner", "learner.main", "Double-DQN learner: pulls batches, publishes weights")
+register("report", "report.main",
          "regenerate the paper's figures and report from a run or checkpoint")
 deprecate("evaluate", "report")
-register("keys", "services.keys_cmd",
+register("keys", "keys_cmd",
          "make a key set (CURVE keys of the servers and of each client role)")
-register("config", "services.config_cmd", "print the config as commented TOML (defaults)")
-register("prometheus-config", "services.prometheus_config", "print a Prometheus scrape config")
-register("bench", "services.bench",
+register("export", "export_cmd",
+         "write a run's greedy policy as an ONNX or TorchScript file, with its observation spec")
+register("config", "config_cmd", "print the config as commented TOML (defaults)")
+register("prometheus-config", "prometheus_config", "print a Prometheus scrape config")
+register("bench", "bench",
          "benchmarks that print figures: sim, replay, learner, actor, training, scaling, "
          "imitation, teacher, soak, chaos")
 
@@ -87,8 +91,8 @@ def build_parser(command: str | None = None) -> argparse.ArgumentParser:
 
 
 def user_error_types() -> tuple[type[BaseException], ...]:
-    from common.config import ConfigError
-    from common.sim.maps import MapFormatError
+    from colloidnav.common.config import ConfigError
+    from colloidnav.common.sim.maps import MapFormatError
 
     return (UsageError, ConfigError, MapFormatError, FileNotFoundError, NotADirectoryError,
             IsADirectoryError)

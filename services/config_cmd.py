@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from common.config import add_config_arguments, load_config, to_toml
+from colloidnav.common.config import add_config_arguments, load_config, to_toml
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:

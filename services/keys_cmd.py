@@ -6,7 +6,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from common.wire.keys import NEEDS, make_key_set
+from colloidnav.common.wire.keys import NEEDS, make_key_set
 
 
 def owner(value: str) -> tuple[int, int]:

@@ -14,10 +14,10 @@ import resource
 import sys
 import time
 
-from common.baselines.mdp import describe, solve_map
-from common.cliutil import apply_env_defaults
-from common.params import PRESETS, physics_preset
-from common.sim.mapgen import get_map
+from colloidnav.common.baselines.mdp import describe, solve_map
+from colloidnav.common.cliutil import apply_env_defaults
+from colloidnav.common.params import PRESETS, physics_preset
+from colloidnav.common.sim.mapgen import get_map
 
 
 def _pair(text: str, kind: type = float) -> tuple:

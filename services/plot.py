@@ -15,8 +15,8 @@ from pathlib import Path
 
 import numpy as np
 
-from common.cliutil import UsageError
-from common.runfolder import SUCCESS_PREFIX, read_eval_log, read_progress
+from colloidnav.common.cliutil import UsageError
+from colloidnav.common.runfolder import SUCCESS_PREFIX, read_eval_log, read_progress
 
 TRAINING_PANELS = (
     ("env_steps_per_s", "env steps / s", "simulation rate"),

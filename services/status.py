@@ -15,8 +15,8 @@ import time
 from pathlib import Path
 from typing import Any
 
-from common.cliutil import UsageError
-from common.runfolder import (
+from colloidnav.common.cliutil import UsageError
+from colloidnav.common.runfolder import (
     PROGRESS_FIELDS,
     SUCCESS_PREFIX,
     pid_alive,

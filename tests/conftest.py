@@ -17,10 +17,10 @@ from pathlib import Path
 
 import numpy as np
 
-from common.params import SENSOR_WIDTH
-from common.sim.maps import ObstacleMap
-from common.wire.protocol import TransitionChunk
-from services.bench.replay import synthetic_chunk
+from colloidnav.common.params import SENSOR_WIDTH
+from colloidnav.common.sim.maps import ObstacleMap
+from colloidnav.common.wire.protocol import TransitionChunk
+from colloidnav.services.bench.replay import synthetic_chunk
 
 W = SENSOR_WIDTH
 
@@ -119,14 +119,14 @@ def cli(
     *args: str, env: dict[str, str] | None = None, timeout: float = 120.0
 ) -> subprocess.CompletedProcess[str]:
     """`colloidnav ARGS...` as a child process, its output captured; `env` adds variables."""
-    return subprocess.run([sys.executable, "-m", "services.cli", *args], capture_output=True,
+    return subprocess.run([sys.executable, "-m", "colloidnav", *args], capture_output=True,
                           text=True, timeout=timeout,
                           env=None if env is None else {**os.environ, **env})
 
 
 def train_args(run_dir: Path | str, *extra: str) -> argparse.Namespace:
     """`colloidnav train --run-dir RUN_DIR EXTRA...` as the launcher receives it, parsed."""
-    from services.cli import build_parser
+    from colloidnav.services.cli import build_parser
 
     return build_parser("train").parse_args(["train", "--run-dir", str(run_dir), *extra])
 

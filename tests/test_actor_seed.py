@@ -9,8 +9,8 @@ import threading
 
 import pytest
 
-from services.actor import seeding
-from services.actor.seeding import compose_identity, replica_index, replica_seed
+from colloidnav.services.actor import seeding
+from colloidnav.services.actor.seeding import compose_identity, replica_index, replica_seed
 
 
 @pytest.mark.parametrize(("name", "index"), [

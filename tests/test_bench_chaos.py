@@ -10,13 +10,13 @@ from pathlib import Path
 
 import pytest
 
-from services.bench.loopfs import loop_mounts_work
+from colloidnav.services.bench.loopfs import loop_mounts_work
 
 FAST = ["--set", "replay.min_size=500"]
 
 
 def bench(*args: str, timeout: float = 150.0) -> tuple[int, dict | None, str]:
-    proc = subprocess.run([sys.executable, "-m", "services.cli", "bench", *args],
+    proc = subprocess.run([sys.executable, "-m", "colloidnav", "bench", *args],
                           capture_output=True, text=True, timeout=timeout)
     lines = proc.stdout.strip().splitlines()
     result = json.loads(lines[-1]) if proc.returncode == 0 and lines else None

@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 import torch
 
-from common.agent.policy import load_policy
-from common.sim.maps import ObstacleMap
-from services.bench.imitation import Settings, imitate, save_policy
+from colloidnav.common.agent.policy import load_policy
+from colloidnav.common.sim.maps import ObstacleMap
+from colloidnav.services.bench.imitation import Settings, imitate, save_policy
 
 from conftest import wall_map
 

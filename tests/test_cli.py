@@ -6,14 +6,14 @@ from conftest import cli
 
 def test_help_lists_subcommands():
     out = subprocess.run(
-        [sys.executable, "-m", "services.cli", "--help"], capture_output=True, text=True, check=True
+        [sys.executable, "-m", "colloidnav", "--help"], capture_output=True, text=True, check=True
     ).stdout
     assert "train" in out and "bench" in out
 
 
 def test_bench_learner_names_the_networks_when_asked_for_an_unknown_one():
     done = subprocess.run(
-        [sys.executable, "-m", "services.cli", "bench", "learner", "--also",
+        [sys.executable, "-m", "colloidnav", "bench", "learner", "--also",
          "fast-ray-hl,nope"],
         capture_output=True, text=True,
     )
@@ -26,7 +26,7 @@ def test_bench_learner_names_the_networks_when_asked_for_an_unknown_one():
 def subparser(name: str):
     import argparse
 
-    from services.cli import build_parser
+    from colloidnav.services.cli import build_parser
 
     parser = build_parser(name)
     sub = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
@@ -40,7 +40,7 @@ def test_version():
 
 
 def test_every_subcommand_shows_its_defaults():
-    from services.cli import SUBCOMMANDS
+    from colloidnav.services.cli import SUBCOMMANDS
 
     for name in SUBCOMMANDS:
         p = subparser(name)

@@ -1,4 +1,5 @@
-"""The shape of the code: small files, roles that import only `common`, no import cycles."""
+"""The shape of the code: small files, roles that import only `common`, no import cycles, and
+one import name (`colloidnav`) for everything the project installs."""
 
 from __future__ import annotations
 
@@ -11,11 +12,12 @@ MAX_LINES = 500
 
 
 def modules() -> dict[str, Path]:
-    """Dotted name -> file of every module in common/ and services/."""
+    """Dotted name (as installed: `colloidnav.common...`) -> file of every module in common/
+    and services/."""
     out = {}
     for top in ("common", "services"):
         for path in sorted((ROOT / top).rglob("*.py")):
-            parts = list(path.relative_to(ROOT).with_suffix("").parts)
+            parts = ["colloidnav", *path.relative_to(ROOT).with_suffix("").parts]
             if parts[-1] == "__init__":
                 parts = parts[:-1]
             out[".".join(parts)] = path
@@ -56,11 +58,12 @@ def test_each_role_imports_only_common_and_itself() -> None:
     wrong = {}
     for name, path in known.items():
         parts = name.split(".")
-        if len(parts) < 2 or parts[0] != "services" or parts[1] not in ROLES:
+        if len(parts) < 3 or parts[1] != "services" or parts[2] not in ROLES:
             continue
-        own = f"services.{parts[1]}"
+        own = f"colloidnav.services.{parts[2]}"
         bad = sorted(t for t in imports_of(name, path, known)
-                     if not (t.startswith("common") or t == own or t.startswith(own + ".")))
+                     if not (t.startswith("colloidnav.common") or t == own
+                             or t.startswith(own + ".")))
         if bad:
             wrong[name] = bad
     assert not wrong, f"roles importing other services: {wrong}"
@@ -68,8 +71,9 @@ def test_each_role_imports_only_common_and_itself() -> None:
 
 def test_common_never_imports_services() -> None:
     known = modules()
-    wrong = {name: sorted(t for t in imports_of(name, path, known) if t.startswith("services"))
-             for name, path in known.items() if name.startswith("common")}
+    wrong = {name: sorted(t for t in imports_of(name, path, known)
+                          if t.startswith("colloidnav.services"))
+             for name, path in known.items() if name.startswith("colloidnav.common")}
     assert not {k: v for k, v in wrong.items() if v}
 
 
@@ -99,10 +103,27 @@ def test_there_are_no_import_cycles() -> None:
 
 def test_the_checker_sees_a_cycle_and_a_role_crossing(tmp_path: Path) -> None:
     """The import reader itself: relative and absolute imports resolve to project modules."""
-    known = {"services.actor.main": tmp_path / "main.py", "services.learner.dqn": tmp_path / "d.py",
-             "common.wire.protocol": tmp_path / "p.py", "services.actor": tmp_path / "i.py"}
-    known["services.actor.main"].write_text(
-        "from services.learner.dqn import X\nfrom . import other\nimport common.wire.protocol\n"
-    )
-    found = imports_of("services.actor.main", known["services.actor.main"], known)
-    assert found == {"services.learner.dqn", "services.actor", "common.wire.protocol"}
+    actor, learner = "colloidnav.services.actor", "colloidnav.services.learner.dqn"
+    protocol = "colloidnav.common.wire.protocol"
+    known = {f"{actor}.main": tmp_path / "main.py", learner: tmp_path / "d.py",
+             protocol: tmp_path / "p.py", actor: tmp_path / "i.py"}
+    known[f"{actor}.main"].write_text(
+        f"from {learner} import X\nfrom . import other\nimport {protocol}\n")
+    found = imports_of(f"{actor}.main", known[f"{actor}.main"], known)
+    assert found == {learner, actor, protocol}
+
+
+def test_every_import_of_the_project_goes_through_colloidnav() -> None:
+    """`common` and `services` are source folders, not import names: the wheel installs them
+    as colloidnav.common and colloidnav.services, so a bare `import common` works only in a
+    checkout and would load a second copy of the module there."""
+    bare = []
+    for path in sorted([*ROOT.glob("common/**/*.py"), *ROOT.glob("services/**/*.py"),
+                        *ROOT.glob("tests/*.py")]):
+        for node in ast.walk(ast.parse(path.read_text())):
+            names = ([a.name for a in node.names] if isinstance(node, ast.Import)
+                     else [node.module or ""] if isinstance(node, ast.ImportFrom)
+                     and not node.level else [])
+            bare += [f"{path.relative_to(ROOT)}: {n}" for n in names
+                     if n.split(".")[0] in ("common", "services")]
+    assert not bare, bare

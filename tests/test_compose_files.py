@@ -186,7 +186,7 @@ def test_learner_threads_are_configurable(compose: dict) -> None:
 def test_learner_reads_its_torch_threads_from_the_environment(monkeypatch) -> None:
     import argparse
 
-    from services.learner import main as learner_main
+    from colloidnav.services.learner import main as learner_main
 
     def parse() -> argparse.Namespace:
         parser = argparse.ArgumentParser()
@@ -299,7 +299,7 @@ def test_every_service_gets_its_own_key_files_as_secrets(compose: dict) -> None:
     """Compose and Swarm: each colloidnav service mounts exactly the files of the key set
     that it reads (common.wire.keys.NEEDS) at COLLOIDNAV_KEYS, and binds its metrics for
     Prometheus; the files come from COLLOIDNAV_KEYS_DIR, which the image never holds."""
-    from common.wire.keys import NEEDS, key_files
+    from colloidnav.common.wire.keys import NEEDS, key_files
 
     stack = load("deploy/swarm/stack.yml")
     for spec, where, keys_dir in ((compose, "compose", "./keys"), (stack, "swarm", "../../keys")):
@@ -442,7 +442,7 @@ def test_kubernetes_config_maps_come_from_generators(k8s: dict) -> None:
 
 
 def test_kubernetes_pods_mount_only_their_own_key_files(k8s: dict) -> None:
-    from common.wire.keys import NEEDS
+    from colloidnav.common.wire.keys import NEEDS
 
     env = k8s["ConfigMap"]["colloidnav-env"]["data"]
     assert env["COLLOIDNAV_KEYS"] == "/etc/colloidnav/keys"

@@ -2,7 +2,7 @@ import tomllib
 
 import pytest
 
-from common.config import Config, ConfigError, load_config, save_config, to_toml
+from colloidnav.common.config import Config, ConfigError, load_config, save_config, to_toml
 
 
 def test_defaults_round_trip_through_toml(tmp_path):

@@ -5,19 +5,19 @@ import sys
 
 import pytest
 
-from common.choices import NETWORK_NAMES
-from common.config import ConfigError, load_config
+from colloidnav.common.choices import NETWORK_NAMES
+from colloidnav.common.config import ConfigError, load_config
 
 
 def test_network_names_match_the_network_registry():
-    from common.agent.network import NETWORKS
+    from colloidnav.common.agent.network import NETWORKS
 
     assert sorted(NETWORK_NAMES) == sorted(NETWORKS)
 
 
 def test_target_and_loss_names_match_the_learners_registries():
-    from common.choices import LOSSES, TD_TARGETS
-    from services.learner.dqn import TARGETS, TD_LOSSES
+    from colloidnav.common.choices import LOSSES, TD_TARGETS
+    from colloidnav.services.learner.dqn import TARGETS, TD_LOSSES
 
     assert tuple(TARGETS) == TD_TARGETS
     assert tuple(TD_LOSSES) == LOSSES
@@ -57,15 +57,15 @@ def test_a_held_out_map_is_refused_for_training(test_map):
 
 
 def test_the_teacher_choices_match_the_teacher_module():
-    from common.baselines.teacher import TEACHERS as used
-    from common.choices import TEACHERS
+    from colloidnav.common.baselines.teacher import TEACHERS as used
+    from colloidnav.common.choices import TEACHERS
 
     assert TEACHERS == used == ("geodesic", "proxy", "none")
 
 
 def test_the_teacher_cones_match_the_teacher_module():
-    from common.baselines.teacher import TEACHER_CONES as used
-    from common.choices import TEACHER_CONES
+    from colloidnav.common.baselines.teacher import TEACHER_CONES as used
+    from colloidnav.common.choices import TEACHER_CONES
 
     assert tuple(used) == TEACHER_CONES
     with pytest.raises(ConfigError, match="teacher_cone"):

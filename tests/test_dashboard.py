@@ -19,8 +19,8 @@ from pathlib import Path
 import pytest
 from prometheus_client import CollectorRegistry
 
-from common.metrics import BUILD_INFO
-from common.wire.protocol import PROTOCOL_VERSION
+from colloidnav.common.metrics import BUILD_INFO
+from colloidnav.common.wire.protocol import PROTOCOL_VERSION
 
 ROOT = Path(__file__).resolve().parents[1]
 DASHBOARD = ROOT / "monitoring" / "grafana" / "dashboards" / "colloidnav.json"
@@ -73,10 +73,10 @@ def sample_names(registry: CollectorRegistry) -> set[str]:
 
 def service_registries() -> dict[str, CollectorRegistry]:
     """Each service's registry, filled by its own metrics class, as its `run` makes it."""
-    from services.actor.main import ActorMetrics
-    from services.evaluator.main import EvaluatorMetrics
-    from services.learner.main import LearnerMetrics
-    from services.replay.metrics import ReplayMetrics
+    from colloidnav.services.actor.main import ActorMetrics
+    from colloidnav.services.evaluator.main import EvaluatorMetrics
+    from colloidnav.services.learner.main import LearnerMetrics
+    from colloidnav.services.replay.metrics import ReplayMetrics
 
     out = {name: CollectorRegistry() for name in ("actor", "learner", "evaluator")}
     ActorMetrics(3, out["actor"])

@@ -14,15 +14,15 @@ import numpy as np
 import pytest
 import zmq
 
-from common.cliutil import free_port
-from common.metrics import scrape, total
-from common.wire import protocol as p
-from common.wire.replay_client import ReplayClient, ReplayTimeout
-from services.bench.replay import start_server, synthetic_chunk
-from services.bench.replay_kill import kill9_rounds
-from services.replay.server import ReplayServer, ServerConfig, serve_in_thread
-from services.replay.snapshot import SNAPSHOT_NAME, save_snapshot
-from services.replay.wal import WAL_NAME, LogReading, WriteAheadLog, read_log
+from colloidnav.common.cliutil import free_port
+from colloidnav.common.metrics import scrape, total
+from colloidnav.common.wire import protocol as p
+from colloidnav.common.wire.replay_client import ReplayClient, ReplayTimeout
+from colloidnav.services.bench.replay import start_server, synthetic_chunk
+from colloidnav.services.bench.replay_kill import kill9_rounds
+from colloidnav.services.replay.server import ReplayServer, ServerConfig, serve_in_thread
+from colloidnav.services.replay.snapshot import SNAPSHOT_NAME, save_snapshot
+from colloidnav.services.replay.wal import WAL_NAME, LogReading, WriteAheadLog, read_log
 
 from conftest import PLAIN_REPLAY as PLAIN
 from conftest import flip_middle_byte, flip_snapshot_byte
@@ -207,7 +207,7 @@ def test_an_actor_resends_after_a_replay_kill_9_and_stops_promptly_on_sigterm(tm
     proc, ep, _ = start_server(args)
     metrics_port = free_port()
     actor = subprocess.Popen(
-        [sys.executable, "-m", "services.cli", "actor", "--replay", ep,
+        [sys.executable, "-m", "colloidnav", "actor", "--replay", ep,
          "--learner", f"tcp://127.0.0.1:{free_port()}", "--actor-id", "5",
          "--metrics-port", str(metrics_port), "--set", "actor.num_envs=8",
          "--set", "actor.chunk_size=64", "--set", "actor.teacher=none",
@@ -285,7 +285,7 @@ def test_log_records_a_snapshot_already_holds_are_not_stored_twice(tmp_path):
 def test_a_damaged_newest_snapshot_falls_back_to_the_previous_one_and_both_logs(tmp_path):
     """The newest snapshot damaged on restore: the previous snapshot plus the log kept since
     it (rotated at the newest snapshot) and the current log give back every chunk."""
-    from services.replay.snapshot import SNAPSHOT_NAME
+    from colloidnav.services.replay.snapshot import SNAPSHOT_NAME
 
     server = ReplayServer(fresh_config(tmp_path))
     server.bind()

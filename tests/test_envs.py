@@ -3,12 +3,12 @@ import numpy as np
 import pytest
 from gymnasium.utils.env_checker import check_env
 
-import common.sim
-from common.params import SENSOR_WIDTH, TARGET_RADIUS
-from common.sim.envs import ColloidNavEnv, ColloidNavVectorEnv, compute_reward
-from common.sim.maps import ObstacleMap, save_map
+from colloidnav import ENV_IDS as ALL_ENV_IDS
+from colloidnav.common.params import SENSOR_WIDTH, TARGET_RADIUS
+from colloidnav.common.sim.envs import ColloidNavEnv, ColloidNavVectorEnv, compute_reward
+from colloidnav.common.sim.maps import ObstacleMap, save_map
 
-ENV_IDS = [f"ColloidNav/{name}-v0" for name in common.sim.ENV_MAP_NAMES]
+ENV_IDS = [env_id for env_id in ALL_ENV_IDS if env_id != "ColloidNav/Custom-v0"]
 
 
 @pytest.mark.parametrize("env_id", ENV_IDS)
@@ -121,9 +121,9 @@ def test_make_vec_uses_native_vector_env():
 
 
 def test_detour_fraction_draws_tasks_that_need_a_detour():
-    from common.sim.envs import resolve_map
-    from common.sim.shortest_path import shortest_path_length
-    from common.sim.tasks import DETOUR_RATIO, sample_tasks
+    from colloidnav.common.sim.envs import resolve_map
+    from colloidnav.common.sim.shortest_path import shortest_path_length
+    from colloidnav.common.sim.tasks import DETOUR_RATIO, sample_tasks
 
     train = resolve_map("TrainB")
 
@@ -139,3 +139,13 @@ def test_detour_fraction_draws_tasks_that_need_a_detour():
     assert detour_share(0.0) < 0.5
     with pytest.raises(ValueError, match="detour_fraction"):
         sample_tasks(train, 1, np.random.default_rng(0), (15.0, 40.0), 1.5)
+
+
+def test_an_unknown_reset_option_is_refused_naming_the_known_ones():
+    env = ColloidNavEnv("Rectangles")
+    with pytest.raises(ValueError, match=r"unknown reset option 'target'.*goal"):
+        env.reset(seed=0, options={"target": (1, 2)})
+    vec = ColloidNavVectorEnv(2, ["Rectangles"])
+    with pytest.raises(ValueError, match=r"unknown reset option 'target'.*map_index"):
+        vec.reset(seed=0, options={"target": (1, 2)})
+    env.reset(seed=0, options={"goal": (60.0, 60.0)})  # the known ones still work

@@ -1,6 +1,6 @@
 import numpy as np
 
-from services.actor.exploration import curriculum_range, epsilon_greedy, ladder_epsilons
+from colloidnav.services.actor.exploration import curriculum_range, epsilon_greedy, ladder_epsilons
 
 
 def test_ladder_matches_ape_x_formula_and_spans_rates_for_one_actor():

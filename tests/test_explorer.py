@@ -5,11 +5,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from common.baselines.explorer import ExplorerPolicy
-from common.baselines.policies import EpisodicPolicy, RulePolicy, run_episodes
-from common.baselines.teacher import FreeSpaceMDPCone, GeodesicPolicy
-from common.params import PhysicsParams
-from common.sim.maps import ObstacleMap
+from colloidnav.common.baselines.explorer import ExplorerPolicy
+from colloidnav.common.baselines.policies import EpisodicPolicy, RulePolicy, run_episodes
+from colloidnav.common.baselines.teacher import FreeSpaceMDPCone, GeodesicPolicy
+from colloidnav.common.params import PhysicsParams
+from colloidnav.common.sim.maps import ObstacleMap
 
 GOAL = np.array([[70.0, 30.0]])
 

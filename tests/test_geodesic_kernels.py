@@ -9,15 +9,15 @@ import pytest
 from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import dijkstra as scipy_dijkstra
 
-from common.sim.geodesic import (
+from colloidnav.common.sim.geodesic import (
     _MOVES,
     EpisodeDistances,
     GoalDistance,
     descent,
     interpolate,
 )
-from common.sim.mapgen import get_map, procedural_map
-from common.sim.maps import ObstacleMap
+from colloidnav.common.sim.mapgen import get_map, procedural_map
+from colloidnav.common.sim.maps import ObstacleMap
 
 
 def free_shifted(free: np.ndarray, dr: int, dc: int) -> np.ndarray:

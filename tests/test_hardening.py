@@ -24,20 +24,25 @@ import pytest
 import torch
 import zmq
 
-from common import runfolder
-from common.params import SENSOR_WIDTH
-from common.wire import protocol as p
-from common.wire.replay_client import ReplayClient, ReplayError
-from services.bench import training as bench_training
-from services.bench.replay import synthetic_chunk
-from services.replay import snapshot as snap_mod
-from services.replay.buffer import ReplayBuffer
-from services.replay.rate_limiter import SampleToInsertRatio
-from services.replay.server import ReplayServer, ServerConfig
-from services.replay.snapshot import PREVIOUS_NAME, SNAPSHOT_NAME, load_snapshot, save_snapshot
-from services.replay.wal import PREVIOUS_WAL_NAME, WAL_NAME
-from services.report import training as report_training
-from services.status import run_status
+from colloidnav.common import runfolder
+from colloidnav.common.params import SENSOR_WIDTH
+from colloidnav.common.wire import protocol as p
+from colloidnav.common.wire.replay_client import ReplayClient, ReplayError
+from colloidnav.services.bench import training as bench_training
+from colloidnav.services.bench.replay import synthetic_chunk
+from colloidnav.services.replay import snapshot as snap_mod
+from colloidnav.services.replay.buffer import ReplayBuffer
+from colloidnav.services.replay.rate_limiter import SampleToInsertRatio
+from colloidnav.services.replay.server import ReplayServer, ServerConfig
+from colloidnav.services.replay.snapshot import (
+    PREVIOUS_NAME,
+    SNAPSHOT_NAME,
+    load_snapshot,
+    save_snapshot,
+)
+from colloidnav.services.replay.wal import PREVIOUS_WAL_NAME, WAL_NAME
+from colloidnav.services.report import training as report_training
+from colloidnav.services.status import run_status
 
 from conftest import flip_snapshot_byte
 

@@ -16,12 +16,12 @@ import numpy as np
 import pytest
 import zmq
 
-from common.cliutil import UsageError, free_port
-from common.metrics import scrape
-from common.wire import keys as k
-from common.wire.replay_client import ReplayClient, ReplayError, ReplayUnavailable
-from common.wire.weights import WeightsPublisher, WeightsSubscriber
-from services.bench.replay import start_server, synthetic_chunk
+from colloidnav.common.cliutil import UsageError, free_port
+from colloidnav.common.metrics import scrape
+from colloidnav.common.wire import keys as k
+from colloidnav.common.wire.replay_client import ReplayClient, ReplayError, ReplayUnavailable
+from colloidnav.common.wire.weights import WeightsPublisher, WeightsSubscriber
+from colloidnav.services.bench.replay import start_server, synthetic_chunk
 
 from conftest import cli
 
@@ -229,7 +229,7 @@ def test_a_non_loopback_bind_needs_keys_or_insecure():
     one_line_error(cli(*args), "0.0.0.0", "--keys", "--insecure")
     one_line_error(cli("replay", "--metrics-addr", "0.0.0.0"), "metrics endpoint")
     one_line_error(cli("learner", "--bind", f"tcp://0.0.0.0:{port}"), "weight broadcast")
-    proc = subprocess.Popen([sys.executable, "-m", "services.cli", *args, "--insecure"],
+    proc = subprocess.Popen([sys.executable, "-m", "colloidnav", *args, "--insecure"],
                             stderr=subprocess.PIPE, text=True)
     try:
         deadline = time.monotonic() + 60
@@ -260,8 +260,8 @@ def test_loopback_addresses_are_told_apart():
 
 
 def test_train_makes_the_runs_keys_hands_them_to_every_child_and_resume_reuses_them(tmp_path):
-    from services.cli import build_parser
-    from services.launcher.train import Launcher
+    from colloidnav.services.cli import build_parser
+    from colloidnav.services.launcher.train import Launcher
 
     def launcher(*extra: str) -> Launcher:
         args = build_parser("train").parse_args(["train", "--run-dir", str(tmp_path), *extra])

@@ -6,20 +6,20 @@ import numpy as np
 import pytest
 import torch
 
-from common.agent.experimental import VALUE_BINS, VALUE_RANGE
-from common.agent.network import q_values
-from common.agent.policy import load_policy
-from common.config import LearnerConfig
-from common.params import SENSOR_WIDTH
-from common.wire.protocol import NO_LABEL
-from services.learner.checkpoint import (
+from colloidnav.common.agent.experimental import VALUE_BINS, VALUE_RANGE
+from colloidnav.common.agent.network import q_values
+from colloidnav.common.agent.policy import load_policy
+from colloidnav.common.config import LearnerConfig
+from colloidnav.common.params import SENSOR_WIDTH
+from colloidnav.common.wire.protocol import NO_LABEL
+from colloidnav.services.learner.checkpoint import (
     latest_checkpoint,
     list_checkpoints,
     load_checkpoint,
     save_checkpoint,
 )
-from services.learner.dqn import DoubleDQN, resolve_device
-from services.learner.experimental import hl_gauss_target
+from colloidnav.services.learner.dqn import DoubleDQN, resolve_device
+from colloidnav.services.learner.experimental import hl_gauss_target
 
 from conftest import make_batch
 
@@ -58,10 +58,10 @@ def test_double_dqn_target_online_picks_target_evaluates() -> None:
 
 
 def test_the_default_learner_is_the_one_training_runs() -> None:
-    from common.config import Config
-    from services.learner.losses import LargeMarginLoss, SquaredError
-    from services.learner.main import make_learner
-    from services.learner.targets import DoubleDQNTarget
+    from colloidnav.common.config import Config
+    from colloidnav.services.learner.losses import LargeMarginLoss, SquaredError
+    from colloidnav.services.learner.main import make_learner
+    from colloidnav.services.learner.targets import DoubleDQNTarget
 
     default, trained = DoubleDQN(), make_learner(Config())
     assert default.config == trained.config == Config().learner

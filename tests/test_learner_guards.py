@@ -17,13 +17,17 @@ import pytest
 import torch
 from prometheus_client import CollectorRegistry
 
-from common.cliutil import free_port
-from common.config import Config, LearnerConfig
-from common.params import SENSOR_WIDTH
-from services.learner import checkpoint as ckpt_mod
-from services.learner.checkpoint import list_checkpoints, load_checkpoint, save_checkpoint
-from services.learner.dqn import DoubleDQN
-from services.learner.main import Learner, LearnerMetrics
+from colloidnav.common.cliutil import free_port
+from colloidnav.common.config import Config, LearnerConfig
+from colloidnav.common.params import SENSOR_WIDTH
+from colloidnav.services.learner import checkpoint as ckpt_mod
+from colloidnav.services.learner.checkpoint import (
+    list_checkpoints,
+    load_checkpoint,
+    save_checkpoint,
+)
+from colloidnav.services.learner.dqn import DoubleDQN
+from colloidnav.services.learner.main import Learner, LearnerMetrics
 
 torch.set_num_threads(1)
 W = SENSOR_WIDTH

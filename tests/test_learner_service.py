@@ -7,12 +7,12 @@ import numpy as np
 import pytest
 import torch
 
-from common.agent.network import DEFAULT_NETWORK
-from common.agent.policy import load_policy
-from common.config import LearnerConfig
-from common.params import SENSOR_WIDTH
-from services.learner.checkpoint import load_checkpoint, save_checkpoint
-from services.learner.dqn import DoubleDQN
+from colloidnav.common.agent.network import DEFAULT_NETWORK
+from colloidnav.common.agent.policy import load_policy
+from colloidnav.common.config import LearnerConfig
+from colloidnav.common.params import SENSOR_WIDTH
+from colloidnav.services.learner.checkpoint import load_checkpoint, save_checkpoint
+from colloidnav.services.learner.dqn import DoubleDQN
 
 torch.set_num_threads(1)
 W = SENSOR_WIDTH
@@ -30,10 +30,10 @@ def free_port() -> int:
 def replay_server():
     import threading
 
-    from common.wire.protocol import make_chunk
-    from common.wire.replay_client import ReplayClient
-    from services.replay.buffer import SamplingConfig
-    from services.replay.server import ReplayServer, ServerConfig
+    from colloidnav.common.wire.protocol import make_chunk
+    from colloidnav.common.wire.replay_client import ReplayClient
+    from colloidnav.services.replay.buffer import SamplingConfig
+    from colloidnav.services.replay.server import ReplayServer, ServerConfig
 
     server = ReplayServer(ServerConfig(
         bind="tcp://127.0.0.1:*", capacity=4096, min_size=64, samples_per_insert=0,
@@ -65,10 +65,10 @@ def replay_server():
 def test_learner_service_updates_publishes_and_resumes(replay_server, tmp_path) -> None:
     from prometheus_client import CollectorRegistry
 
-    from common.agent.network import build_network, load_numpy_state_dict
-    from common.config import Config
-    from common.wire.weights import WeightsSubscriber
-    from services.learner.main import Learner, LearnerMetrics
+    from colloidnav.common.agent.network import build_network, load_numpy_state_dict
+    from colloidnav.common.config import Config
+    from colloidnav.common.wire.weights import WeightsSubscriber
+    from colloidnav.services.learner.main import Learner, LearnerMetrics
 
     server, address = replay_server
     config = Config()
@@ -115,9 +115,9 @@ def test_learner_service_updates_publishes_and_resumes(replay_server, tmp_path) 
 def test_learner_killed_before_any_checkpoint_continues_its_weight_versions(tmp_path) -> None:
     from prometheus_client import CollectorRegistry
 
-    from common.config import Config
-    from services.learner.checkpoint import record_weights_version
-    from services.learner.main import Learner, LearnerMetrics
+    from colloidnav.common.config import Config
+    from colloidnav.services.learner.checkpoint import record_weights_version
+    from colloidnav.services.learner.main import Learner, LearnerMetrics
 
     record_weights_version(tmp_path, 109)  # what a learner killed with -9 left behind
     restarted = Learner(
@@ -135,8 +135,8 @@ def test_learner_killed_before_any_checkpoint_continues_its_weight_versions(tmp_
 def test_a_wider_view_is_learned_saved_and_rendered_at_its_width(tmp_path) -> None:
     """env.sensor_width = 60: the learner's network, its checkpoint and the policy loaded
     from it (which renders its own 60 x 60 images) all agree."""
-    from common.baselines.policies import observe
-    from common.sim.maps import ObstacleMap
+    from colloidnav.common.baselines.policies import observe
+    from colloidnav.common.sim.maps import ObstacleMap
 
     learner = DoubleDQN(config=LearnerConfig(seed=1), sensor_width=60)
     rng = np.random.default_rng(0)

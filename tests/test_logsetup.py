@@ -8,8 +8,8 @@ import sys
 
 import pytest
 
-from common.cliutil import UsageError
-from common.logsetup import log_format, setup_logging
+from colloidnav.common.cliutil import UsageError
+from colloidnav.common.logsetup import log_format, setup_logging
 
 
 @pytest.fixture(autouse=True)
@@ -56,7 +56,7 @@ def test_a_service_logs_json_when_the_environment_says_so():
     env = {**os.environ, "COLLOIDNAV_LOG_FORMAT": "json"}
     # the replay server runs until stopped: start it, read its first line, stop it
     proc = subprocess.Popen(
-        [sys.executable, "-m", "services.cli", "replay", "--bind", "tcp://127.0.0.1:*",
+        [sys.executable, "-m", "colloidnav", "replay", "--bind", "tcp://127.0.0.1:*",
          "--metrics-port", "-1"],
         stderr=subprocess.PIPE, stdout=subprocess.DEVNULL, text=True, env=env,
     )

@@ -7,14 +7,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from common.sim.mapgen import (
+from colloidnav.common.sim.mapgen import (
     COVER_RANGES,
     MAP_NAMES,
     PERIODIC_MAPS,
     get_map,
     trap_family_map,
 )
-from common.sim.maps import (
+from colloidnav.common.sim.maps import (
     FREE_SPACE_BOX,
     MapFormatError,
     ObstacleMap,
@@ -23,7 +23,7 @@ from common.sim.maps import (
     load_map,
     save_map,
 )
-from common.sim.shapes import wedge
+from colloidnav.common.sim.shapes import wedge
 
 # Row 0 (y in [0, 1)) has an obstacle at col 0 only; row 2 at col 3 only: asymmetric in both.
 ASYM = np.array(

@@ -6,10 +6,10 @@ import sys
 import numpy as np
 import pytest
 
-from common.baselines.mdp import MDPPolicy, MDPResult, solve_map
-from common.baselines.policies import censored_mean_time, make_policy, run_episodes
-from common.params import PhysicsParams
-from common.sim.maps import ObstacleMap, save_map
+from colloidnav.common.baselines.mdp import MDPPolicy, MDPResult, solve_map
+from colloidnav.common.baselines.policies import censored_mean_time, make_policy, run_episodes
+from colloidnav.common.params import PhysicsParams
+from colloidnav.common.sim.maps import ObstacleMap, save_map
 
 from conftest import wall_map
 
@@ -89,7 +89,7 @@ def test_cli_plans_around_a_wall_and_the_policy_reloads(tmp_path):
     save_map(_walled_map(), map_file)
     out_file = tmp_path / "wall.npz"
     done = subprocess.run(
-        [sys.executable, "-m", "services.cli", "mdp", "--map", str(map_file), "--target",
+        [sys.executable, "-m", "colloidnav", "mdp", "--map", str(map_file), "--target",
          "15.5,5.5", "--out", str(out_file), "--bins", "8", "--quiet"],
         capture_output=True, text=True, check=True,
     )
@@ -119,7 +119,7 @@ def test_cli_reports_an_unreachable_target(tmp_path):
     map_file = tmp_path / "wall.txt"
     save_map(_walled_map(), map_file)
     done = subprocess.run(
-        [sys.executable, "-m", "services.cli", "mdp", "--map", str(map_file), "--target",
+        [sys.executable, "-m", "colloidnav", "mdp", "--map", str(map_file), "--target",
          "500,500", "--out", str(tmp_path / "x.npz"), "--quiet"],
         capture_output=True, text=True,
     )

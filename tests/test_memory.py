@@ -6,15 +6,21 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from common.agent.network import build_network
-from common.agent.policy import QNetworkPolicy
-from common.baselines.policies import run_episodes
-from common.params import SENSOR_WIDTH as W
-from common.params import PhysicsParams
-from common.sim.envs import ColloidNavVectorEnv
-from common.sim.maps import ObstacleMap
-from common.sim.memory import CANVAS, MEMORY_SCALE, MEMORY_VALUE, ObstacleMemory, reads_memory
-from common.sim.sensing import render_images
+from colloidnav.common.agent.network import build_network
+from colloidnav.common.agent.policy import QNetworkPolicy
+from colloidnav.common.baselines.policies import run_episodes
+from colloidnav.common.params import SENSOR_WIDTH as W
+from colloidnav.common.params import PhysicsParams
+from colloidnav.common.sim.envs import ColloidNavVectorEnv
+from colloidnav.common.sim.maps import ObstacleMap
+from colloidnav.common.sim.memory import (
+    CANVAS,
+    MEMORY_SCALE,
+    MEMORY_VALUE,
+    ObstacleMemory,
+    reads_memory,
+)
+from colloidnav.common.sim.sensing import render_images
 
 CENTRE = (W - 1) / 2
 

@@ -6,13 +6,13 @@ import numpy as np
 import pytest
 import torch
 
-from common.agent.experimental import (
+from colloidnav.common.agent.experimental import (
     VALUE_RANGE,
     AdvantageUpdatingHead,
     DuelingHead,
     ValueHistogramHead,
 )
-from common.agent.network import (
+from colloidnav.common.agent.network import (
     NETWORKS,
     build_network,
     greedy_actions,
@@ -20,8 +20,8 @@ from common.agent.network import (
     q_values,
     state_dict_to_numpy,
 )
-from common.agent.qnetwork import QNetwork
-from common.params import SENSOR_WIDTH, PhysicsParams
+from colloidnav.common.agent.qnetwork import QNetwork
+from colloidnav.common.params import SENSOR_WIDTH, PhysicsParams
 
 torch.set_num_threads(1)
 W = SENSOR_WIDTH
@@ -178,7 +178,7 @@ def test_the_goal_branch_reads_checkpoints_that_named_it_target_net() -> None:
 def test_bf16_is_float32_where_the_cpu_lacks_fast_bf16_kernels(
     monkeypatch: pytest.MonkeyPatch,
 ) -> None:
-    import common.agent.qnetwork as qnetwork
+    import colloidnav.common.agent.qnetwork as qnetwork
 
     net = trained_a_little("fast-ray").eval()
     image, goal = (torch.as_tensor(a) for a in observations(8, seed=2))

@@ -12,9 +12,9 @@ import numpy as np
 import pytest
 from scipy import stats
 
-from common.params import PhysicsParams, physics_preset
-from common.sim.maps import ObstacleMap
-from common.sim.physics import advance, advance_actions, standard_normals
+from colloidnav.common.params import PhysicsParams, physics_preset
+from colloidnav.common.sim.maps import ObstacleMap
+from colloidnav.common.sim.physics import advance, advance_actions, standard_normals
 
 DEFAULT = PhysicsParams()
 SAMPLE_TIMES = (0.1, 0.5, 1.0, 2.0, 5.0, 10.0)  # in tau; multiples of tc = 0.1

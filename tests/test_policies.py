@@ -3,7 +3,7 @@ import math
 import numpy as np
 import pytest
 
-from common.baselines.policies import (
+from colloidnav.common.baselines.policies import (
     POLICIES,
     AlwaysOnPolicy,
     RandomPolicy,
@@ -13,8 +13,8 @@ from common.baselines.policies import (
     register_policy,
     run_episodes,
 )
-from common.params import PhysicsParams
-from common.sim.maps import ObstacleMap
+from colloidnav.common.params import PhysicsParams
+from colloidnav.common.sim.maps import ObstacleMap
 
 PARAMS = PhysicsParams()
 QUIET = PhysicsParams(trans_diffusivity=1e-9, rot_diffusivity=1e-9)

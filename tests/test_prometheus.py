@@ -115,7 +115,7 @@ def tail(log: Path) -> str:
 
 def test_prometheus_scrapes_every_target_and_answers_every_dashboard_query(tmp_path):
     run_dir = tmp_path / "run"
-    train_cmd = [sys.executable, "-m", "services.cli", "train", "--actors", "2",
+    train_cmd = [sys.executable, "-m", "colloidnav", "train", "--actors", "2",
                  "--duration", "240", "--run-dir", str(run_dir), "--seed", "1"]
     for item in SETTINGS:
         train_cmd += ["--set", item]
@@ -128,14 +128,14 @@ def test_prometheus_scrapes_every_target_and_answers_every_dashboard_query(tmp_p
         replay, learner = run_addresses(run_dir)
         # An actor started by hand after the run: it must be discovered through its heartbeat.
         actor = start(
-            [sys.executable, "-m", "services.cli", "actor", "--replay", replay,
+            [sys.executable, "-m", "colloidnav", "actor", "--replay", replay,
              "--learner", learner, "--actor-id", str(HAND_ACTOR_ID),
              "--config", str(run_dir / "config.toml"), "--keys", str(run_dir / "keys")],
             logs["actor"],
         )
 
         config = subprocess.run(
-            [sys.executable, "-m", "services.cli", "prometheus-config",
+            [sys.executable, "-m", "colloidnav", "prometheus-config",
              "--targets", str(run_dir / "prometheus" / "targets.json"),
              "--scrape-interval", "2s"],
             capture_output=True, text=True, check=True,

@@ -4,8 +4,8 @@ import msgpack
 import numpy as np
 import pytest
 
-from common.wire import protocol as p
-from services.bench.replay import synthetic_chunk
+from colloidnav.common.wire import protocol as p
+from colloidnav.services.bench.replay import synthetic_chunk
 
 
 @pytest.fixture

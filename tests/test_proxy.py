@@ -7,18 +7,18 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from common.agent.policy import QNetworkPolicy, load_policy
-from common.baselines.policies import run_episodes
-from common.config import ConfigError, load_config
-from common.params import PROXY_RADIUS, PhysicsParams
-from common.sim import rollout
-from common.sim.envs import ColloidNavEnv, ColloidNavVectorEnv
-from common.sim.maps import ObstacleMap
-from common.sim.proxy import SeenProxy, StraightProxy, make_proxy
-from common.sim.sensing import body_frame_goal_offset, render_images
-from common.wire.protocol import make_chunk
-from services.bench.imitation import save_policy
-from services.replay.buffer import ReplayBuffer, SamplingConfig
+from colloidnav.common.agent.policy import QNetworkPolicy, load_policy
+from colloidnav.common.baselines.policies import run_episodes
+from colloidnav.common.config import ConfigError, load_config
+from colloidnav.common.params import PROXY_RADIUS, PhysicsParams
+from colloidnav.common.sim import rollout
+from colloidnav.common.sim.envs import ColloidNavEnv, ColloidNavVectorEnv
+from colloidnav.common.sim.maps import ObstacleMap
+from colloidnav.common.sim.proxy import SeenProxy, StraightProxy, make_proxy
+from colloidnav.common.sim.sensing import body_frame_goal_offset, render_images
+from colloidnav.common.wire.protocol import make_chunk
+from colloidnav.services.bench.imitation import save_policy
+from colloidnav.services.replay.buffer import ReplayBuffer, SamplingConfig
 
 GOAL = np.array([[90.0, 40.0]])
 

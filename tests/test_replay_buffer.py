@@ -5,14 +5,14 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from common.sim.reward import compute_reward
-from common.sim.sensing import body_frame_goal_offset
-from common.wire.protocol import make_chunk, unpack_images
-from services.bench.replay import synthetic_chunk
-from services.replay.buffer import PRIORITY_EPS, ReplayBuffer, SamplingConfig
-from services.replay.id_index import IdIndex
-from services.replay.rate_limiter import SampleToInsertRatio
-from services.replay.snapshot import load_snapshot, save_snapshot
+from colloidnav.common.sim.reward import compute_reward
+from colloidnav.common.sim.sensing import body_frame_goal_offset
+from colloidnav.common.wire.protocol import make_chunk, unpack_images
+from colloidnav.services.bench.replay import synthetic_chunk
+from colloidnav.services.replay.buffer import PRIORITY_EPS, ReplayBuffer, SamplingConfig
+from colloidnav.services.replay.id_index import IdIndex
+from colloidnav.services.replay.rate_limiter import SampleToInsertRatio
+from colloidnav.services.replay.snapshot import load_snapshot, save_snapshot
 
 
 def episode_chunk(episode_id, steps, first_id, rng, width=30):
@@ -296,7 +296,7 @@ def test_bad_n_step_settings_are_rejected():
 
 
 def test_sampling_defaults_are_the_run_configs():
-    from common.config import Config
+    from colloidnav.common.config import Config
 
     assert SamplingConfig() == SamplingConfig.from_config(Config())
     config = Config()

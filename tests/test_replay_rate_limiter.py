@@ -7,15 +7,15 @@ import numpy as np
 import pytest
 import zmq
 
-from common.wire.replay_client import (
+from colloidnav.common.wire.replay_client import (
     PrefetchingSampler,
     ReplayClient,
     ReplayTimeout,
     ReplayUnavailable,
 )
-from services.replay.buffer import SamplingConfig
-from services.replay.rate_limiter import SampleToInsertRatio
-from services.replay.server import ServerConfig, serve_in_thread
+from colloidnav.services.replay.buffer import SamplingConfig
+from colloidnav.services.replay.rate_limiter import SampleToInsertRatio
+from colloidnav.services.replay.server import ServerConfig, serve_in_thread
 
 from conftest import numbered_chunks
 

@@ -10,9 +10,9 @@ import numpy as np
 import pytest
 import zmq
 
-from common.wire import protocol as p
-from common.wire.replay_client import ReplayClient, ReplayError
-from services.bench.replay import start_server, synthetic_chunk
+from colloidnav.common.wire import protocol as p
+from colloidnav.common.wire.replay_client import ReplayClient, ReplayError
+from colloidnav.services.bench.replay import start_server, synthetic_chunk
 
 from conftest import PLAIN_REPLAY as PLAIN
 from conftest import numbered_chunks

@@ -11,14 +11,14 @@ import numpy as np
 import pytest
 import torch
 
-from common.agent.policy import QNetworkPolicy
-from common.baselines.policies import AlwaysOnPolicy, RulePolicy
-from common.params import PhysicsParams
-from common.sim.maps import ObstacleMap
-from services.cli import main
-from services.report import displacements, msd, rule_fit, training
-from services.report.references import PAPER_METHOD, REFERENCE_LABELS, training_setup
-from services.report.report import shortfalls
+from colloidnav.common.agent.policy import QNetworkPolicy
+from colloidnav.common.baselines.policies import AlwaysOnPolicy, RulePolicy
+from colloidnav.common.params import PhysicsParams
+from colloidnav.common.sim.maps import ObstacleMap
+from colloidnav.services.cli import main
+from colloidnav.services.report import displacements, msd, rule_fit, training
+from colloidnav.services.report.references import PAPER_METHOD, REFERENCE_LABELS, training_setup
+from colloidnav.services.report.report import shortfalls
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 PARAMS = PhysicsParams()

@@ -4,12 +4,12 @@ through common.sim.rollout, so what an agent sees in training is what it sees wh
 import numpy as np
 import pytest
 
-from common.baselines.policies import AlwaysOnPolicy, observe, run_episodes
-from common.params import PROXY_RADIUS, PhysicsParams
-from common.sim.envs import ColloidNavEnv, ColloidNavVectorEnv
-from common.sim.mapgen import get_map
-from common.sim.rollout import advance, goal_offset
-from common.sim.rollout import observe as rollout_observe
+from colloidnav.common.baselines.policies import AlwaysOnPolicy, observe, run_episodes
+from colloidnav.common.params import PROXY_RADIUS, PhysicsParams
+from colloidnav.common.sim.envs import ColloidNavEnv, ColloidNavVectorEnv
+from colloidnav.common.sim.mapgen import get_map
+from colloidnav.common.sim.rollout import advance, goal_offset
+from colloidnav.common.sim.rollout import observe as rollout_observe
 
 
 class _Seeing:

@@ -10,9 +10,9 @@ import sys
 
 import pytest
 
-from common.runfolder import ProgressWriter, progress_columns, read_progress
-from services.plot import plot_run, success_curves
-from services.status import format_status, run_status
+from colloidnav.common.runfolder import ProgressWriter, progress_columns, read_progress
+from colloidnav.services.plot import plot_run, success_curves
+from colloidnav.services.status import format_status, run_status
 
 MAPS = ["FreeSpace", "Moon"]
 
@@ -76,10 +76,10 @@ def test_a_run_whose_launcher_vanished_is_stopped(tmp_path):
 
 def test_status_json_on_the_command_line(tmp_path):
     run_dir = make_run(tmp_path / "run")
-    done = subprocess.run([sys.executable, "-m", "services.cli", "status", str(run_dir),
+    done = subprocess.run([sys.executable, "-m", "colloidnav", "status", str(run_dir),
                            "--json"], capture_output=True, text=True, check=True)
     assert json.loads(done.stdout)["counters"]["updates"] == 40
-    done = subprocess.run([sys.executable, "-m", "services.cli", "status", str(tmp_path)],
+    done = subprocess.run([sys.executable, "-m", "colloidnav", "status", str(tmp_path)],
                           capture_output=True, text=True)
     assert done.returncode == 2 and "not a run folder" in done.stderr
 
@@ -108,7 +108,7 @@ def test_a_short_training_run_writes_progress_status_and_plots(tmp_path):
     sets = ["actor.maps=FreeSpace", "actor.map_weights=1.0", "actor.num_envs=8",
             "evaluator.maps=FreeSpace", "evaluator.interval_s=5", "evaluator.episodes=4",
             "replay.min_size=200", "learner.batch_size=32"]
-    cmd = [sys.executable, "-m", "services.cli", "train", "--actors", "1", "--duration", "25",
+    cmd = [sys.executable, "-m", "colloidnav", "train", "--actors", "1", "--duration", "25",
            "--run-dir", str(run_dir), "--progress-interval", "1", "--max-restarts", "0"]
     for s in sets:
         cmd += ["--set", s]

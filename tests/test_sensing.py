@@ -5,9 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from common.params import SENSOR_WIDTH
-from common.sim.maps import ObstacleMap
-from common.sim.sensing import body_frame_goal_offset, render_images
+from colloidnav.common.params import SENSOR_WIDTH
+from colloidnav.common.sim.maps import ObstacleMap
+from colloidnav.common.sim.sensing import body_frame_goal_offset, render_images
 
 W = SENSOR_WIDTH
 

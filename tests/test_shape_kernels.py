@@ -10,10 +10,10 @@ import math
 import numpy as np
 import pytest
 
-from common.sim.mapgen import procedural_map
-from common.sim.maps import ObstacleMap
-from common.sim.raster import _within
-from common.sim.shapes import (
+from colloidnav.common.sim.mapgen import procedural_map
+from colloidnav.common.sim.maps import ObstacleMap
+from colloidnav.common.sim.raster import _within
+from colloidnav.common.sim.shapes import (
     Canvas,
     Maker,
     Mix,

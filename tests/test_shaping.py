@@ -4,11 +4,11 @@ import msgpack
 import numpy as np
 import pytest
 
-from common.sim.geodesic import EpisodeDistances, GoalDistance
-from common.sim.maps import ObstacleMap
-from common.sim.shortest_path import shortest_path_length
-from common.wire import protocol as p
-from services.replay.buffer import ReplayBuffer, SamplingConfig
+from colloidnav.common.sim.geodesic import EpisodeDistances, GoalDistance
+from colloidnav.common.sim.maps import ObstacleMap
+from colloidnav.common.sim.shortest_path import shortest_path_length
+from colloidnav.common.wire import protocol as p
+from colloidnav.services.replay.buffer import ReplayBuffer, SamplingConfig
 
 from conftest import wall_map
 
@@ -118,9 +118,9 @@ def test_an_actor_sends_geodesic_distances_only_when_the_replay_shapes(shaping):
     are those of its own pose, next pose and target, across episode ends."""
     from prometheus_client import CollectorRegistry
 
-    from common.config import load_config
-    from common.sim.envs import resolve_map
-    from services.actor.main import Actor, ActorMetrics
+    from colloidnav.common.config import load_config
+    from colloidnav.common.sim.envs import resolve_map
+    from colloidnav.services.actor.main import Actor, ActorMetrics
 
     config = load_config(
         sets=[f"replay.shaping={shaping}", "actor.num_envs=4", 'actor.maps=["TrainA"]',

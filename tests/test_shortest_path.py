@@ -10,9 +10,9 @@ import pytest
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import dijkstra
 
-from common.sim.mapgen import get_map
-from common.sim.maps import ObstacleMap
-from common.sim.shortest_path import shortest_path, shortest_path_length
+from colloidnav.common.sim.mapgen import get_map
+from colloidnav.common.sim.maps import ObstacleMap
+from colloidnav.common.sim.shortest_path import shortest_path, shortest_path_length
 
 
 def _empty(rows: int = 40, cols: int = 40) -> np.ndarray:

@@ -4,7 +4,7 @@ import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from services.replay.sumtree import SumTree
+from colloidnav.services.replay.sumtree import SumTree
 
 priorities = st.lists(st.floats(0.0, 100.0, allow_nan=False), min_size=1, max_size=70)
 

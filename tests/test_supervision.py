@@ -14,9 +14,9 @@ from pathlib import Path
 
 import pytest
 
-from common.cliutil import UsageError
-from services.launcher.supervision import Backoff, Child, RunLock
-from services.launcher.train import Launcher
+from colloidnav.common.cliutil import UsageError
+from colloidnav.services.launcher.supervision import Backoff, Child, RunLock
+from colloidnav.services.launcher.train import Launcher
 
 from conftest import train_args
 
@@ -69,7 +69,7 @@ def test_a_spent_crash_budget_ends_the_run_with_exit_1_and_one_line_naming_the_c
     env = dict(os.environ, COLLOIDNAV_TORCH_THREADS="many")
     t0 = time.monotonic()
     done = subprocess.run(
-        [sys.executable, "-m", "services.cli", "train", "--run-dir", str(tmp_path / "run"),
+        [sys.executable, "-m", "colloidnav", "train", "--run-dir", str(tmp_path / "run"),
          "--actors", "0", "--no-evaluator", "--max-restarts", "1", "--duration", "80"],
         capture_output=True, text=True, timeout=85, env=env)
     assert done.returncode == 1
@@ -86,12 +86,12 @@ def test_a_spent_crash_budget_ends_the_run_with_exit_1_and_one_line_naming_the_c
 def test_kill_9_of_the_launcher_takes_every_child_down(tmp_path):
     run = tmp_path / "run"
     launcher = subprocess.Popen(
-        [sys.executable, "-m", "services.cli", "train", "--run-dir", str(run), "--actors", "1",
+        [sys.executable, "-m", "colloidnav", "train", "--run-dir", str(run), "--actors", "1",
          "--duration", "300", "--set", "actor.num_envs=4", "--set", "evaluator.episodes=2",
          "--set", "evaluator.maps=FreeSpace"],
         stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
-        from common.metrics import scrape
+        from colloidnav.common.metrics import scrape
 
         def children() -> dict[str, dict]:
             try:
@@ -148,7 +148,7 @@ def test_a_second_launcher_on_a_run_folder_in_use_exits_2_naming_the_holder(tmp_
     try:
         for extra in (["--resume"], []):
             done = subprocess.run(
-                [sys.executable, "-m", "services.cli", "train", "--run-dir", str(tmp_path),
+                [sys.executable, "-m", "colloidnav", "train", "--run-dir", str(tmp_path),
                  "--duration", "1", *extra], capture_output=True, text=True, timeout=50)
             assert done.returncode == 2, done.stderr
             lines = done.stderr.strip().splitlines()

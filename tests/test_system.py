@@ -13,12 +13,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from common.agent.policy import QNetworkPolicy, load_policy
-from common.config import load_config
-from common.metrics import scrape, total
-from common.params import PhysicsParams
-from common.sim.mapgen import get_map
-from services.evaluator.main import evaluate
+from colloidnav.common.agent.policy import QNetworkPolicy, load_policy
+from colloidnav.common.config import load_config
+from colloidnav.common.metrics import scrape, total
+from colloidnav.common.params import PhysicsParams
+from colloidnav.common.sim.mapgen import get_map
+from colloidnav.services.evaluator.main import evaluate
 
 FREE_SPACE_ONLY = [
     "actor.maps=FreeSpace",
@@ -34,7 +34,7 @@ pytestmark = pytest.mark.slow
 
 
 def start_training(run_dir: Path, duration: float, extra: list[str] = ()) -> subprocess.Popen:
-    cmd = [sys.executable, "-m", "services.cli", "train", "--actors", "2",
+    cmd = [sys.executable, "-m", "colloidnav", "train", "--actors", "2",
            "--duration", str(duration), "--run-dir", str(run_dir), "--seed", "1"]
     for item in [*FREE_SPACE_ONLY, *extra]:
         cmd += ["--set", item]

@@ -8,19 +8,19 @@ import numpy as np
 import pytest
 import torch
 
-from common.baselines.teacher import (
+from colloidnav.common.baselines.teacher import (
     FREE_SPACE_CONE,
     FixedCone,
     FreeSpaceMDPCone,
     GeodesicPolicy,
     teacher_actions,
 )
-from common.sim.envs import ColloidNavVectorEnv
-from common.sim.geodesic import EpisodeDistances
-from common.sim.mapgen import TEST_MAPS, check_training_maps, get_map, procedural_map
-from common.sim.maps import ObstacleMap
-from common.wire import protocol as p
-from services.learner.losses import LargeMarginLoss
+from colloidnav.common.sim.envs import ColloidNavVectorEnv
+from colloidnav.common.sim.geodesic import EpisodeDistances
+from colloidnav.common.sim.mapgen import TEST_MAPS, check_training_maps, get_map, procedural_map
+from colloidnav.common.sim.maps import ObstacleMap
+from colloidnav.common.wire import protocol as p
+from colloidnav.services.learner.losses import LargeMarginLoss
 
 CONES = (FixedCone(60.0), FreeSpaceMDPCone())
 
@@ -108,7 +108,7 @@ def test_fixed_cone_gives_no_label_in_free_space_and_the_mdp_cone_its_own_policy
 
 
 def test_free_space_cone_is_what_its_derivation_gives_from_an_mdp_policy() -> None:
-    from common.baselines.teacher import free_space_cone
+    from colloidnav.common.baselines.teacher import free_space_cone
 
     # a policy that is ON within 45 degrees of the target direction everywhere: 16 bins of
     # 22.5 degrees, the two on each side of the target direction ON
@@ -138,8 +138,8 @@ def test_margin_loss_is_zero_once_q_ranks_the_teacher_first_by_the_margin() -> N
 
 
 def test_margin_loss_moves_the_greedy_action_to_the_teachers() -> None:
-    from common.config import LearnerConfig
-    from services.learner.dqn import DoubleDQN
+    from colloidnav.common.config import LearnerConfig
+    from colloidnav.services.learner.dqn import DoubleDQN
 
     rng = np.random.default_rng(0)
     n = 64
@@ -191,7 +191,7 @@ def test_a_labelled_chunk_round_trips_and_an_old_version_is_refused() -> None:
 
 
 def test_replay_drops_the_label_of_a_relabelled_goal() -> None:
-    from services.replay.buffer import ReplayBuffer, SamplingConfig
+    from colloidnav.services.replay.buffer import ReplayBuffer, SamplingConfig
 
     buffer = ReplayBuffer(64, sampling=SamplingConfig(her_k=4.0, prioritized=False), seed=0)
     chunk = _chunk(teacher_action=np.array([1, 1, 1]), episode_id=np.full(3, 9))
@@ -236,8 +236,8 @@ def test_procedural_maps_mix_shapes_within_their_cover() -> None:
 
 
 def test_the_evaluated_network_reads_only_the_observation() -> None:
-    from common.agent.network import build_network
-    from common.agent.policy import QNetworkPolicy
+    from colloidnav.common.agent.network import build_network
+    from colloidnav.common.agent.policy import QNetworkPolicy
 
     torch.manual_seed(0)
     policy = QNetworkPolicy(build_network("fast-ray").eval(), "fast-ray")

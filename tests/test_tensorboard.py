@@ -12,9 +12,14 @@ import pytest
 # tensorboard is in the dev extra: a missing package fails here rather than skipping.
 from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
-from common.runfolder import ProgressWriter, TensorBoardWriter, progress_columns, read_progress
-from services import cli
-from services.launcher.train import Launcher
+from colloidnav.common.runfolder import (
+    ProgressWriter,
+    TensorBoardWriter,
+    progress_columns,
+    read_progress,
+)
+from colloidnav.services import cli
+from colloidnav.services.launcher.train import Launcher
 
 ROOT = Path(__file__).resolve().parents[1]
 MAPS = ["empty", "maze"]

@@ -6,10 +6,10 @@ import json
 import logging
 import time
 
-from common.runfolder import ProgressWriter, progress_columns, read_progress
-from services.launcher.progress import MonotoneSum
-from services.launcher.supervision import Backoff
-from services.launcher.train import Child, Launcher
+from colloidnav.common.runfolder import ProgressWriter, progress_columns, read_progress
+from colloidnav.services.launcher.progress import MonotoneSum
+from colloidnav.services.launcher.supervision import Backoff
+from colloidnav.services.launcher.train import Child, Launcher
 
 from conftest import cli, train_args
 
@@ -89,7 +89,7 @@ def test_progress_rows_and_a_header_change(tmp_path):
 def test_launcher_passes_its_log_flags_to_children_and_logs_json(tmp_path):
     import io
 
-    from common.logsetup import setup_logging
+    from colloidnav.common.logsetup import setup_logging
 
     launcher = Launcher(train_args(tmp_path, "--log-format", "json", "--log-level", "debug"))
     for child in launcher.children:

@@ -14,11 +14,16 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from common.agent.network import WeightsMismatch, build_network, q_values, state_dict_to_numpy
-from common.agent.policy import QNetworkPolicy
-from common.cliutil import free_port
-from common.metrics import scrape, total
-from common.wire.weights import WeightsPublisher, WeightsSubscriber
+from colloidnav.common.agent.network import (
+    WeightsMismatch,
+    build_network,
+    q_values,
+    state_dict_to_numpy,
+)
+from colloidnav.common.agent.policy import QNetworkPolicy
+from colloidnav.common.cliutil import free_port
+from colloidnav.common.metrics import scrape, total
+from colloidnav.common.wire.weights import WeightsPublisher, WeightsSubscriber
 
 ARCH = "fast-ray"
 
@@ -159,7 +164,7 @@ def test_weights_that_do_not_fit_leave_the_policy_and_version_as_they_were():
 
 def _service(role: str, *args: str, log: Path) -> subprocess.Popen:
     with open(log, "wb") as out:
-        return subprocess.Popen([sys.executable, "-m", "services.cli", role, *args],
+        return subprocess.Popen([sys.executable, "-m", "colloidnav", role, *args],
                                 stdout=out, stderr=subprocess.STDOUT)
 
 

@@ -25,9 +25,9 @@ from collections.abc import Callable
 
 import torch
 
-from common.agent.qnetwork import N_ACTIONS, GoalOverlay, QHead, QNetwork, fast_network
-from common.params import SENSOR_WIDTH, PhysicsParams
-from common.sim.memory import MEMORY_SCALE, MEMORY_VALUE
+from colloidnav.common.agent.qnetwork import N_ACTIONS, GoalOverlay, QHead, QNetwork, fast_network
+from colloidnav.common.params import SENSOR_WIDTH, PhysicsParams
+from colloidnav.common.sim.memory import MEMORY_SCALE, MEMORY_VALUE
 
 VALUE_BINS = 101
 VALUE_RANGE = (-0.05, 1.05)

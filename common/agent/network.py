@@ -24,9 +24,9 @@ import numpy as np
 import torch
 from torch import nn
 
-from common.agent.experimental import EXPERIMENTAL_NETWORKS
-from common.agent.qnetwork import QNetwork, fast_network, fast_ray_network, paper_network
-from common.params import SENSOR_WIDTH
+from colloidnav.common.agent.experimental import EXPERIMENTAL_NETWORKS
+from colloidnav.common.agent.qnetwork import QNetwork, fast_network, fast_ray_network, paper_network
+from colloidnav.common.params import SENSOR_WIDTH
 
 NETWORKS: dict[str, Callable[[int], QNetwork]] = {
     "paper": paper_network, "fast": fast_network, "fast-ray": fast_ray_network,

@@ -15,17 +15,17 @@ from typing import Any
 import numpy as np
 import torch
 
-from common.agent.network import (
+from colloidnav.common.agent.network import (
     WeightsMismatch,
     build_network,
     greedy_actions,
     load_numpy_state_dict,
     q_values,
 )
-from common.agent.qnetwork import QNetwork
-from common.params import SENSOR_WIDTH
-from common.sim.memory import ObstacleMemory, reads_memory
-from common.sim.proxy import DEFAULT_PROXY, PROXY_MODES
+from colloidnav.common.agent.qnetwork import QNetwork
+from colloidnav.common.params import SENSOR_WIDTH
+from colloidnav.common.sim.memory import ObstacleMemory, reads_memory
+from colloidnav.common.sim.proxy import DEFAULT_PROXY, PROXY_MODES
 
 _CKPT = re.compile(r"^ckpt-(\d+)\.pt$")
 

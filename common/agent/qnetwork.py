@@ -20,8 +20,8 @@ from typing import Any
 import torch
 from torch import nn
 
-from common.params import SENSOR_WIDTH, TARGET_RADIUS
-from common.sim.sensing import OVERLAY_RAY_HALF_WIDTH, overlay_goal
+from colloidnav.common.params import SENSOR_WIDTH, TARGET_RADIUS
+from colloidnav.common.sim.sensing import OVERLAY_RAY_HALF_WIDTH, overlay_goal
 
 N_ACTIONS = 2
 """Q(OFF), Q(ON): action 0 switches propulsion off, 1 on."""
@@ -59,9 +59,12 @@ class GoalOverlay(nn.Module):
         self.register_buffer("_pixel_forward", forward.reshape(-1), persistent=False)
         self.register_buffer("_pixel_left", left.reshape(-1), persistent=False)
 
+    torch_only = False
+    """True: draw with torch operations on the CPU too (an exported graph cannot call numba)."""
+
     def forward(self, image_BWW: torch.Tensor, goal_B2: torch.Tensor) -> torch.Tensor:
         goal_B2 = goal_B2.float()
-        if image_BWW.device.type == "cpu":
+        if image_BWW.device.type == "cpu" and not self.torch_only:
             drawn = overlay_goal(image_BWW.numpy(), goal_B2.detach().numpy(), TARGET_RADIUS)
             return torch.from_numpy(drawn).permute(0, 3, 1, 2)  # channels_last strides
         return self.drawn_by_torch(image_BWW, goal_B2)
@@ -73,7 +76,7 @@ class GoalOverlay(nn.Module):
         along = ((pf * tf + pl * tl) / (tf * tf + tl * tl).clamp_min(1e-6)).clamp(0.0, 1.0)
         ray = (pf - along * tf) ** 2 + (pl - along * tl) ** 2 <= OVERLAY_RAY_HALF_WIDTH**2
         disc = (pf - tf) ** 2 + (pl - tl) ** 2 <= TARGET_RADIUS**2
-        pixels = image_BWW.reshape(len(ray), -1).to(torch.uint8)
+        pixels = image_BWW.reshape(image_BWW.shape[0], -1).to(torch.uint8)
         channels = [pixels & 1 > 0, ray, disc]
         return torch.stack(channels, dim=1).float().view(-1, 3, self.width, self.width)
 

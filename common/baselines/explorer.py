@@ -21,17 +21,17 @@ from __future__ import annotations
 
 import numpy as np
 
-from common.baselines.teacher import (
+from colloidnav.common.baselines.teacher import (
     FixedCone,
     FreeSpaceMDPCone,
     GeodesicPolicy,
     cone_or_straight,
 )
-from common.params import SENSOR_WIDTH
-from common.sim.geodesic import GridGraph, descent, dijkstra
-from common.sim.maps import ObstacleMap
-from common.sim.memory import paint_kernel
-from common.sim.sensing import render_images
+from colloidnav.common.params import SENSOR_WIDTH
+from colloidnav.common.sim.geodesic import GridGraph, descent, dijkstra
+from colloidnav.common.sim.maps import ObstacleMap
+from colloidnav.common.sim.memory import paint_kernel
+from colloidnav.common.sim.sensing import render_images
 
 
 class ExplorerPolicy:

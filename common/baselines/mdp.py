@@ -16,10 +16,16 @@ from pathlib import Path
 
 import numpy as np
 
-from common.baselines.mdp_model import Lattice, bin_of, lattice_of, target_states, transition_matrix
-from common.baselines.mdp_solve import value_iteration
-from common.params import TARGET_RADIUS, PhysicsParams
-from common.sim.physics import GridMap
+from colloidnav.common.baselines.mdp_model import (
+    Lattice,
+    bin_of,
+    lattice_of,
+    target_states,
+    transition_matrix,
+)
+from colloidnav.common.baselines.mdp_solve import value_iteration
+from colloidnav.common.params import TARGET_RADIUS, PhysicsParams
+from colloidnav.common.sim.physics import GridMap
 
 
 @dataclass(frozen=True)

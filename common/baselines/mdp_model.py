@@ -36,8 +36,8 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.sparse as sp
 
-from common.params import TARGET_RADIUS, PhysicsParams
-from common.sim.physics import GridMap, advance
+from colloidnav.common.params import TARGET_RADIUS, PhysicsParams
+from colloidnav.common.sim.physics import GridMap, advance
 
 
 @dataclass(frozen=True)

@@ -13,12 +13,12 @@ from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
-from common.params import SENSOR_WIDTH, PhysicsParams
-from common.sim import rollout
-from common.sim.physics import GridMap
-from common.sim.proxy import ProxyPlanner, make_proxy
-from common.sim.reward import reached
-from common.sim.sensing import body_frame_goal_offset
+from colloidnav.common.params import SENSOR_WIDTH, PhysicsParams
+from colloidnav.common.sim import rollout
+from colloidnav.common.sim.physics import GridMap
+from colloidnav.common.sim.proxy import ProxyPlanner, make_proxy
+from colloidnav.common.sim.reward import reached
+from colloidnav.common.sim.sensing import body_frame_goal_offset
 
 
 class Policy(Protocol):
@@ -132,7 +132,7 @@ def make_policy(name: str, **kw: Any) -> Policy:
 
 
 def _mdp_policy(path: str) -> Policy:
-    from common.baselines.mdp import MDPPolicy
+    from colloidnav.common.baselines.mdp import MDPPolicy
 
     return MDPPolicy.load(path)
 

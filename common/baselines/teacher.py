@@ -30,12 +30,12 @@ from pathlib import Path
 
 import numpy as np
 
-from common.choices import TEACHERS  # noqa: F401  (actor.teacher's choices, re-exported)
-from common.config import ActorConfig
-from common.params import PhysicsParams
-from common.sim.geodesic import GoalDistance, descent
-from common.sim.maps import ObstacleMap
-from common.wire.protocol import NO_LABEL
+from colloidnav.common.choices import TEACHERS  # noqa: F401  (actor.teacher's choices, re-exported)
+from colloidnav.common.config import ActorConfig
+from colloidnav.common.params import PhysicsParams
+from colloidnav.common.sim.geodesic import GoalDistance, descent
+from colloidnav.common.sim.maps import ObstacleMap
+from colloidnav.common.wire.protocol import NO_LABEL
 
 DEFAULT_ANGLE_DEG = ActorConfig().teacher_angle
 """Half-angle of the fixed ON cone around the geodesic descent: actor.teacher_angle's default."""
@@ -234,7 +234,7 @@ class MDPBankPolicy:
 
     def __init__(self, obstacle_map: ObstacleMap, targets: np.ndarray, params: PhysicsParams,
                  cache_dir: Path | None = None) -> None:
-        from common.baselines.mdp import MDPPolicy, MDPResult, solve_map
+        from colloidnav.common.baselines.mdp import MDPPolicy, MDPResult, solve_map
 
         cache = cache_dir or mdp_cache_dir()
         cache.mkdir(parents=True, exist_ok=True)

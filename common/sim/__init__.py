@@ -37,15 +37,15 @@ def _register_envs() -> None:
         if env_id not in _gym.registry:
             _gym.register(
                 id=env_id,
-                entry_point="common.sim.envs:ColloidNavEnv",
-                vector_entry_point="common.sim.envs:ColloidNavVectorEnv",
+                entry_point="colloidnav.common.sim.envs:ColloidNavEnv",
+                vector_entry_point="colloidnav.common.sim.envs:ColloidNavVectorEnv",
                 kwargs={"obstacle_map": name},
             )
     if "ColloidNav/Custom-v0" not in _gym.registry:
         _gym.register(
             id="ColloidNav/Custom-v0",
-            entry_point="common.sim.envs:make_custom_env",
-            vector_entry_point="common.sim.envs:make_custom_vector_env",
+            entry_point="colloidnav.common.sim.envs:make_custom_env",
+            vector_entry_point="colloidnav.common.sim.envs:make_custom_vector_env",
         )
 
 

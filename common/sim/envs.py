@@ -7,6 +7,7 @@ it is what actors use.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from typing import Any
 
@@ -16,16 +17,19 @@ from gymnasium import spaces
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
-from common.params import SENSOR_WIDTH, PhysicsParams, physics_preset
-from common.sim.mapgen import MAP_FAMILIES, get_map
-from common.sim.maps import ObstacleMap, load_map
-from common.sim.memory import MEMORY_PLANES, ObstacleMemory
-from common.sim.proxy import DEFAULT_PROXY, make_proxy
-from common.sim.reward import compute_reward, reached
-from common.sim.rollout import advance, observe
-from common.sim.tasks import DEFAULT_DISTANCE_RANGE, FreshMaps, sample_tasks
+from colloidnav.common.params import SENSOR_WIDTH, PhysicsParams, physics_preset
+from colloidnav.common.sim.mapgen import MAP_FAMILIES, get_map
+from colloidnav.common.sim.maps import ObstacleMap, load_map
+from colloidnav.common.sim.memory import MEMORY_PLANES, ObstacleMemory
+from colloidnav.common.sim.proxy import DEFAULT_PROXY, make_proxy
+from colloidnav.common.sim.render import Window, contains, episode_window, render_frame
+from colloidnav.common.sim.reward import compute_reward, reached
+from colloidnav.common.sim.rollout import advance, observe
+from colloidnav.common.sim.tasks import DEFAULT_DISTANCE_RANGE, FreshMaps, sample_tasks
 
-__all__ = ["ColloidNavEnv", "ColloidNavVectorEnv", "compute_reward"]
+__all__ = ["ColloidNavEnv", "ColloidNavVectorEnv", "compute_reward", "render_frame"]
+
+RENDER_MODES = ("rgb_array",)
 
 
 def resolve_map(
@@ -57,6 +61,23 @@ def observation_space(sensor_width: int, channel_first: bool, planes: int = 1) -
     )
 
 
+RESET_OPTIONS = ("start", "goal")
+"""The options `ColloidNavEnv.reset` takes."""
+VECTOR_RESET_OPTIONS = ("map_index", "start", "goal")
+"""The options `ColloidNavVectorEnv.reset` takes."""
+
+
+def checked_options(options: dict[str, Any] | None, known: tuple[str, ...]) -> dict[str, Any]:
+    """`options` (None: none), or ValueError naming an unknown one and the known ones (an
+    ignored option would give the episode a task the caller did not ask for)."""
+    options = options or {}
+    unknown = sorted(set(options) - set(known))
+    if unknown:
+        raise ValueError(f"unknown reset option {unknown[0]!r}; the options are: "
+                         f"{', '.join(known)}")
+    return options
+
+
 class ColloidNavEnv(gym.Env):
     """One colloidal robot: actions 0 = OFF, 1 = ON; reward 1 on reaching the goal.
 
@@ -66,7 +87,7 @@ class ColloidNavEnv(gym.Env):
     paper's); `info["proxy"]` is the world point the observation's goal offset points to.
     """
 
-    metadata = {"render_modes": ["rgb_array"], "render_fps": 10}
+    metadata = {"render_modes": list(RENDER_MODES), "render_fps": 10}
 
     def __init__(
         self,
@@ -81,6 +102,9 @@ class ColloidNavEnv(gym.Env):
         render_mode: str | None = None,
         proxy: str = DEFAULT_PROXY,
     ) -> None:
+        if render_mode is not None and render_mode not in RENDER_MODES:
+            raise ValueError(f"unknown render_mode {render_mode!r}; allowed: None, "
+                             + ", ".join(repr(m) for m in RENDER_MODES))
         self.map = resolve_map(obstacle_map, map_path)
         self.planner = make_proxy(proxy, 1)
         self.proxy = self.planner.mode
@@ -96,6 +120,10 @@ class ColloidNavEnv(gym.Env):
         self._goal = np.zeros((1, 2))
         self._proxy = np.zeros((1, 2))
         self._steps = 0
+        # with render_mode "rgb_array": the positions actions were taken from, and the actions
+        self._trail_xy: list[np.ndarray] = []
+        self._trail_actions: list[int] = []
+        self._window: Window | None = None
 
     def _observation(self) -> dict[str, np.ndarray]:
         obs = observe(self.map, self._pose, self._goal, self.sensor_width, self.planner)
@@ -122,7 +150,7 @@ class ColloidNavEnv(gym.Env):
         self, *, seed: int | None = None, options: dict[str, Any] | None = None
     ) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
         super().reset(seed=seed)
-        options = options or {}
+        options = checked_options(options, RESET_OPTIONS)
         starts, goals = sample_tasks(self.map, 1, self.np_random, self.distance_range)
         start, goal = starts[0], goals[0]
         if "start" in options:
@@ -134,6 +162,7 @@ class ColloidNavEnv(gym.Env):
         self._pose[0] = start
         self._goal[0] = goal
         self._steps = 0
+        self._trail_xy, self._trail_actions, self._window = [], [], None
         self.planner.reset(np.zeros(1, dtype=np.int64), self._pose, self._goal)
         return self._observation(), self._info()
 
@@ -141,6 +170,9 @@ class ColloidNavEnv(gym.Env):
         if not self.action_space.contains(action):
             raise ValueError(f"action must be 0 (OFF) or 1 (ON), got {action!r}")
         actions = np.array([int(action)], dtype=np.int64)
+        if self.render_mode is not None:
+            self._trail_xy.append(self._pose[0, :2].copy())
+            self._trail_actions.append(int(action))
         self._pose, collided = advance(self.map, self._pose, actions, self.params,
                                        self.np_random)
         self._steps += 1
@@ -154,36 +186,21 @@ class ColloidNavEnv(gym.Env):
     # method: a `compute_reward` method makes Stable-Baselines3 treat the env as a GoalEnv.
 
     def render(self) -> np.ndarray | None:
+        """With render_mode "rgb_array", an RGB frame (H, W, 3) of the particle, its view box,
+        its trail since reset coloured by action, the target and the proxy point
+        (`common.sim.render`); None otherwise. A bounded map is shown whole; elsewhere the
+        window follows the episode and is refitted only when the particle leaves it."""
         if self.render_mode != "rgb_array":
             return None
-        return render_frame(self.map, self._pose[:, :2], self._goal)
-
-
-def render_frame(obstacle_map: ObstacleMap, positions: np.ndarray, goals: np.ndarray) -> np.ndarray:
-    """An RGB picture of the map (or a free-space window) with particles and goals."""
-    if obstacle_map.unbounded:
-        lo = np.floor(np.minimum(positions.min(0), goals.min(0))) - 5
-        hi = np.ceil(np.maximum(positions.max(0), goals.max(0))) + 5
-        grid = np.zeros((int(hi[1] - lo[1]), int(hi[0] - lo[0])), dtype=bool)
-    else:
-        lo = np.zeros(2)
-        grid = obstacle_map.grid
-    scale = max(1, 400 // max(grid.shape))
-    img = np.where(grid[::-1, :, None], 60, 245).astype(np.uint8).repeat(3, axis=2)
-    img = img.repeat(scale, axis=0).repeat(scale, axis=1)
-    cell = 1.0 if obstacle_map.unbounded else obstacle_map.cell
-
-    def paint(points: np.ndarray, colour: tuple[int, int, int]) -> None:
-        for px, py in points:
-            col = int((px - lo[0]) / cell * scale)
-            row = img.shape[0] - 1 - int((py - lo[1]) / cell * scale)
-            img[max(row - scale, 0) : row + scale + 1, max(col - scale, 0) : col + scale + 1] = (
-                colour
-            )
-
-    paint(goals, (200, 30, 30))
-    paint(positions, (30, 90, 200))
-    return img
+        trail_xy = np.array(self._trail_xy).reshape(-1, 2)
+        points = np.concatenate([trail_xy, self._pose[:, :2], self._goal, self._proxy])
+        fixed = not (self.map.unbounded or self.map.periodic)  # the whole map, always
+        room = self.sensor_width / math.sqrt(2)  # the view box's half-diagonal
+        if self._window is None or not (fixed or contains(self._window, points, room)):
+            self._window = episode_window(self.map, points, view_width=self.sensor_width)
+        return render_frame(self.map, self._pose[0], self._goal[0], trail_xy,
+                            np.array(self._trail_actions, dtype=np.int64), self._proxy[0],
+                            self.sensor_width, self._window)
 
 
 class ColloidNavVectorEnv(VectorEnv):
@@ -264,7 +281,7 @@ class ColloidNavVectorEnv(VectorEnv):
         self._episodes_started = 0
 
     def _new_episodes(self, idx: np.ndarray, options: dict[str, Any] | None = None) -> None:
-        options = options or {}
+        options = checked_options(options, VECTOR_RESET_OPTIONS)
         if "map_index" in options:
             self.map_index[idx] = np.broadcast_to(options["map_index"], idx.shape)
         else:

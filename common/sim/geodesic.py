@@ -19,7 +19,7 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
-from common.sim.maps import ObstacleMap
+from colloidnav.common.sim.maps import ObstacleMap
 
 # (drow, dcol) moves, each with the cells it passes beside (both must be free).
 _MOVES: tuple[tuple[int, int, tuple[tuple[int, int], ...]], ...] = (

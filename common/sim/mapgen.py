@@ -13,8 +13,8 @@ from pathlib import Path
 
 import numpy as np
 
-from common.sim.maps import ObstacleMap, load_map
-from common.sim.shapes import (
+from colloidnav.common.sim.maps import ObstacleMap, load_map
+from colloidnav.common.sim.shapes import (
     Canvas,
     Mix,
     ShapeMaker,

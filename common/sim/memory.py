@@ -19,7 +19,7 @@ import math
 import numpy as np
 from numba import njit
 
-from common.sim.proxy import paint_view
+from colloidnav.common.sim.proxy import paint_view
 
 MEMORY_VALUE = 2
 """Bit of a remembered-obstacle pixel in the image (obstacles in view are bit 0, value 1)."""

@@ -27,7 +27,7 @@ from typing import Protocol
 import numpy as np
 from numba import njit
 
-from common.params import PhysicsParams
+from colloidnav.common.params import PhysicsParams
 
 
 class GridMap(Protocol):

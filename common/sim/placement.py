@@ -16,7 +16,14 @@ import math
 import numpy as np
 from numba import njit
 
-from common.sim.raster import crescent_of, ellipse_of, overlaps, rectangle_of, u_shape_of, wedge_of
+from colloidnav.common.sim.raster import (
+    crescent_of,
+    ellipse_of,
+    overlaps,
+    rectangle_of,
+    u_shape_of,
+    wedge_of,
+)
 
 BLOB, BLOCK, MOON, REENTRANT, WEDGE = range(5)
 """Shape kinds; each reads its four parameters p as its maker in common.sim.shapes says."""

@@ -36,8 +36,8 @@ from typing import Protocol
 import numpy as np
 from numba import njit
 
-from common.choices import PROXY_MODES
-from common.params import PROXY_RADIUS
+from colloidnav.common.choices import PROXY_MODES
+from colloidnav.common.params import PROXY_RADIUS
 
 __all__ = ["DEFAULT_PROXY", "PROXY_MODES", "ProxyPlanner", "SeenProxy", "StraightProxy",
            "make_proxy"]

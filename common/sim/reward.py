@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from common.params import TARGET_RADIUS
+from colloidnav.common.params import TARGET_RADIUS
 
 
 def reached(achieved_xy: np.ndarray, desired_xy: np.ndarray) -> np.ndarray:

@@ -13,10 +13,10 @@ from __future__ import annotations
 
 import numpy as np
 
-from common.params import PROXY_RADIUS, SENSOR_WIDTH, PhysicsParams
-from common.sim.physics import GridMap, advance_actions
-from common.sim.proxy import ProxyPlanner
-from common.sim.sensing import body_frame_goal_offset, render_images
+from colloidnav.common.params import PROXY_RADIUS, SENSOR_WIDTH, PhysicsParams
+from colloidnav.common.sim.physics import GridMap, advance_actions
+from colloidnav.common.sim.proxy import ProxyPlanner
+from colloidnav.common.sim.sensing import body_frame_goal_offset, render_images
 
 __all__ = ["advance", "goal_offset", "observe"]
 

@@ -14,8 +14,8 @@ import math
 import numpy as np
 from numba import njit
 
-from common.params import PROXY_RADIUS, SENSOR_WIDTH
-from common.sim.physics import GridMap, grid_as_uint8
+from colloidnav.common.params import PROXY_RADIUS, SENSOR_WIDTH
+from colloidnav.common.sim.physics import GridMap, grid_as_uint8
 
 
 def body_frame_goal_offset(

@@ -19,9 +19,18 @@ from dataclasses import dataclass
 import numpy as np
 from scipy import ndimage
 
-from common.sim.maps import ObstacleMap, fill_pockets
-from common.sim.placement import BLOB, BLOCK, MOON, REENTRANT, WEDGE, draw_shape, paint, place
-from common.sim.raster import (
+from colloidnav.common.sim.maps import ObstacleMap, fill_pockets
+from colloidnav.common.sim.placement import (
+    BLOB,
+    BLOCK,
+    MOON,
+    REENTRANT,
+    WEDGE,
+    draw_shape,
+    paint,
+    place,
+)
+from colloidnav.common.sim.raster import (
     crescent_of,
     ellipse_of,
     overlaps,

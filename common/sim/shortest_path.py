@@ -32,7 +32,7 @@ from scipy import ndimage
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import dijkstra
 
-from common.sim.maps import ObstacleMap, free_components
+from colloidnav.common.sim.maps import ObstacleMap, free_components
 
 _EPS = 1e-9
 PERIODIC_MARGIN_CELLS = 10.0

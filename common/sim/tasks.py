@@ -7,8 +7,8 @@ from collections.abc import Callable
 
 import numpy as np
 
-from common.sim.maps import ObstacleMap
-from common.sim.shortest_path import shortest_path_length
+from colloidnav.common.sim.maps import ObstacleMap
+from colloidnav.common.sim.shortest_path import shortest_path_length
 
 __all__ = ["DEFAULT_DISTANCE_RANGE", "DETOUR_RATIO", "FreshMaps", "sample_tasks"]
 

@@ -13,7 +13,7 @@ from typing import Any
 
 import numpy as np
 
-from common.wire.codec import (
+from colloidnav.common.wire.codec import (
     MAX_WIDTH,
     ProtocolError,
     check_planes,
@@ -21,8 +21,8 @@ from common.wire.codec import (
     encode_array,
     unpack_images,
 )
-from common.wire.columns import column, columns
-from common.wire.fields import Spec
+from colloidnav.common.wire.columns import column, columns
+from colloidnav.common.wire.fields import Spec
 
 MAX_BATCH_SIZE = 8192
 """Most transitions in one sample request."""

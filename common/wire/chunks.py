@@ -14,8 +14,8 @@ from typing import Any
 
 import numpy as np
 
-from common.params import PROXY_RADIUS, SENSOR_WIDTH
-from common.wire.codec import (
+from colloidnav.common.params import PROXY_RADIUS, SENSOR_WIDTH
+from colloidnav.common.wire.codec import (
     MAX_WIDTH,
     ProtocolError,
     check_planes,
@@ -24,7 +24,7 @@ from common.wire.codec import (
     pack_images,
     unpack_images,
 )
-from common.wire.columns import (
+from colloidnav.common.wire.columns import (
     abs_at_most,
     at_least,
     at_most,
@@ -34,7 +34,7 @@ from common.wire.columns import (
     nan_or_within,
     zero_or_one,
 )
-from common.wire.fields import Spec
+from colloidnav.common.wire.fields import Spec
 
 NO_LABEL = 2
 """`teacher_action` of a transition no teacher labelled (free space, relabelled goals)."""

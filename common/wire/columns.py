@@ -12,7 +12,7 @@ from typing import Any
 
 import numpy as np
 
-from common.wire.codec import ProtocolError, packed_len
+from colloidnav.common.wire.codec import ProtocolError, packed_len
 
 Check = Callable[[str, np.ndarray], None]
 """Raises ProtocolError unless the named array's values are acceptable."""

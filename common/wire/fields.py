@@ -14,7 +14,7 @@ from typing import Any
 
 import numpy as np
 
-from common.wire.codec import (
+from colloidnav.common.wire.codec import (
     MAX_STATS_ITEMS,
     MAX_TENSORS,
     ProtocolError,

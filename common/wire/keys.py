@@ -35,8 +35,8 @@ import zmq.auth
 from zmq.utils import z85
 from zmq.utils.monitor import recv_monitor_message
 
-from common.cliutil import UsageError
-from common.wire import protocol as p
+from colloidnav.common.cliutil import UsageError
+from colloidnav.common.wire import protocol as p
 
 log = logging.getLogger("colloidnav.keys")
 

@@ -16,9 +16,9 @@ from typing import Any, ClassVar, TypeVar
 import msgpack
 import numpy as np
 
-from common.wire.batches import BATCH, MAX_BATCH_SIZE, PackedBatch, SampleBatch
-from common.wire.chunks import CHUNK, TransitionChunk
-from common.wire.codec import (
+from colloidnav.common.wire.batches import BATCH, MAX_BATCH_SIZE, PackedBatch, SampleBatch
+from colloidnav.common.wire.chunks import CHUNK, TransitionChunk
+from colloidnav.common.wire.codec import (
     MAX_ARRAY_LEN,
     MAX_FRAME_BYTES,
     MAX_MAP_LEN,
@@ -28,7 +28,7 @@ from common.wire.codec import (
     ProtocolError,
     count_objects,
 )
-from common.wire.fields import (
+from colloidnav.common.wire.fields import (
     INSTANCE,
     RID,
     FiniteFloat,

@@ -20,8 +20,8 @@ from __future__ import annotations
 
 import msgpack
 
-from common.wire.batches import BATCH_FIELDS, MAX_BATCH_SIZE, PackedBatch, SampleBatch
-from common.wire.chunks import (
+from colloidnav.common.wire.batches import BATCH_FIELDS, MAX_BATCH_SIZE, PackedBatch, SampleBatch
+from colloidnav.common.wire.chunks import (
     CHUNK_FIELDS,
     MAX_ANGLE,
     MAX_CHUNK_LEN,
@@ -35,7 +35,7 @@ from common.wire.chunks import (
     make_chunk,
     validate_chunk,
 )
-from common.wire.codec import (
+from colloidnav.common.wire.codec import (
     MAX_ARRAY_LEN,
     MAX_FRAME_BYTES,
     MAX_MAP_LEN,
@@ -54,7 +54,7 @@ from common.wire.codec import (
     packed_len,
     unpack_images,
 )
-from common.wire.messages import (
+from colloidnav.common.wire.messages import (
     MESSAGE_TYPES,
     PROTOCOL_VERSION,
     Ack,

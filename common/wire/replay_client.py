@@ -36,9 +36,9 @@ from typing import cast
 import numpy as np
 import zmq
 
-from common.wire import protocol as p
-from common.wire.keys import ClientKeys, secure_client
-from common.wire.protocol import SampleBatch, TransitionChunk
+from colloidnav.common.wire import protocol as p
+from colloidnav.common.wire.keys import ClientKeys, secure_client
+from colloidnav.common.wire.protocol import SampleBatch, TransitionChunk
 
 log = logging.getLogger("colloidnav.replay_client")
 

@@ -29,8 +29,8 @@ import numpy as np
 import zmq
 from prometheus_client import CollectorRegistry, Counter, Gauge
 
-from common.wire.keys import ClientKeys, ServerKeys, secure_client, secure_server
-from common.wire.protocol import (
+from colloidnav.common.wire.keys import ClientKeys, ServerKeys, secure_client, secure_server
+from colloidnav.common.wire.protocol import (
     Heartbeat,
     ProtocolError,
     Weights,

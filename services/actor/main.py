@@ -22,28 +22,39 @@ import numpy as np
 import torch
 from prometheus_client import CollectorRegistry
 
-from common.agent.network import (
+from colloidnav.common.agent.network import (
     WeightsMismatch,
     build_network,
     greedy_actions,
     load_numpy_state_dict,
 )
-from common.baselines.teacher import TEACHERS, make_cone, proxy_cone_actions, teacher_actions
-from common.cliutil import apply_env_defaults
-from common.config import Config, ConfigError, add_config_arguments, load_config
-from common.logsetup import add_logging_arguments, setup_logging
-from common.metrics import serve_metrics
-from common.sim.envs import ColloidNavVectorEnv
-from common.sim.geodesic import EpisodeDistances
-from common.sim.mapgen import check_training_maps
-from common.sim.memory import reads_memory
-from common.wire.keys import ClientKeys, add_key_arguments, check_bind, is_loopback, load_client
-from common.wire.protocol import NO_LABEL, TransitionChunk, Weights, make_chunk
-from common.wire.replay_client import ReplayClient, ReplayTimeout, ReplayUnavailable
-from common.wire.weights import WeightsSubscriber
-from services.actor.exploration import curriculum_range, epsilon_greedy, ladder_epsilons
-from services.actor.metrics import ActorMetrics
-from services.actor.seeding import compose_identity
+from colloidnav.common.baselines.teacher import (
+    TEACHERS,
+    make_cone,
+    proxy_cone_actions,
+    teacher_actions,
+)
+from colloidnav.common.cliutil import apply_env_defaults
+from colloidnav.common.config import Config, ConfigError, add_config_arguments, load_config
+from colloidnav.common.logsetup import add_logging_arguments, setup_logging
+from colloidnav.common.metrics import serve_metrics
+from colloidnav.common.sim.envs import ColloidNavVectorEnv
+from colloidnav.common.sim.geodesic import EpisodeDistances
+from colloidnav.common.sim.mapgen import check_training_maps
+from colloidnav.common.sim.memory import reads_memory
+from colloidnav.common.wire.keys import (
+    ClientKeys,
+    add_key_arguments,
+    check_bind,
+    is_loopback,
+    load_client,
+)
+from colloidnav.common.wire.protocol import NO_LABEL, TransitionChunk, Weights, make_chunk
+from colloidnav.common.wire.replay_client import ReplayClient, ReplayTimeout, ReplayUnavailable
+from colloidnav.common.wire.weights import WeightsSubscriber
+from colloidnav.services.actor.exploration import curriculum_range, epsilon_greedy, ladder_epsilons
+from colloidnav.services.actor.metrics import ActorMetrics
+from colloidnav.services.actor.seeding import compose_identity
 
 log = logging.getLogger("colloidnav.actor")
 

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 from prometheus_client import CollectorRegistry, Counter, Gauge
 
-from common.metrics import register_service_metrics
-from common.wire.weights import WeightsLinkMetrics
+from colloidnav.common.metrics import register_service_metrics
+from colloidnav.common.wire.weights import WeightsLinkMetrics
 
 
 class ActorMetrics:

@@ -12,20 +12,11 @@ import importlib
 import sys
 import textwrap
 
-from common.cliutil import HelpFormatter
+from colloidnav.common.cliutil import HelpFormatter
 
-BENCHES = {
-    "sim": "services.bench.sim",
-    "replay": "services.bench.replay",
-    "learner": "services.bench.learner",
-    "actor": "services.bench.actor",
-    "training": "services.bench.training",
-    "scaling": "services.bench.scaling",
-    "imitation": "services.bench.imitation",
-    "teacher": "services.bench.teacher",
-    "chaos": "services.bench.chaos",
-    "soak": "services.bench.soak",
-}
+BENCHES = {what: f"colloidnav.services.bench.{what}" for what in (
+    "sim", "replay", "learner", "actor", "training", "scaling", "imitation", "teacher", "chaos",
+    "soak")}
 
 
 class _RawEpilogFormatter(argparse.RawDescriptionHelpFormatter, HelpFormatter):

@@ -15,9 +15,9 @@ import time
 import torch
 from prometheus_client import CollectorRegistry
 
-from common.cliutil import free_port
-from common.config import load_config
-from services.actor.main import Actor, ActorMetrics
+from colloidnav.common.cliutil import free_port
+from colloidnav.common.config import load_config
+from colloidnav.services.actor.main import Actor, ActorMetrics
 
 
 def measure(actor: Actor, seconds: float) -> float:
@@ -41,7 +41,7 @@ def run(args: argparse.Namespace) -> int:
     network = getattr(args, "network", None)
     address = f"tcp://127.0.0.1:{free_port()}"
     server = subprocess.Popen(
-        [sys.executable, "-m", "services.cli", "replay", "--bind", address,
+        [sys.executable, "-m", "colloidnav", "replay", "--bind", address,
          "--metrics-port", "-1", "--samples-per-insert", "0", "--capacity", "200000"],
         stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
     )

@@ -34,13 +34,13 @@ from pathlib import Path
 
 import numpy as np
 
-from common.cliutil import UsageError
-from common.config import Config, load_config
-from common.wire.replay_client import ReplayClient
-from common.wire.weights import WeightsSubscriber
-from services.bench.chaos_faults import FAULTS, REPEATABLE, Chaos, client_keys
-from services.bench.liverun import LiveRun
-from services.bench.loopfs import LoopUnavailable, loop_filesystem
+from colloidnav.common.cliutil import UsageError
+from colloidnav.common.config import Config, load_config
+from colloidnav.common.wire.replay_client import ReplayClient
+from colloidnav.common.wire.weights import WeightsSubscriber
+from colloidnav.services.bench.chaos_faults import FAULTS, REPEATABLE, Chaos, client_keys
+from colloidnav.services.bench.liverun import LiveRun
+from colloidnav.services.bench.loopfs import LoopUnavailable, loop_filesystem
 
 RUN_SETTINGS = ("learner.checkpoint_interval_s=10", "replay.snapshot_interval_s=10",
                 "replay.capacity=100000", "replay.min_size=500")

@@ -19,15 +19,15 @@ from typing import TYPE_CHECKING
 import numpy as np
 import zmq
 
-from common.agent.network import build_network, state_dict_to_numpy
-from common.files import BAD_SUFFIX
-from common.metrics import total
-from common.wire import protocol as p
-from services.bench.liverun import LiveRun, Service
-from services.bench.loopfs import fill
+from colloidnav.common.agent.network import build_network, state_dict_to_numpy
+from colloidnav.common.files import BAD_SUFFIX
+from colloidnav.common.metrics import total
+from colloidnav.common.wire import protocol as p
+from colloidnav.services.bench.liverun import LiveRun, Service
+from colloidnav.services.bench.loopfs import fill
 
 if TYPE_CHECKING:
-    from common.wire.keys import ClientKeys
+    from colloidnav.common.wire.keys import ClientKeys
 
 Evidence = dict[str, object]
 
@@ -64,7 +64,7 @@ def client_keys(keys_dir: Path | None, role: str, server: str) -> dict:
     run's key set; `{}` for a run without keys."""
     if keys_dir is None:
         return {}
-    from common.wire.keys import load_client
+    from colloidnav.common.wire.keys import load_client
 
     return {"keys": load_client(keys_dir, role, server)}
 
@@ -76,7 +76,7 @@ def _client(
     sock: zmq.Socket[bytes] = zmq.Context.instance().socket(kind)
     sock.setsockopt(zmq.LINGER, 0)
     if keys is not None:
-        from common.wire.keys import secure_client
+        from colloidnav.common.wire.keys import secure_client
 
         secure_client(sock, keys, address)
     sock.connect(address)
@@ -271,7 +271,7 @@ def wrong_shape_weights(ctx: Chaos) -> tuple[bool, Evidence]:
         sock: zmq.Socket[bytes] = zmq.Context.instance().socket(zmq.PUB)
         sock.setsockopt(zmq.LINGER, 0)
         if ctx.keys_dir is not None:  # the stand-in holds the learner's weights key
-            from common.wire.keys import load_server, secure_server
+            from colloidnav.common.wire.keys import load_server, secure_server
 
             secure_server(sock, load_server(ctx.keys_dir, "weights"))
         try:
@@ -310,7 +310,7 @@ def unauthorised_client(ctx: Chaos) -> tuple[bool, Evidence]:
         answered = _info_answered(_client(ctx, zmq.DEALER, ctx.replay_address))
         return False, {"served": answered,
                        "note": "no keys: the replay serves any client that reaches its port"}
-    from common.wire.keys import ClientKeys
+    from colloidnav.common.wire.keys import ClientKeys
 
     metric = "colloidnav_replay_auth_refused_total"
     before = ctx.counter("replay", metric)

@@ -34,15 +34,15 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from common.agent.network import build_network
-from common.agent.policy import QNetworkPolicy, load_policy
-from common.baselines.mdp import MDPPolicy, MDPResult, solve_map
-from common.baselines.policies import Policy, run_episodes
-from common.config import EnvConfig, EvaluatorConfig
-from common.params import PhysicsParams
-from common.sim.mapgen import get_map
-from common.sim.maps import ObstacleMap
-from common.sim.tasks import sample_tasks
+from colloidnav.common.agent.network import build_network
+from colloidnav.common.agent.policy import QNetworkPolicy, load_policy
+from colloidnav.common.baselines.mdp import MDPPolicy, MDPResult, solve_map
+from colloidnav.common.baselines.policies import Policy, run_episodes
+from colloidnav.common.config import EnvConfig, EvaluatorConfig
+from colloidnav.common.params import PhysicsParams
+from colloidnav.common.sim.mapgen import get_map
+from colloidnav.common.sim.maps import ObstacleMap
+from colloidnav.common.sim.tasks import sample_tasks
 
 LOGIT_SCALE = 10.0
 """Q-outputs x this are the action logits: the head starts at the scale of Q (about 1)."""

@@ -21,11 +21,11 @@ from collections.abc import Callable
 import numpy as np
 import torch
 
-from common.agent.network import DEFAULT_NETWORK, NETWORKS, greedy_actions
-from common.agent.qnetwork import FAST_BF16
-from common.config import LearnerConfig
-from common.params import SENSOR_WIDTH
-from services.learner.dqn import DoubleDQN
+from colloidnav.common.agent.network import DEFAULT_NETWORK, NETWORKS, greedy_actions
+from colloidnav.common.agent.qnetwork import FAST_BF16
+from colloidnav.common.config import LearnerConfig
+from colloidnav.common.params import SENSOR_WIDTH
+from colloidnav.services.learner.dqn import DoubleDQN
 
 UPDATE_BATCHES = (64, 256)
 INFERENCE_BATCHES = (32, 256)

@@ -19,8 +19,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO
 
-from common.metrics import scrape, total
-from common.runfolder import pid_alive, read_json
+from colloidnav.common.metrics import scrape, total
+from colloidnav.common.runfolder import pid_alive, read_json
 
 ROLES = ("replay", "learner", "actor", "evaluator")
 
@@ -81,7 +81,7 @@ class LiveRun:
                  log_path: Path | None = None) -> None:
         self.run_dir = Path(run_dir)
         self.log_path = Path(log_path or self.run_dir.parent / f"{self.run_dir.name}.log")
-        cmd = [sys.executable, "-m", "services.cli", "train", "--actors", str(actors),
+        cmd = [sys.executable, "-m", "colloidnav", "train", "--actors", str(actors),
                "--run-dir", str(self.run_dir), "--progress-interval", "1"]
         if duration is not None:
             cmd += ["--duration", str(duration)]

@@ -27,10 +27,10 @@ from pathlib import Path
 
 import numpy as np
 
-from common.params import SENSOR_WIDTH
-from common.wire.keys import check_key_set, load_client
-from common.wire.protocol import TransitionChunk, make_chunk
-from common.wire.replay_client import ReplayClient
+from colloidnav.common.params import SENSOR_WIDTH
+from colloidnav.common.wire.keys import check_key_set, load_client
+from colloidnav.common.wire.protocol import TransitionChunk, make_chunk
+from colloidnav.common.wire.replay_client import ReplayClient
 
 CHUNK = 256
 BATCH = 256
@@ -71,7 +71,7 @@ def synthetic_chunk(
 def start_server(extra: list[str]) -> tuple[subprocess.Popen, str, int | None]:
     """Launch `colloidnav replay` on a free loopback port; return it, its endpoint and its
     metrics port (None unless `extra` asks for one with --metrics-port)."""
-    cmd = [sys.executable, "-m", "services.cli", "replay", "--bind", "tcp://127.0.0.1:*"]
+    cmd = [sys.executable, "-m", "colloidnav", "replay", "--bind", "tcp://127.0.0.1:*"]
     if "--metrics-port" not in extra:
         cmd += ["--metrics-port", "-1"]
     proc = subprocess.Popen(
@@ -207,7 +207,7 @@ ROWS = (("inserts_per_s", f"(chunks of {CHUNK})"),
 def run(args: argparse.Namespace) -> int:
     wal = getattr(args, "wal", "on")
     if getattr(args, "kill9", 0) > 0:
-        from services.bench.replay_kill import run_kill9
+        from colloidnav.services.bench.replay_kill import run_kill9
 
         return run_kill9(args.kill9, wal == "on", args.json)
     seconds = max(1.0, float(args.seconds))

@@ -21,8 +21,8 @@ import time
 
 import numpy as np
 
-from common.wire.replay_client import ReplayClient, ReplayError, ReplayUnavailable
-from services.bench.replay import start_server, synthetic_chunk
+from colloidnav.common.wire.replay_client import ReplayClient, ReplayError, ReplayUnavailable
+from colloidnav.services.bench.replay import start_server, synthetic_chunk
 
 CHUNK = 256
 ARGS = ["--n-step", "1", "--her-k", "0", "--sampling", "uniform", "--samples-per-insert", "0",

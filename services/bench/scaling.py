@@ -17,8 +17,8 @@ import sys
 import time
 from pathlib import Path
 
-from common.cliutil import free_port
-from common.metrics import scrape, total
+from colloidnav.common.cliutil import free_port
+from colloidnav.common.metrics import scrape, total
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -46,7 +46,7 @@ def run(args: argparse.Namespace) -> int:
     run_dir = Path(args.out).resolve()
     subprocess.run(["rm", "-rf", str(run_dir)], check=True)
     train = subprocess.Popen(
-        [sys.executable, "-m", "services.cli", "train", "--actors", "1", "--run-dir",
+        [sys.executable, "-m", "colloidnav", "train", "--actors", "1", "--run-dir",
          str(run_dir), "--no-evaluator"],
         stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
     )
@@ -63,7 +63,7 @@ def run(args: argparse.Namespace) -> int:
             if n_actors > 1:
                 port = free_port()
                 ports.append(port)
-                cmd = [sys.executable, "-m", "services.cli", *join[1:], "--actor-id",
+                cmd = [sys.executable, "-m", "colloidnav", *join[1:], "--actor-id",
                        str(100 + n_actors), "--metrics-port", str(port)]
                 extra.append(subprocess.Popen(cmd, stdout=subprocess.DEVNULL,
                                               stderr=subprocess.DEVNULL))

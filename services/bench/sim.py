@@ -17,10 +17,10 @@ from collections.abc import Callable
 
 import numpy as np
 
-from common.params import PhysicsParams
-from common.sim.maps import ObstacleMap
-from common.sim.physics import advance_actions
-from common.sim.sensing import body_frame_goal_offset, render_images
+from colloidnav.common.params import PhysicsParams
+from colloidnav.common.sim.maps import ObstacleMap
+from colloidnav.common.sim.physics import advance_actions
+from colloidnav.common.sim.sensing import body_frame_goal_offset, render_images
 
 N = 256
 SEED = 0
@@ -28,7 +28,7 @@ SEED = 0
 
 def obstacle_map() -> ObstacleMap:
     try:
-        from common.sim.mapgen import get_map
+        from colloidnav.common.sim.mapgen import get_map
     except ImportError:  # map generators not available: a comparable random 80 x 80 field
         grid = np.random.default_rng(SEED).random((80, 80)) < 0.18
         return ObstacleMap(grid, name="random80")
@@ -110,7 +110,7 @@ def measure(seconds: float) -> dict[str, float | str]:
     ):
         results[name], results[f"cpu_{name}"] = rate(work, seconds)
     try:
-        from common.sim.envs import ColloidNavVectorEnv
+        from colloidnav.common.sim.envs import ColloidNavVectorEnv
     except ImportError:
         results["env_steps_per_s_source"] = "kernel parts (vector env not importable)"
         results["env_steps_per_s"] = results["kernel_env_steps_per_s"]

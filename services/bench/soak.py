@@ -19,8 +19,8 @@ import tempfile
 import time
 from pathlib import Path
 
-from common.metrics import total
-from services.bench.liverun import LiveRun, proc_fds, proc_rss_mb
+from colloidnav.common.metrics import total
+from colloidnav.services.bench.liverun import LiveRun, proc_fds, proc_rss_mb
 
 FULL_WARMUP_S = 300.0
 

@@ -18,20 +18,25 @@ import time
 
 import numpy as np
 
-from common.baselines.explorer import explorer_for
-from common.baselines.policies import Policy, RulePolicy, censored_mean_time, run_episodes
-from common.baselines.teacher import (
+from colloidnav.common.baselines.explorer import explorer_for
+from colloidnav.common.baselines.policies import (
+    Policy,
+    RulePolicy,
+    censored_mean_time,
+    run_episodes,
+)
+from colloidnav.common.baselines.teacher import (
     TEACHER_CONES,
     GeodesicPolicy,
     MDPBankPolicy,
     ProxyConePolicy,
     make_cone,
 )
-from common.config import Config
-from common.params import physics_preset
-from common.sim.mapgen import TEST_MAPS, get_map, procedural_map
-from common.sim.maps import ObstacleMap
-from common.sim.tasks import sample_tasks
+from colloidnav.common.config import Config
+from colloidnav.common.params import physics_preset
+from colloidnav.common.sim.mapgen import TEST_MAPS, get_map, procedural_map
+from colloidnav.common.sim.maps import ObstacleMap
+from colloidnav.common.sim.tasks import sample_tasks
 
 PROCEDURAL_BENCH_SEED = 7_000_001
 """Seed of the procedural map scored here (actors draw theirs from their own generators)."""

@@ -15,7 +15,7 @@ import sys
 import time
 from pathlib import Path
 
-from common.runfolder import read_eval_log
+from colloidnav.common.runfolder import read_eval_log
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -78,7 +78,7 @@ def run(args: argparse.Namespace) -> int:
         run_dir = out / f"seed-{seed}"
         if run_dir.exists():
             subprocess.run(["rm", "-rf", str(run_dir)], check=True)
-        cmd = [sys.executable, "-m", "services.cli", "train", "--actors", str(args.actors),
+        cmd = [sys.executable, "-m", "colloidnav", "train", "--actors", str(args.actors),
                "--duration", str(args.duration), "--run-dir", str(run_dir), "--seed", str(seed)]
         for item in args.set:
             cmd += ["--set", item]

@@ -22,20 +22,20 @@ import numpy as np
 import torch
 from prometheus_client import CollectorRegistry, Counter, Gauge
 
-from common.agent.network import WeightsMismatch
-from common.agent.policy import QNetworkPolicy, load_policy
-from common.baselines.policies import Policy, run_episodes
-from common.cliutil import UsageError, apply_env_defaults
-from common.config import Config, add_config_arguments, load_config
-from common.logsetup import add_logging_arguments, setup_logging
-from common.metrics import register_service_metrics, serve_metrics
-from common.params import PhysicsParams
-from common.runfolder import append_jsonl
-from common.sim.envs import resolve_map, resolve_physics
-from common.sim.maps import ObstacleMap
-from common.sim.tasks import sample_tasks
-from common.wire.keys import add_key_arguments, check_bind, load_client
-from common.wire.weights import WeightsLinkMetrics, WeightsSubscriber
+from colloidnav.common.agent.network import WeightsMismatch
+from colloidnav.common.agent.policy import QNetworkPolicy, load_policy
+from colloidnav.common.baselines.policies import Policy, run_episodes
+from colloidnav.common.cliutil import UsageError, apply_env_defaults
+from colloidnav.common.config import Config, add_config_arguments, load_config
+from colloidnav.common.logsetup import add_logging_arguments, setup_logging
+from colloidnav.common.metrics import register_service_metrics, serve_metrics
+from colloidnav.common.params import PhysicsParams
+from colloidnav.common.runfolder import append_jsonl
+from colloidnav.common.sim.envs import resolve_map, resolve_physics
+from colloidnav.common.sim.maps import ObstacleMap
+from colloidnav.common.sim.tasks import sample_tasks
+from colloidnav.common.wire.keys import add_key_arguments, check_bind, load_client
+from colloidnav.common.wire.weights import WeightsLinkMetrics, WeightsSubscriber
 
 log = logging.getLogger("colloidnav.evaluator")
 

@@ -9,9 +9,9 @@ import time
 from collections.abc import Sequence
 from pathlib import Path
 
-from common.metrics import scrape, total
-from common.runfolder import latest_eval
-from services.launcher.supervision import Child
+from colloidnav.common.metrics import scrape, total
+from colloidnav.common.runfolder import latest_eval
+from colloidnav.services.launcher.supervision import Child
 
 HOST = "127.0.0.1"
 

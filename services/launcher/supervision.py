@@ -32,7 +32,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from common.cliutil import UsageError
+from colloidnav.common.cliutil import UsageError
 
 log = logging.getLogger("colloidnav.train")
 
@@ -119,7 +119,7 @@ class Child:
     """File descriptors the child inherits (the run folder's lock)."""
 
     def argv(self) -> list[str]:
-        return [sys.executable, "-m", "services.cli", self.role, *self.args]
+        return [sys.executable, "-m", "colloidnav", self.role, *self.args]
 
     def start(self, run_start: float) -> None:
         out = open(self.log_path, "ab")  # noqa: SIM115 — the child owns it for its life

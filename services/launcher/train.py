@@ -24,10 +24,10 @@ import sys
 import time
 from pathlib import Path
 
-from common.cliutil import UsageError, free_port
-from common.config import add_config_arguments, load_config, save_config
-from common.logsetup import add_logging_arguments, setup_logging
-from common.runfolder import (
+from colloidnav.common.cliutil import UsageError, free_port
+from colloidnav.common.config import add_config_arguments, load_config, save_config
+from colloidnav.common.logsetup import add_logging_arguments, setup_logging
+from colloidnav.common.runfolder import (
     ProgressWriter,
     TensorBoardWriter,
     progress_columns,
@@ -35,10 +35,16 @@ from common.runfolder import (
     read_progress,
     write_json,
 )
-from common.wire.keys import check_key_set, key_files, load_client, make_key_set
-from common.wire.replay_client import ReplayClient
-from services.launcher.progress import HOST, ProgressMeter
-from services.launcher.supervision import STABLE_AFTER_S, Backoff, Child, RunLock, exit_description
+from colloidnav.common.wire.keys import check_key_set, key_files, load_client, make_key_set
+from colloidnav.common.wire.replay_client import ReplayClient
+from colloidnav.services.launcher.progress import HOST, ProgressMeter
+from colloidnav.services.launcher.supervision import (
+    STABLE_AFTER_S,
+    Backoff,
+    Child,
+    RunLock,
+    exit_description,
+)
 
 log = logging.getLogger("colloidnav.train")
 

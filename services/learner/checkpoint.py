@@ -23,8 +23,8 @@ from typing import Any
 
 import torch
 
-from common.files import BAD_SUFFIX, set_aside  # noqa: F401  (re-exported)
-from services.learner.dqn import DoubleDQN
+from colloidnav.common.files import BAD_SUFFIX, set_aside  # noqa: F401  (re-exported)
+from colloidnav.services.learner.dqn import DoubleDQN
 
 log = logging.getLogger("colloidnav.learner")
 

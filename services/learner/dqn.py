@@ -23,21 +23,21 @@ import numpy as np
 import torch
 from torch import nn
 
-from common.agent.experimental import ValueHistogramHead
-from common.agent.network import NETWORKS, QNetwork, build_network, evaluating
-from common.choices import LOSSES, TD_TARGETS
-from common.config import LearnerConfig
-from common.params import SENSOR_WIDTH
-from common.wire.protocol import NO_LABEL
-from services.learner.experimental import AdvantageLearningTarget, HLGaussLoss, HuberLoss
-from services.learner.losses import (
+from colloidnav.common.agent.experimental import ValueHistogramHead
+from colloidnav.common.agent.network import NETWORKS, QNetwork, build_network, evaluating
+from colloidnav.common.choices import LOSSES, TD_TARGETS
+from colloidnav.common.config import LearnerConfig
+from colloidnav.common.params import SENSOR_WIDTH
+from colloidnav.common.wire.protocol import NO_LABEL
+from colloidnav.services.learner.experimental import AdvantageLearningTarget, HLGaussLoss, HuberLoss
+from colloidnav.services.learner.losses import (
     LargeMarginLoss,
     NoMarginLoss,
     Prediction,
     SquaredError,
     TDLoss,
 )
-from services.learner.targets import DoubleDQNTarget, TDTarget, Transitions
+from colloidnav.services.learner.targets import DoubleDQNTarget, TDTarget, Transitions
 
 BATCH_FIELDS = (
     "image", "goal_offset", "action", "reward", "next_image", "next_goal_offset", "terminated",

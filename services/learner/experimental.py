@@ -15,9 +15,9 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from common.agent.experimental import VALUE_RANGE, ValueHistogramHead
-from services.learner.losses import Prediction
-from services.learner.targets import DoubleDQNTarget, Transitions
+from colloidnav.common.agent.experimental import VALUE_RANGE, ValueHistogramHead
+from colloidnav.services.learner.losses import Prediction
+from colloidnav.services.learner.targets import DoubleDQNTarget, Transitions
 
 HUBER_DELTA = 1.0
 """Where the Huber loss turns from quadratic to linear."""

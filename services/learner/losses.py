@@ -13,8 +13,8 @@ from typing import Any, Protocol
 
 import torch
 
-from common.wire.protocol import NO_LABEL
-from services.learner.targets import Transitions
+from colloidnav.common.wire.protocol import NO_LABEL
+from colloidnav.services.learner.targets import Transitions
 
 
 @dataclass(frozen=True)

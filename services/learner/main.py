@@ -31,12 +31,12 @@ from typing import Any
 import torch
 from prometheus_client import CollectorRegistry, Counter, Gauge
 
-from common.agent.network import state_dict_to_numpy
-from common.cliutil import apply_env_defaults
-from common.config import Config, add_config_arguments, load_config
-from common.logsetup import add_logging_arguments, setup_logging
-from common.metrics import register_service_metrics, serve_metrics
-from common.wire.keys import (
+from colloidnav.common.agent.network import state_dict_to_numpy
+from colloidnav.common.cliutil import apply_env_defaults
+from colloidnav.common.config import Config, add_config_arguments, load_config
+from colloidnav.common.logsetup import add_logging_arguments, setup_logging
+from colloidnav.common.metrics import register_service_metrics, serve_metrics
+from colloidnav.common.wire.keys import (
     REFUSAL_REASONS,
     ClientKeys,
     ServerKeys,
@@ -45,20 +45,20 @@ from common.wire.keys import (
     load_client,
     load_server,
 )
-from common.wire.replay_client import (
+from colloidnav.common.wire.replay_client import (
     PrefetchingSampler,
     ReplayClient,
     ReplayError,
     ReplayUnavailable,
 )
-from common.wire.weights import WeightsPublisher
-from services.learner.checkpoint import (
+from colloidnav.common.wire.weights import WeightsPublisher
+from colloidnav.services.learner.checkpoint import (
     load_newest_checkpoint,
     record_weights_version,
     recorded_weights_version,
     save_checkpoint,
 )
-from services.learner.dqn import DoubleDQN
+from colloidnav.services.learner.dqn import DoubleDQN
 
 log = logging.getLogger("colloidnav.learner")
 

@@ -10,20 +10,20 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from common.config import Config, LearnerConfig, ReplayConfig
-from common.params import SENSOR_WIDTH
-from common.sim.reward import reached
-from common.sim.sensing import body_frame_goal_offset
-from common.wire.protocol import (
+from colloidnav.common.config import Config, LearnerConfig, ReplayConfig
+from colloidnav.common.params import SENSOR_WIDTH
+from colloidnav.common.sim.reward import reached
+from colloidnav.common.sim.sensing import body_frame_goal_offset
+from colloidnav.common.wire.protocol import (
     CHUNK_FIELDS,
     NO_LABEL,
     OPTIONAL_FIELDS,
     TransitionChunk,
     packed_len,
 )
-from services.replay.hindsight import EpisodeIndex
-from services.replay.id_index import IdIndex
-from services.replay.sumtree import SumTree
+from colloidnav.services.replay.hindsight import EpisodeIndex
+from colloidnav.services.replay.id_index import IdIndex
+from colloidnav.services.replay.sumtree import SumTree
 
 PRIORITY_EPS = 1e-6
 """Added to |TD error| so that no transition gets probability zero."""

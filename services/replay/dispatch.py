@@ -18,13 +18,13 @@ from collections import deque
 
 import zmq
 
-from common.wire import keys as k
-from common.wire import protocol as p
-from services.replay.buffer import ReplayBuffer
-from services.replay.chunk_ledger import ChunkLedger
-from services.replay.metrics import ReplayMetrics
-from services.replay.rate_limiter import SampleToInsertRatio
-from services.replay.server_config import ServerConfig
+from colloidnav.common.wire import keys as k
+from colloidnav.common.wire import protocol as p
+from colloidnav.services.replay.buffer import ReplayBuffer
+from colloidnav.services.replay.chunk_ledger import ChunkLedger
+from colloidnav.services.replay.metrics import ReplayMetrics
+from colloidnav.services.replay.rate_limiter import SampleToInsertRatio
+from colloidnav.services.replay.server_config import ServerConfig
 
 log = logging.getLogger("colloidnav.replay")
 

@@ -7,14 +7,18 @@ import logging
 import signal
 from pathlib import Path
 
-from common.cliutil import apply_env_defaults
-from common.config import add_config_arguments, load_config
-from common.logsetup import add_logging_arguments, setup_logging
-from common.metrics import serve_metrics
-from common.wire.keys import add_key_arguments, check_bind, load_server
-from services.replay.buffer import SamplingConfig
-from services.replay.server import ReplayServer
-from services.replay.server_config import DEFAULT_BIND, DEFAULT_MAX_FRAME_BYTES, ServerConfig
+from colloidnav.common.cliutil import apply_env_defaults
+from colloidnav.common.config import add_config_arguments, load_config
+from colloidnav.common.logsetup import add_logging_arguments, setup_logging
+from colloidnav.common.metrics import serve_metrics
+from colloidnav.common.wire.keys import add_key_arguments, check_bind, load_server
+from colloidnav.services.replay.buffer import SamplingConfig
+from colloidnav.services.replay.server import ReplayServer
+from colloidnav.services.replay.server_config import (
+    DEFAULT_BIND,
+    DEFAULT_MAX_FRAME_BYTES,
+    ServerConfig,
+)
 
 log = logging.getLogger("colloidnav.replay")
 

@@ -4,9 +4,9 @@ from __future__ import annotations
 
 from prometheus_client import CollectorRegistry, Counter, Gauge, Histogram
 
-from common.metrics import register_service_metrics
-from common.wire.keys import REFUSAL_REASONS
-from common.wire.protocol import REASONS
+from colloidnav.common.metrics import register_service_metrics
+from colloidnav.common.wire.keys import REFUSAL_REASONS
+from colloidnav.common.wire.protocol import REASONS
 
 _LATENCY_BUCKETS = (1e-4, 2.5e-4, 5e-4, 1e-3, 2.5e-3, 5e-3, 1e-2, 2.5e-2, 5e-2, 0.1, 0.5, 1.0)
 

@@ -23,17 +23,17 @@ from collections.abc import Iterator
 
 import zmq
 
-from common.files import set_aside
-from common.wire import keys as k
-from common.wire import protocol as p
-from services.replay.buffer import ReplayBuffer
-from services.replay.chunk_ledger import ChunkLedger
-from services.replay.dispatch import RequestDispatch
-from services.replay.metrics import ReplayMetrics
-from services.replay.rate_limiter import SampleToInsertRatio
-from services.replay.server_config import ServerConfig
-from services.replay.snapshot import load_snapshot, save_snapshot
-from services.replay.wal import GroupCommit, LogReading, WriteAheadLog, replay_log
+from colloidnav.common.files import set_aside
+from colloidnav.common.wire import keys as k
+from colloidnav.common.wire import protocol as p
+from colloidnav.services.replay.buffer import ReplayBuffer
+from colloidnav.services.replay.chunk_ledger import ChunkLedger
+from colloidnav.services.replay.dispatch import RequestDispatch
+from colloidnav.services.replay.metrics import ReplayMetrics
+from colloidnav.services.replay.rate_limiter import SampleToInsertRatio
+from colloidnav.services.replay.server_config import ServerConfig
+from colloidnav.services.replay.snapshot import load_snapshot, save_snapshot
+from colloidnav.services.replay.wal import GroupCommit, LogReading, WriteAheadLog, replay_log
 
 log = logging.getLogger("colloidnav.replay")
 

@@ -7,10 +7,10 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from common.config import Config, ReplayConfig
-from common.params import SENSOR_WIDTH
-from common.wire import keys as k
-from services.replay.buffer import SamplingConfig
+from colloidnav.common.config import Config, ReplayConfig
+from colloidnav.common.params import SENSOR_WIDTH
+from colloidnav.common.wire import keys as k
+from colloidnav.services.replay.buffer import SamplingConfig
 
 _REPLAY = ReplayConfig()
 DEFAULT_BIND = "tcp://127.0.0.1:5555"

@@ -18,11 +18,11 @@ from pathlib import Path
 
 import numpy as np
 
-from common.files import BAD_SUFFIX, set_aside  # noqa: F401  (re-exported)
-from common.wire.protocol import OPTIONAL_FIELDS
-from services.replay.buffer import ReplayBuffer
-from services.replay.chunk_ledger import ChunkLedger
-from services.replay.rate_limiter import SampleToInsertRatio
+from colloidnav.common.files import BAD_SUFFIX, set_aside  # noqa: F401  (re-exported)
+from colloidnav.common.wire.protocol import OPTIONAL_FIELDS
+from colloidnav.services.replay.buffer import ReplayBuffer
+from colloidnav.services.replay.chunk_ledger import ChunkLedger
+from colloidnav.services.replay.rate_limiter import SampleToInsertRatio
 
 log = logging.getLogger("colloidnav.replay")
 

@@ -32,8 +32,8 @@ from pathlib import Path
 
 import msgpack
 
-from common.files import set_aside
-from common.wire.protocol import (
+from colloidnav.common.files import set_aside
+from colloidnav.common.wire.protocol import (
     PROTOCOL_VERSION,
     InsertRequest,
     Message,

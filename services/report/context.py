@@ -15,8 +15,8 @@ from typing import Any
 
 import numpy as np
 
-from common.baselines.policies import Policy
-from common.params import PhysicsParams
+from colloidnav.common.baselines.policies import Policy
+from colloidnav.common.params import PhysicsParams
 
 ON_COLOUR = "#d62728"  # red: propulsion ON (the paper's colour code)
 OFF_COLOUR = "#daa520"  # gold: propulsion OFF

@@ -7,11 +7,17 @@ from typing import Any
 
 import numpy as np
 
-from common.baselines.policies import Policy, run_episodes
-from common.params import PhysicsParams
-from common.sim.mapgen import get_map
-from services.report.context import Context, finite_or_none, new_figure, save_figure, write_csv
-from services.report.tasks import pick_task
+from colloidnav.common.baselines.policies import Policy, run_episodes
+from colloidnav.common.params import PhysicsParams
+from colloidnav.common.sim.mapgen import get_map
+from colloidnav.services.report.context import (
+    Context,
+    finite_or_none,
+    new_figure,
+    save_figure,
+    write_csv,
+)
+from colloidnav.services.report.tasks import pick_task
 
 MAPS = ("FreeSpace", "Rectangles")
 TIMES_TAU = (1.0, 2.0, 5.0)

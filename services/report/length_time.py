@@ -10,11 +10,11 @@ from typing import Any
 
 import numpy as np
 
-from common.baselines.mdp import MDPPolicy, MDPResult, describe, solve_map
-from common.baselines.policies import Policy, censored_mean_time, run_episodes
-from common.sim.mapgen import get_map
-from common.sim.maps import ObstacleMap, fill_pockets
-from services.report.context import (
+from colloidnav.common.baselines.mdp import MDPPolicy, MDPResult, describe, solve_map
+from colloidnav.common.baselines.policies import Policy, censored_mean_time, run_episodes
+from colloidnav.common.sim.mapgen import get_map
+from colloidnav.common.sim.maps import ObstacleMap, fill_pockets
+from colloidnav.services.report.context import (
     Context,
     draw_map,
     finite_or_none,
@@ -22,9 +22,9 @@ from services.report.context import (
     save_figure,
     write_csv,
 )
-from services.report.references import REFERENCE_LABELS, REFERENCES, reference_policy
-from services.report.tasks import starts_by_length
-from services.report.trajectories import draw_trajectory
+from colloidnav.services.report.references import REFERENCE_LABELS, REFERENCES, reference_policy
+from colloidnav.services.report.tasks import starts_by_length
+from colloidnav.services.report.trajectories import draw_trajectory
 
 RUNS_DRAWN = 4
 """Runs of the policy drawn from each obstacle-map start in fig3_obstacle_runs.png."""

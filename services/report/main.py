@@ -26,9 +26,9 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from common.cliutil import apply_env_defaults
-from common.params import PRESETS, physics_preset
-from services.report.context import DEFAULT, QUICK, Context, Progress
+from colloidnav.common.cliutil import apply_env_defaults
+from colloidnav.common.params import PRESETS, physics_preset
+from colloidnav.services.report.context import DEFAULT, QUICK, Context, Progress
 
 STEPS = ("trajectories", "displacements", "length_time", "msd", "representation", "rule_fit",
          "success", "trap_size", "mdp_ceiling", "training")
@@ -65,8 +65,8 @@ def _agent(source: str) -> tuple[Any, str, dict[str, Any], str | None]:
     """(policy, checkpoint path, training setup, physics preset) of a run or checkpoint."""
     import torch
 
-    from common.agent.policy import find_checkpoint, load_checkpoint_payload, load_policy
-    from services.report.references import training_setup
+    from colloidnav.common.agent.policy import find_checkpoint, load_checkpoint_payload, load_policy
+    from colloidnav.services.report.references import training_setup
 
     torch.set_num_threads(1)
     path = find_checkpoint(source)
@@ -79,7 +79,7 @@ def _agent(source: str) -> tuple[Any, str, dict[str, Any], str | None]:
 def _policy(args: argparse.Namespace) -> tuple[Any, str | None, dict[str, Any] | None,
                                                str | None]:
     """(policy, checkpoint path, its training setup, physics preset named by its config)."""
-    from common.baselines.policies import make_policy
+    from colloidnav.common.baselines.policies import make_policy
 
     if args.policy != "drl":
         return make_policy(args.policy), None, None, None
@@ -90,7 +90,7 @@ def _policy(args: argparse.Namespace) -> tuple[Any, str | None, dict[str, Any] |
 
 
 def _steps(ctx: Context, run_dir: Path | None) -> dict[str, Callable[[], dict[str, Any]]]:
-    from services.report import (
+    from colloidnav.services.report import (
         displacements,
         length_time,
         mdp_ceiling,
@@ -146,7 +146,7 @@ def _json_safe(value: Any) -> Any:
 
 
 def run(args: argparse.Namespace) -> int:
-    from services.report.report import headline, write_report
+    from colloidnav.services.report.report import headline, write_report
 
     t0 = time.perf_counter()
     progress = Progress(args.quiet)

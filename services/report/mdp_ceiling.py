@@ -9,12 +9,12 @@ from typing import Any
 
 import numpy as np
 
-from common.baselines.mdp import MDPPolicy, solve_map
-from common.baselines.policies import run_episodes
-from common.params import SENSOR_WIDTH
-from common.sim.mapgen import get_map
-from services.report.context import Context, write_csv
-from services.report.success import DISTANCE
+from colloidnav.common.baselines.mdp import MDPPolicy, solve_map
+from colloidnav.common.baselines.policies import run_episodes
+from colloidnav.common.params import SENSOR_WIDTH
+from colloidnav.common.sim.mapgen import get_map
+from colloidnav.services.report.context import Context, write_csv
+from colloidnav.services.report.success import DISTANCE
 
 MAPS = ("Reentrant", "Moon")
 GOALS, STARTS = 4, 30

@@ -7,11 +7,11 @@ from typing import Any
 
 import numpy as np
 
-from common.baselines.policies import Policy, observe
-from common.params import PhysicsParams
-from common.sim.mapgen import get_map
-from common.sim.rollout import advance
-from services.report.context import (
+from colloidnav.common.baselines.policies import Policy, observe
+from colloidnav.common.params import PhysicsParams
+from colloidnav.common.sim.mapgen import get_map
+from colloidnav.common.sim.rollout import advance
+from colloidnav.services.report.context import (
     Context,
     finite_or_none,
     new_figure,

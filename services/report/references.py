@@ -21,7 +21,7 @@ from __future__ import annotations
 
 from typing import Any
 
-from common.baselines.policies import Policy, RulePolicy
+from colloidnav.common.baselines.policies import Policy, RulePolicy
 
 REFERENCES = ("rule", "explorer", "geodesic")
 REFERENCE_LABELS = {
@@ -38,9 +38,9 @@ def reference_policy(who: str, obstacle_map: Any) -> Policy:
         return RulePolicy()
     if who not in ("geodesic", "explorer"):
         raise ValueError(f"unknown reference {who!r}; choose from {', '.join(REFERENCES)}")
-    from common.baselines.explorer import explorer_for
-    from common.baselines.teacher import GeodesicPolicy, make_cone
-    from common.config import ActorConfig
+    from colloidnav.common.baselines.explorer import explorer_for
+    from colloidnav.common.baselines.teacher import GeodesicPolicy, make_cone
+    from colloidnav.common.config import ActorConfig
 
     cone = make_cone(ActorConfig())
     return explorer_for(obstacle_map, cone) if who == "explorer" else GeodesicPolicy(

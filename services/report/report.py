@@ -7,7 +7,7 @@ import math
 from pathlib import Path
 from typing import Any
 
-from services.report.references import REFERENCE_LABELS, REFERENCES, describe_maps
+from colloidnav.services.report.references import REFERENCE_LABELS, REFERENCES, describe_maps
 
 PAPER = {
     "far_mode_vmax_tau": 0.75,

@@ -12,10 +12,16 @@ from scipy import ndimage
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import dijkstra
 
-from common.baselines.policies import observe
-from common.sim.mapgen import get_map
-from common.sim.maps import ObstacleMap
-from services.report.context import Context, draw_map, finite_or_none, new_figure, save_figure
+from colloidnav.common.baselines.policies import observe
+from colloidnav.common.sim.mapgen import get_map
+from colloidnav.common.sim.maps import ObstacleMap
+from colloidnav.services.report.context import (
+    Context,
+    draw_map,
+    finite_or_none,
+    new_figure,
+    save_figure,
+)
 
 BATCH = 4096
 

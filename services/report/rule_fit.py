@@ -8,10 +8,10 @@ from typing import Any
 
 import numpy as np
 
-from common.baselines.policies import Policy, observe
-from common.params import SENSOR_WIDTH, TARGET_RADIUS
-from common.sim.mapgen import get_map
-from services.report.context import (
+from colloidnav.common.baselines.policies import Policy, observe
+from colloidnav.common.params import SENSOR_WIDTH, TARGET_RADIUS
+from colloidnav.common.sim.mapgen import get_map
+from colloidnav.services.report.context import (
     OFF_COLOUR,
     ON_COLOUR,
     Context,

@@ -8,9 +8,9 @@ from typing import Any
 
 import numpy as np
 
-from common.baselines.policies import censored_mean_time, run_episodes
-from common.sim.mapgen import get_map
-from services.report.context import (
+from colloidnav.common.baselines.policies import censored_mean_time, run_episodes
+from colloidnav.common.sim.mapgen import get_map
+from colloidnav.services.report.context import (
     Context,
     draw_map,
     finite_or_none,
@@ -18,7 +18,7 @@ from services.report.context import (
     save_figure,
     write_csv,
 )
-from services.report.references import REFERENCE_LABELS, REFERENCES, reference_policy
+from colloidnav.services.report.references import REFERENCE_LABELS, REFERENCES, reference_policy
 
 MAPS = ("FreeSpace", "Rectangles", "Reentrant", "Moon", "LargeTest")
 SEEN_MAPS = ("TrainA", "TrainB")
@@ -44,7 +44,7 @@ def _score(out: dict[str, np.ndarray], cap: int, tc: float, seen: bool) -> dict[
 def build(ctx: Context) -> dict[str, Any]:
     """The policy's success per map, and beside it, on the same tasks: the reference policies
     (`services.report.references`) and the `--baseline` agent when there is one."""
-    from common.sim.tasks import sample_tasks
+    from colloidnav.common.sim.tasks import sample_tasks
 
     summary: dict[str, Any] = {}
     others: dict[str, dict[str, Any]] = {who: {} for who in REFERENCES}

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from common.sim.maps import ObstacleMap
-from common.sim.shortest_path import shortest_path
+from colloidnav.common.sim.maps import ObstacleMap
+from colloidnav.common.sim.shortest_path import shortest_path
 
 
 def pick_task(

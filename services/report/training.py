@@ -6,8 +6,8 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
-from common import runfolder
-from services.report.context import Context, new_figure, save_figure
+from colloidnav.common import runfolder
+from colloidnav.services.report.context import Context, new_figure, save_figure
 
 
 def read_eval_log(path: Path) -> list[dict[str, Any]]:

@@ -6,9 +6,9 @@ from typing import Any
 
 import numpy as np
 
-from common.baselines.policies import run_episodes
-from common.sim.mapgen import get_map
-from services.report.context import (
+from colloidnav.common.baselines.policies import run_episodes
+from colloidnav.common.sim.mapgen import get_map
+from colloidnav.services.report.context import (
     OFF_COLOUR,
     ON_COLOUR,
     PATH_COLOUR,
@@ -18,7 +18,7 @@ from services.report.context import (
     new_figure,
     save_figure,
 )
-from services.report.tasks import pick_task
+from colloidnav.services.report.tasks import pick_task
 
 MAPS = ("FreeSpace", "Rectangles", "Reentrant", "Moon")
 

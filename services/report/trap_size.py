@@ -12,12 +12,12 @@ from typing import Any
 
 import numpy as np
 
-from common.baselines.policies import run_episodes
-from common.params import SENSOR_WIDTH
-from common.sim.mapgen import trap_family_map
-from common.sim.tasks import sample_tasks
-from services.report.context import Context, new_figure, save_figure, write_csv
-from services.report.success import DISTANCE
+from colloidnav.common.baselines.policies import run_episodes
+from colloidnav.common.params import SENSOR_WIDTH
+from colloidnav.common.sim.mapgen import trap_family_map
+from colloidnav.common.sim.tasks import sample_tasks
+from colloidnav.services.report.context import Context, new_figure, save_figure, write_csv
+from colloidnav.services.report.success import DISTANCE
 
 KINDS = {"u": "U-shaped rectangles (sides)", "moon": "moons (diameter)"}
 BINS = ((8.0, 12.0), (12.0, 16.0), (16.0, 20.0), (20.0, 24.0))

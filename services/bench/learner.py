@@ -6,6 +6,11 @@ same net with bf16 autocast and channels_last, for a fair comparison; float32 on
 without AVX-512, where `bf16` in the JSON is false), `fast` and the
 default network, each updated as training does (the [learner] defaults of
 `common.config`). The last line is a JSON object with `--json`.
+
+Beside the rates, each figure's FLOPs per call (torch's FLOP counter) and the GFLOP/s they
+make, against the same core's dense-matmul peak (`colloidnav.services.bench.flops`): the
+default network's update at the training batch (128) and its inference at the actors'
+batches (32, 128), as fractions of that peak.
 """
 
 from __future__ import annotations
@@ -25,10 +30,11 @@ from colloidnav.common.agent.network import DEFAULT_NETWORK, NETWORKS, greedy_ac
 from colloidnav.common.agent.qnetwork import FAST_BF16
 from colloidnav.common.config import LearnerConfig
 from colloidnav.common.params import SENSOR_WIDTH
+from colloidnav.services.bench.flops import MATMUL_SIZE, count_flops, matmul_peak
 from colloidnav.services.learner.dqn import DoubleDQN
 
-UPDATE_BATCHES = (64, 256)
-INFERENCE_BATCHES = (32, 256)
+UPDATE_BATCHES = (64, 128, 256)
+INFERENCE_BATCHES = (32, 128, 256)
 
 
 def blob_images(rng: np.random.Generator, n: int, width: int = SENSOR_WIDTH) -> np.ndarray:
@@ -110,6 +116,8 @@ def measure_all(variants: tuple[str, ...], seconds: float, rounds: int = 3) -> d
     of load from other processes does not decide a comparison."""
     rng = np.random.default_rng(0)
     work = {v: workloads(v, rng) for v in variants}
+    flops = {v: {name: count_flops(call) for name, (call, _) in work[v].items()
+                 if name != "parameters"} for v in variants}
     best: dict[str, dict[str, float]] = {v: {} for v in variants}
     for _ in range(rounds):
         for variant in variants:
@@ -122,11 +130,17 @@ def measure_all(variants: tuple[str, ...], seconds: float, rounds: int = 3) -> d
     for variant in variants:
         b = best[variant]
         figures = {}
+        f = flops[variant]
         for size in UPDATE_BATCHES:
             figures[f"updates_per_s_b{size}"] = b[f"b{size}"] / size
             figures[f"samples_per_s_b{size}"] = b[f"b{size}"]
+            figures[f"flops_per_update_b{size}"] = float(f[f"b{size}"])
+            figures[f"gflops_per_s_b{size}"] = f[f"b{size}"] * b[f"b{size}"] / size / 1e9
         for size in INFERENCE_BATCHES:
             figures[f"inference_per_s_b{size}"] = b[f"inference_b{size}"]
+            call = f"inference_b{size}"
+            figures[f"flops_per_inference_b{size}"] = float(f[call])
+            figures[f"gflops_per_s_inference_b{size}"] = f[call] * b[call] / size / 1e9
         # The headline figures: the paper's batch of 64, the actors' largest batch.
         figures["updates_per_s"] = figures["updates_per_s_b64"]
         figures["samples_per_s"] = figures["samples_per_s_b64"]
@@ -167,6 +181,8 @@ def run(args: argparse.Namespace) -> int:
             f"b256 {figures['inference_per_s_b256']:8,.0f}/s",
             flush=True,
         )
+    peak = matmul_peak(torch.float32, seconds / 3)
+    peak_bf16 = matmul_peak(torch.bfloat16, seconds / 3) if FAST_BF16 else None
     fast, paper, paper_bf16 = nets[DEFAULT_NETWORK], nets["paper"], nets["paper_bf16"]
     results: dict[str, object] = {
         **nets,
@@ -175,6 +191,12 @@ def run(args: argparse.Namespace) -> int:
         "speedup_vs_paper_bf16": fast["samples_per_s"] / paper_bf16["samples_per_s"],
         "inference_speedup": fast["inference_per_s"] / paper["inference_per_s"],
         "bf16": FAST_BF16,
+        "matmul_peak_gflops": peak,
+        "matmul_peak_gflops_bf16": peak_bf16,
+        "matmul_size": MATMUL_SIZE,
+        "peak_fraction_update_b128": fast["gflops_per_s_b128"] / peak,
+        "peak_fraction_inference_b32": fast["gflops_per_s_inference_b32"] / peak,
+        "peak_fraction_inference_b128": fast["gflops_per_s_inference_b128"] / peak,
         "threads": torch.get_num_threads(),
         "clock": "thread CPU time, best of 3 interleaved rounds",
     }
@@ -183,6 +205,15 @@ def run(args: argparse.Namespace) -> int:
         f"({results['speedup_vs_paper_bf16']:.1f}x vs paper_bf16), "
         f"{results['inference_speedup']:.1f}x inference at batch 256"
         + ("" if FAST_BF16 else "; bf16 off on this CPU (no AVX-512): every row is float32")
+    )
+    print(
+        f"{DEFAULT_NETWORK}: {fast['flops_per_update_b128'] / 1e9:.3f} GFLOP per update of 128 "
+        f"at {fast['gflops_per_s_b128']:.1f} GFLOP/s, {results['peak_fraction_update_b128']:.0%}"
+        f" of this core's {peak:.1f} GFLOP/s float32 matmul peak ({MATMUL_SIZE}^2"
+        + (f"; bf16 {peak_bf16:.1f}" if peak_bf16 else "") + "); inference "
+        f"{fast['flops_per_inference_b32'] / 32 / 1e6:.2f} MFLOP per sample, "
+        f"{results['peak_fraction_inference_b32']:.0%} of peak at batch 32, "
+        f"{results['peak_fraction_inference_b128']:.0%} at 128"
     )
     if getattr(args, "json", False):
         print(json.dumps(results))

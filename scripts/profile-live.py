@@ -6,7 +6,7 @@ is updating and the warm-up is past, then samples the learner, the replay, one a
 evaluator at once for SECONDS with `py-spy record`, and prints each process's share of its
 samples by stage: decode, sampling, hindsight relabelling, the network's forward, backward,
 the optimizer, priorities, weight publishing, the simulation, sending, waiting on sockets,
-other Python. The collapsed stacks stay in OUT for a closer look (one line per stack,
+other Python; and how many cores each process used over the window (/proc CPU time). The collapsed stacks stay in OUT for a closer look (one line per stack,
 `frame;frame;... count`; flamegraph.pl and speedscope read them).
 
     pip install py-spy   # in the project's venv (the dev extras have it)
@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import subprocess
 import sys
 import time
@@ -63,6 +64,12 @@ def summarise(raw: Path) -> dict[str, float]:
     return {stage: round(100 * n / total, 1) for stage, n in counts.most_common()}
 
 
+def cpu_seconds(pid: int) -> float:
+    """User plus system CPU seconds of a process so far (all its threads)."""
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
 def pids(run: Path) -> dict[str, int]:
     procs = json.loads((run / "processes.json").read_text())
     return {p["name"]: p["pid"] for p in procs if p.get("pid")}
@@ -82,6 +89,8 @@ def main() -> int:
     time.sleep(args.warmup)
     found = pids(run)
     names = [n for n in ("learner", "replay", "actor-0", "evaluator") if n in found]
+    start = {n: cpu_seconds(pid) for n, pid in found.items()}
+    t0 = time.monotonic()
     spies = {n: subprocess.Popen(
         ["py-spy", "record", "--pid", str(found[n]), "--duration", str(args.seconds),
          "--rate", "100", "--format", "raw", "--nonblocking",
@@ -89,10 +98,15 @@ def main() -> int:
         stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL) for n in names}
     for spy in spies.values():
         spy.wait()
+    elapsed = time.monotonic() - t0
+    cores = {n: round((cpu_seconds(pid) - start[n]) / elapsed, 3) for n, pid in found.items()}
     train.wait()
-    result = {n: summarise(args.out / f"{n}.txt") for n in names}
-    for name, shares in result.items():
-        print(f"{name}: " + ", ".join(f"{s} {v}%" for s, v in shares.items()))
+    result: dict[str, object] = {n: summarise(args.out / f"{n}.txt") for n in names}
+    for name in names:
+        shares = result[name]
+        print(f"{name}: " + ", ".join(f"{s} {v}%" for s, v in shares.items()))  # type: ignore[union-attr]
+    print("cores used over the window: " + ", ".join(f"{n} {c:.2f}" for n, c in cores.items()))
+    result["cores"] = cores
     (args.out / "profile.json").write_text(json.dumps(result, indent=2) + "\n")
     print(json.dumps(result))
     return 0

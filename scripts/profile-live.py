@@ -6,7 +6,8 @@ is updating and the warm-up is past, then samples the learner, the replay, one a
 evaluator at once for SECONDS with `py-spy record`, and prints each process's share of its
 samples by stage: decode, sampling, hindsight relabelling, the network's forward, backward,
 the optimizer, priorities, weight publishing, the simulation, sending, waiting on sockets,
-other Python; and how many cores each process used over the window (/proc CPU time). The collapsed stacks stay in OUT for a closer look (one line per stack,
+other Python; and how many cores each process used over the window (/proc CPU time).
+The collapsed stacks stay in OUT for a closer look (one line per stack,
 `frame;frame;... count`; flamegraph.pl and speedscope read them).
 
     pip install py-spy   # in the project's venv (the dev extras have it)

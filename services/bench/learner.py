@@ -138,9 +138,9 @@ def measure_all(variants: tuple[str, ...], seconds: float, rounds: int = 3) -> d
             figures[f"gflops_per_s_b{size}"] = f[f"b{size}"] * b[f"b{size}"] / size / 1e9
         for size in INFERENCE_BATCHES:
             figures[f"inference_per_s_b{size}"] = b[f"inference_b{size}"]
-            call = f"inference_b{size}"
-            figures[f"flops_per_inference_b{size}"] = float(f[call])
-            figures[f"gflops_per_s_inference_b{size}"] = f[call] * b[call] / size / 1e9
+            key = f"inference_b{size}"
+            figures[f"flops_per_inference_b{size}"] = float(f[key])
+            figures[f"gflops_per_s_inference_b{size}"] = f[key] * b[key] / size / 1e9
         # The headline figures: the paper's batch of 64, the actors' largest batch.
         figures["updates_per_s"] = figures["updates_per_s_b64"]
         figures["samples_per_s"] = figures["samples_per_s_b64"]

@@ -37,6 +37,7 @@ from colloidnav.common.runfolder import (
 )
 from colloidnav.common.wire.keys import check_key_set, key_files, load_client, make_key_set
 from colloidnav.common.wire.replay_client import ReplayClient
+from colloidnav.services.launcher.addresses import ServiceAddresses
 from colloidnav.services.launcher.progress import HOST, ProgressMeter
 from colloidnav.services.launcher.supervision import (
     STABLE_AFTER_S,
@@ -86,6 +87,17 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="seconds a child must stay up to count as stable: its restart delay (1 s, "
         "doubling to 30 s) and its --max-restarts budget start afresh",
     )
+    parser.add_argument(
+        "--host", default=HOST, metavar="ADDR",
+        help="address the replay and the weight broadcast bind, which actors on other "
+        "machines reach (the join command and run.json name it); 0.0.0.0: every interface, "
+        "joined at this host's outward address. The run's CURVE keys guard it; metrics "
+        "stay on 127.0.0.1",
+    )
+    parser.add_argument("--replay-port", type=int, default=0, metavar="PORT",
+                        help="the replay's port (0: a free one)")
+    parser.add_argument("--learner-port", type=int, default=0, metavar="PORT",
+                        help="the weight broadcast's port (0: a free one)")
     parser.add_argument(
         "--keys", type=Path, default=None, metavar="DIR",
         help="key set (`colloidnav keys`) every process uses (default: RUN/keys, made for a "
@@ -141,8 +153,11 @@ class Launcher:
             make_key_set(self.keys_dir)
         self.config_path = self.run_dir / "config.toml"
         save_config(self.config, self.config_path)
-        self.replay_address = f"tcp://{HOST}:{free_port()}"
-        self.weights_address = f"tcp://{HOST}:{free_port()}"
+        self.addresses = ServiceAddresses.choose(
+            getattr(args, "host", HOST), getattr(args, "replay_port", 0),
+            getattr(args, "learner_port", 0))
+        self.replay_address = self.addresses.replay_local  # what this launcher's children use
+        self.weights_address = self.addresses.weights_local
         self.children: list[Child] = []
         self._replay: ReplayClient | None = None  # asks replay which actors joined by hand
         self._joined: list[str] = []  # metrics addresses of actors started by hand
@@ -177,7 +192,7 @@ class Launcher:
             self._child(
                 "replay",
                 "replay",
-                ["--bind", self.replay_address, "--snapshot-dir", str(run / "replay")],
+                ["--bind", self.addresses.replay_bind, "--snapshot-dir", str(run / "replay")],
             )
         )
         self.children.append(
@@ -186,7 +201,7 @@ class Launcher:
                 "learner",
                 [
                     "--replay", self.replay_address,
-                    "--bind", self.weights_address,
+                    "--bind", self.addresses.weights_bind,
                     "--checkpoint-dir", str(run / "checkpoints"),
                     "--resume",  # a restarted learner continues from its newest checkpoint
                 ],
@@ -327,7 +342,7 @@ class Launcher:
         info = read_json(self.run_dir / "run.json") if state != "running" else None
         info = info if isinstance(info, dict) else {}
         info.update({
-            "replay": self.replay_address, "learner": self.weights_address,
+            "replay": self.addresses.replay_reach, "learner": self.addresses.weights_reach,
             "config": str(self.config_path),
             "join": self.join_command(), "keys": str(self.keys_dir),
             "launcher_pid": os.getpid(), "actors": self.args.actors, "state": state,
@@ -340,9 +355,11 @@ class Launcher:
         write_json(self.run_dir / "run.json", info)
 
     def join_command(self) -> str:
-        """How to add an actor by hand (elsewhere: with a copy of the actor's key files)."""
-        return (f"colloidnav actor --replay {self.replay_address} --learner "
-                f"{self.weights_address} --config {self.config_path} --keys {self.keys_dir}")
+        """How to add an actor by hand, at the address other hosts reach (on another
+        machine: with copies of config.toml and the actor's key files at those paths)."""
+        return (f"colloidnav actor --replay {self.addresses.replay_reach} --learner "
+                f"{self.addresses.weights_reach} --config {self.config_path} "
+                f"--keys {self.keys_dir}")
 
     def write_summary(self, last: dict) -> None:
         checkpoints = sorted((self.run_dir / "checkpoints").glob("*.pt"))

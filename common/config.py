@@ -129,7 +129,7 @@ class LearnerConfig:
         "or an experimental variant of fast-ray (common.agent.experimental)"
     )
     batch_size: int = opt(128, "transitions per update")
-    lr: float = opt(3e-4, "Adam learning rate (the authors' code: 2.5e-4; DQN alone ran 1e-4)")
+    lr: float = opt(3e-4, "Adam learning rate (the authors' code: 2.5e-4)")
     gamma: float = opt(0.99, "discount")
     td_target: str = opt(
         "double-dqn", "TD target: 'double-dqn' (the paper) or 'advantage-learning' (with "

@@ -1,7 +1,8 @@
 """Q-networks by name, batched greedy acting, and weights as numpy arrays for the wire.
 
 Networks (`NETWORKS`; the parts they are built from: `common.agent.qnetwork`):
-- `paper`: the authors' architecture (see `docs/paper-notes.md`), fp32, BatchNorm.
+- `paper`: the authors' architecture (their Supplemental Material: two conv(k2) ->
+  BatchNorm -> ReLU -> MaxPool blocks, an MLP head), fp32.
 - `fast`: non-overlapping strided convolutions, no BatchNorm (train and eval behave the
   same), bf16 autocast on the CPU and channels_last; many times faster.
 - `fast-ray` (the default): `fast` whose convolutions also see the goal drawn into the

@@ -141,8 +141,8 @@ def load_policy(path: str | Path) -> QNetworkPolicy:
     net = build_network(arch, int(learner["config"].get("sensor_width", SENSOR_WIDTH)))
     net.load_state_dict(learner.get("acting", learner["online"]))  # what actors act on
     version = int(payload.get("counters", {}).get("weights_version", learner.get("updates", -1)))
-    # checkpoints from before the proxy planner were trained on the straight proxy; the
-    # sighted plan was named seen-sight before it became seen
+    # a checkpoint without env.proxy was trained on the straight proxy; "seen-sight" is
+    # the seen planner's other name
     proxy = (payload.get("config") or {}).get("env", {}).get("proxy", "straight")
     proxy = {"seen-sight": "seen"}.get(proxy, proxy)
     return QNetworkPolicy(net, arch, version, proxy)

@@ -71,7 +71,7 @@ class TransitionChunk:
     limit ended the episode (bootstrap). With `n_steps > 1` the reward is the discounted
     n-step sum and next_* is s_{t+n}. `goal_distance` / `next_goal_distance` are the
     geodesic distances of pose / next_pose to the goal (NaN: unknown), for reward shaping;
-    they may be absent on the wire (senders from before reward shaping) and then read NaN.
+    they are optional on the wire and read NaN where absent.
     `teacher_action` is the action a map-aware teacher would take in `pose` (0, 1), or
     NO_LABEL where no teacher knows the map; the agent's network never reads it.
     `proxy` / `next_proxy` are the world points the observations of pose / next_pose point

@@ -6,8 +6,8 @@ dataclass whose fields carry their wire spec (`common.wire.messages`); chunks an
 declare each array column's dtype, shape and bounds on their fields (`common.wire.chunks`,
 `common.wire.batches`); arrays travel as [dtype string, shape, raw bytes] and images
 bit-packed, one bit plane per bit of the pixel values: one plane for the binary obstacle
-images, more when pixels also carry memories (trail marks 2, remembered obstacles 4; see
-`common.sim.memory.image_planes`) (`common.wire.codec`).
+images, two when pixels also carry the obstacle memory (remembered obstacles as value 2,
+`common.sim.memory.MEMORY_VALUE`) (`common.wire.codec`).
 Nothing is ever unpickled: msgpack carries only plain data, and a frame that does not fit
 the schema raises `ProtocolError` with a short `reason` that servers count in their
 rejection metrics. Input is bounded before it is used: each message type has a frame cap

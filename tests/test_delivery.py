@@ -138,21 +138,20 @@ def test_a_torn_last_log_record_is_cut_and_the_rest_restored(tmp_path):
         again.close()
 
 
-def test_a_damaged_log_record_is_set_aside_and_what_precedes_it_kept(tmp_path):
+def test_a_damaged_log_record_is_skipped_and_the_records_around_it_kept(tmp_path):
     _logged_server(tmp_path, 3)
     log = tmp_path / WAL_NAME
     flip_middle_byte(log)  # inside the second record
     server = _restored(tmp_path)
     try:
-        assert server.buffer.size == 100
-        assert (tmp_path / (WAL_NAME + ".bad")).exists()
+        assert server.buffer.size == 200
         assert server.metrics.registry.get_sample_value(
             "colloidnav_replay_snapshot_errors_total", {"op": "restore"}) == 1
     finally:
         server.close()
-    again = _restored(tmp_path)  # the record kept was snapshotted at once
+    again = _restored(tmp_path)  # the records kept were snapshotted at once
     try:
-        assert again.buffer.size == 100
+        assert again.buffer.size == 200
     finally:
         again.close()
 

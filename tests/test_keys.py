@@ -229,7 +229,7 @@ def test_a_non_loopback_bind_needs_keys_or_insecure():
     one_line_error(cli(*args), "0.0.0.0", "--keys", "--insecure")
     one_line_error(cli("replay", "--metrics-addr", "0.0.0.0"), "metrics endpoint")
     one_line_error(cli("learner", "--bind", f"tcp://0.0.0.0:{port}"), "weight broadcast")
-    proc = subprocess.Popen([sys.executable, "-m", "colloidnav", *args, "--insecure"],
+    proc = subprocess.Popen([sys.executable, "-m", "colloidnav", *args, "--insecure", "--wal=off"],
                             stderr=subprocess.PIPE, text=True)
     try:
         deadline = time.monotonic() + 60

@@ -57,7 +57,7 @@ def test_a_service_logs_json_when_the_environment_says_so():
     # the replay server runs until stopped: start it, read its first line, stop it
     proc = subprocess.Popen(
         [sys.executable, "-m", "colloidnav", "replay", "--bind", "tcp://127.0.0.1:*",
-         "--metrics-port", "-1"],
+         "--metrics-port", "-1", "--wal", "off"],
         stderr=subprocess.PIPE, stdout=subprocess.DEVNULL, text=True, env=env,
     )
     try:

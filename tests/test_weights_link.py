@@ -180,7 +180,7 @@ def test_an_actor_and_the_evaluator_fed_wrong_shape_weights_keep_running_and_cou
              "--set", "evaluator.interval_s=1", "--set", "learner.weights_heartbeat_s=0.5"]
     pub = WeightsPublisher(weights_addr, heartbeat_s=0.5)
     procs = [
-        _service("replay", "--bind", replay_addr, "--metrics-port", "-1", *small,
+        _service("replay", "--bind", replay_addr, "--metrics-port", "-1", "--wal", "off", *small,
                  log=tmp_path / "replay.log"),
         _service("actor", "--replay", replay_addr, "--learner", weights_addr, "--actor-id", "0",
                  "--metrics-port", str(actor_port), *small, log=tmp_path / "actor.log"),

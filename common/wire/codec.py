@@ -4,7 +4,9 @@ Arrays travel as [dtype string, shape, raw bytes] and are checked against an exa
 shape before anything uses them; images travel bit-packed (np.packbits, row-major over the
 W*W pixels), one bit plane per bit of the pixel values. Nothing is ever unpickled. A frame is
 bounded before it is unpacked: by bytes (per message type) and, for a large one, by the number
-of msgpack objects its headers announce (`count_objects`).
+of msgpack objects its headers announce (`count_objects`). The same header walk reads a
+message's type and request id (`peek_fields`) without unpacking its body, so that a request
+can be refused for its type before its body costs anything.
 """
 
 from __future__ import annotations
@@ -55,6 +57,7 @@ REASONS = (
     "non_finite",
     "bad_value",
     "queue_full",
+    "rate_limited",
 )
 
 
@@ -197,14 +200,11 @@ def _msgpack_layout() -> list[tuple[int, int, int, str]]:
 _LAYOUT = _msgpack_layout()
 
 
-def count_objects(frame: bytes, limit: int = MAX_OBJECTS) -> int:
-    """The number of msgpack objects in `frame`, read from its headers without building any;
-    raise ProtocolError (oversized) past `limit`, not_msgpack if the headers do not fit.
-
-    msgpack's own limits bound each container's length, not their number: without this a
-    1 MiB frame of empty maps unpacks to some 70 MB of Python objects."""
-    view = memoryview(frame)
-    pos, end, count, todo = 0, len(frame), 0, 1
+def _skip(view: memoryview, pos: int, todo: int, limit: int) -> tuple[int, int]:
+    """Walk `todo` msgpack objects (with everything inside them) from `pos` by their headers;
+    (the position after them, the objects walked). ProtocolError (oversized) past `limit`
+    objects, not_msgpack where the headers do not fit."""
+    end, count = len(view), 0
     while todo:
         if pos >= end:
             raise ProtocolError("not_msgpack", "frame ends inside an object")
@@ -230,4 +230,78 @@ def count_objects(frame: bytes, limit: int = MAX_OBJECTS) -> int:
         pos += fixed + unit * n
     if pos > end:
         raise ProtocolError("not_msgpack", "frame ends inside an object")
-    return count
+    return pos, count
+
+
+def count_objects(frame: bytes, limit: int = MAX_OBJECTS) -> int:
+    """The number of msgpack objects in `frame`, read from its headers without building any;
+    raise ProtocolError (oversized) past `limit`, not_msgpack if the headers do not fit.
+
+    msgpack's own limits bound each container's length, not their number: without this a
+    1 MiB frame of empty maps unpacks to some 70 MB of Python objects."""
+    return _skip(memoryview(frame), 0, 1, limit)[1]
+
+
+_STR_LENGTH_BYTES = {0xD9: 1, 0xDA: 2, 0xDB: 4}
+_UINT_BYTES = {0xCC: 1, 0xCD: 2, 0xCE: 4, 0xCF: 8}
+PEEK_STR_LEN = 64
+"""Longest string value `peek_fields` reads (message type names are short)."""
+
+
+def _scalar(view: memoryview, pos: int) -> str | int | None:
+    """The str (up to PEEK_STR_LEN bytes) or non-negative int at `pos`, else None."""
+    first = view[pos]
+    if first < 0x80:
+        return first
+    if first in _UINT_BYTES:
+        n = _UINT_BYTES[first]
+        return int.from_bytes(view[pos + 1 : pos + 1 + n], "big") if pos + n < len(view) else None
+    if 0xA0 <= first < 0xC0:
+        start, n = pos + 1, first & 0x1F
+    elif first in _STR_LENGTH_BYTES:
+        k = _STR_LENGTH_BYTES[first]
+        start, n = pos + 1 + k, int.from_bytes(view[pos + 1 : pos + 1 + k], "big")
+    else:
+        return None
+    if n > PEEK_STR_LEN or start + n > len(view):
+        return None
+    try:
+        return bytes(view[start : start + n]).decode()
+    except UnicodeDecodeError:
+        return None
+
+
+def peek_fields(frame: bytes, names: tuple[str, ...], limit: int = MAX_OBJECTS) -> dict:
+    """The top-level entries `names` of a msgpack map whose values are a short str or a
+    non-negative int, read from the headers without unpacking anything: nothing is built and
+    no value is copied, so the cost is the number of top-level entries walked (an encoder's
+    "v" and "type" come first) and at most `limit` msgpack objects skipped. The first entry
+    of a repeated key counts; {} for a frame that is not a map or whose headers do not fit."""
+    view = memoryview(frame)
+    found: dict[str, str | int] = {}
+    seen: set[str] = set()
+    try:
+        if not view:
+            return found
+        length_bytes, _unit, fixed, kind = _LAYOUT[view[0]]
+        if kind != "map":
+            return found
+        pos, n = 1 + length_bytes, fixed
+        if length_bytes:
+            n = int.from_bytes(view[1:pos], "big")
+        for _ in range(n):
+            if len(seen) == len(names):
+                break
+            key = _scalar(view, pos)
+            pos, walked = _skip(view, pos, 1, limit)
+            limit -= walked
+            if isinstance(key, str) and key in names and key not in seen:
+                seen.add(key)
+                value = _scalar(view, pos)
+                if value is not None:
+                    found[key] = value
+            pos, walked = _skip(view, pos, 1, limit)
+            limit -= walked
+    except (ProtocolError, IndexError):
+        return {}
+    return found

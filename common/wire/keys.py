@@ -9,10 +9,13 @@ Each process reads only the files it needs (`NEEDS`), so an actor on another mac
 
 A server socket is a CURVE server whose ZAP handler (one thread per context, RFC 27) admits
 the public keys of its key set and names each one's role as the ZAP User-Id, which the replay
-reads per message (`role_of`) and checks against `REQUESTS`. Connections refused at the
-handshake, for an unknown key or for no keys at all, are reported to the server's callback
-from a socket-monitor thread. A client socket knows its server's public key, so it talks only
-to the holder of that server's secret key (a rogue publisher's weights never arrive).
+reads per message (`role_of`) and checks against `REQUESTS`. The socket enforces its ZAP
+domain, so it fails closed: with no handler to answer, no client gets in. Every server socket
+(secure or plain) disconnects a peer sending a frame above the frame cap. Connections refused
+at the handshake, for an unknown key or for no keys at all, are reported to the server's
+callback from a socket-monitor thread. A client socket knows its server's public key, so it
+talks only to the holder of that server's secret key (a rogue publisher's weights never
+arrive).
 """
 
 from __future__ import annotations
@@ -68,6 +71,8 @@ REFUSAL_REASONS = ("unknown_key", "handshake")
 handshake (a client without keys, or with another server's public key)."""
 
 ZAP_ENDPOINT = "inproc://zeromq.zap.01"
+CURVE_MESSAGE_OVERHEAD = 33
+"""Bytes CURVE adds to a frame on the wire (command name, nonce, MAC, flags)."""
 
 
 # ---------------------------------------------------------------- key files
@@ -204,7 +209,12 @@ def check_key_set(directory: Path) -> None:
 
 
 class _ZapHandler:
-    """The ZAP handler of one context: admits the client keys registered per domain."""
+    """The ZAP handler of one context: admits the client keys registered per domain. Its
+    thread ends, closing its socket, when the context terminates or on `stop()`; the server
+    sockets enforce their ZAP domain, so without a handler every handshake fails."""
+
+    POLL_MS = 100
+    """How often the thread looks at its stop flag while no handshake is waiting."""
 
     def __init__(self, context: zmq.Context) -> None:
         self.context = context
@@ -212,17 +222,31 @@ class _ZapHandler:
         self.socket = context.socket(zmq.REP)
         self.socket.setsockopt(zmq.LINGER, 0)
         self.socket.bind(ZAP_ENDPOINT)
-        threading.Thread(target=self._run, name="zap", daemon=True).start()
+        self._stopping = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="zap", daemon=True)
+        self._thread.start()
 
     def _run(self) -> None:
-        while True:
-            try:
-                self.socket.send_multipart(self.reply(self.socket.recv_multipart()))
-            except zmq.ContextTerminated:
-                self.socket.close(0)
-                return
-            except zmq.ZMQError as exc:  # never leave handshakes waiting for an answer
-                log.error("ZAP handler: %s", exc)
+        try:
+            while not self._stopping.is_set():
+                try:
+                    if self.socket.poll(self.POLL_MS, zmq.POLLIN):
+                        self.socket.send_multipart(self.reply(self.socket.recv_multipart()))
+                except zmq.ContextTerminated:
+                    return
+                except zmq.ZMQError as exc:  # never leave handshakes waiting for an answer
+                    log.error("ZAP handler: %s", exc)
+        finally:
+            self.socket.close(0)
+
+    def stop(self, timeout_s: float = 5.0) -> None:
+        """End the thread and close the socket (unbinding the ZAP endpoint); the context's
+        next secure server gets a fresh handler."""
+        self._stopping.set()
+        self._thread.join(timeout_s)
+        with _zap_lock:
+            if _zap_handlers.get(id(self.context)) is self:
+                del _zap_handlers[id(self.context)]
 
     def reply(self, msg: list[bytes]) -> list[bytes]:
         if len(msg) < 6:
@@ -310,13 +334,22 @@ def secure_server(
 ) -> None:
     """Make `sock` (before it binds) a CURVE server admitting only `keys.clients`, each
     message's User-Id its sender's role; on_refused(reason) hears of each refusal.
-    No keys: left plain."""
+    No keys: left plain. Either way ZeroMQ disconnects a peer that sends a frame above
+    the frame cap (MAX_FRAME_BYTES, or the socket's own MAXMSGSIZE where smaller) before any
+    of it reaches the application."""
+    limit = int(sock.getsockopt(zmq.MAXMSGSIZE))
+    limit = p.MAX_FRAME_BYTES if limit < 0 else min(limit, p.MAX_FRAME_BYTES)
     if keys is None:
+        sock.setsockopt(zmq.MAXMSGSIZE, limit)
         return
+    # ZeroMQ bounds the encrypted MESSAGE command: the frame plus CURVE's fixed overhead.
+    sock.setsockopt(zmq.MAXMSGSIZE, limit + CURVE_MESSAGE_OVERHEAD)
     handler = _zap(sock.context)
     domain = f"{keys.name}-{next(_domains)}".encode()
     handler.domains[domain] = {z85.decode(k): role for k, role in keys.clients.items()}
     sock.setsockopt(zmq.ZAP_DOMAIN, domain)
+    # Without this, libzmq admits every client when no ZAP handler answers (fail open).
+    sock.setsockopt(zmq.ZAP_ENFORCE_DOMAIN, 1)
     sock.setsockopt(zmq.CURVE_SECRETKEY, keys.secret)
     sock.setsockopt(zmq.CURVE_SERVER, 1)
     if on_refused is not None:
@@ -354,6 +387,12 @@ def role_of(frame: zmq.Frame) -> str:
 def permitted(role: str, msg: object) -> bool:
     """Whether `role` may send `msg` to the replay server."""
     return isinstance(msg, REQUESTS.get(role, ()))
+
+
+def permitted_type(role: str, cls: type) -> bool:
+    """Whether `role` may send messages of class `cls` to the replay server (checked from a
+    frame's header, before its body is decoded)."""
+    return issubclass(cls, REQUESTS.get(role, ()))
 
 
 # ---------------------------------------------------------------- binding and flags

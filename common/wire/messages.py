@@ -101,6 +101,24 @@ class PriorityUpdate(Message):
     """float64 (n,), >= 0 (e.g. |TD error|)."""
 
 
+MIN_PRIORITY = 1e-6
+"""Smallest priority a learner sends (the replay adds its own epsilon on top)."""
+MAX_PRIORITY = 1e3
+"""Largest priority a learner sends and a replay stores: ten times the largest return of
+the 0/1 reward at gamma 0.99, so one runaway TD error cannot take over prioritised sampling
+(nor, as the replay's max priority, the priority of every new transition)."""
+
+
+def clamp_priorities(
+    priorities: np.ndarray, floor: float = MIN_PRIORITY, cap: float = MAX_PRIORITY
+) -> np.ndarray:
+    """A float64 copy of `priorities` within [floor, cap]: NaN and -inf read `floor`, +inf
+    reads `cap` (a NaN says nothing about a transition; it is sampled least)."""
+    out = np.nan_to_num(np.asarray(priorities, dtype=np.float64), nan=floor, posinf=cap,
+                        neginf=floor)
+    return np.clip(out, floor, cap, out=out)
+
+
 @dataclass
 class BareRequest(Message):
     """A request that carries nothing but its request id."""

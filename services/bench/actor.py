@@ -42,7 +42,8 @@ def run(args: argparse.Namespace) -> int:
     address = f"tcp://127.0.0.1:{free_port()}"
     server = subprocess.Popen(
         [sys.executable, "-m", "colloidnav", "replay", "--bind", address,
-         "--metrics-port", "-1", "--samples-per-insert", "0", "--capacity", "200000"],
+         "--metrics-port", "-1", "--samples-per-insert", "0", "--capacity", "200000",
+         "--wal", "off"],
         stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
     )
     results = {}

@@ -74,6 +74,8 @@ def start_server(extra: list[str]) -> tuple[subprocess.Popen, str, int | None]:
     cmd = [sys.executable, "-m", "colloidnav", "replay", "--bind", "tcp://127.0.0.1:*"]
     if "--metrics-port" not in extra:
         cmd += ["--metrics-port", "-1"]
+    if "--snapshot-dir" not in extra:
+        cmd += ["--wal", "off"]  # a throwaway store: no log, no durable acknowledgements
     proc = subprocess.Popen(
         [*cmd, *extra],
         stderr=subprocess.PIPE,

@@ -6,13 +6,14 @@ truncated newest checkpoint; a failed write (a full disk) removes its temporary 
 raises OSError. Files are `ckpt-<updates, 10 digits>.pt`; the newest `keep` stay.
 
 `load_newest_checkpoint` restores the newest checkpoint that reads back whole and finite: a
-damaged one (truncated, foreign, NaN weights) is renamed to `<name>.bad`, set aside with a
-log line, and the next older one is tried.
+damaged one (truncated, foreign, NaN weights or optimiser state) is renamed to `<name>.bad`,
+set aside with a log line, and the next older one is tried.
 """
 
 from __future__ import annotations
 
 import logging
+import math
 import os
 import re
 import tempfile
@@ -45,6 +46,27 @@ class Checkpoint:
     """e.g. updates, weights_version, env_steps (what the service needs to continue)."""
     config: dict[str, Any]
     """The resolved run config, as given to `save_checkpoint`."""
+
+
+def non_finite_entry(obj: Any, path: str = "") -> str | None:
+    """The path ("state.3.exp_avg") of the first NaN or inf in nested dicts, lists and
+    tuples of tensors and floats (e.g. an optimiser's state_dict), or None."""
+    if torch.is_tensor(obj):
+        finite = not obj.is_floating_point() or bool(torch.isfinite(obj).all())
+        return None if finite else path
+    if isinstance(obj, float):
+        return None if math.isfinite(obj) else path
+    if isinstance(obj, Mapping):
+        items: Any = obj.items()
+    elif isinstance(obj, list | tuple):
+        items = enumerate(obj)
+    else:
+        return None
+    for key, value in items:
+        found = non_finite_entry(value, f"{path}.{key}" if path else str(key))
+        if found is not None:
+            return found
+    return None
 
 
 def checkpoint_path(directory: str | Path, updates: int) -> Path:
@@ -103,7 +125,8 @@ def load_checkpoint(path: str | Path, *, learner: DoubleDQN | None = None) -> Ch
     """Read a checkpoint; when `learner` is given, restore it exactly (next update included).
 
     Raises CheckpointError for a damaged file (unreadable, unknown format, missing parts,
-    non-finite network tensors), ValueError when it holds another network or sensor width."""
+    non-finite network tensors or optimiser state), ValueError when it holds another network
+    or sensor width."""
     map_location = learner.device if learner is not None else "cpu"
     try:
         payload = torch.load(Path(path), map_location=map_location, weights_only=True)
@@ -125,6 +148,9 @@ def load_checkpoint(path: str | Path, *, learner: DoubleDQN | None = None) -> Ch
         for name, t in (state.get(net) or {}).items():
             if torch.is_tensor(t) and t.is_floating_point() and not torch.isfinite(t).all():
                 raise CheckpointError(f"{path}: {net}.{name} holds NaN or inf")
+    bad = non_finite_entry(state["optimizer"])
+    if bad is not None:  # resuming from it would turn the next step's weights NaN
+        raise CheckpointError(f"{path}: optimizer.{bad} holds NaN or inf")
     if learner is not None:
         learner.load_state_dict(state)
     return Checkpoint(

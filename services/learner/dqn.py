@@ -25,8 +25,9 @@ from torch import nn
 
 from colloidnav.common.agent.experimental import ValueHistogramHead
 from colloidnav.common.agent.network import NETWORKS, QNetwork, build_network, evaluating
+from colloidnav.common.agent.qnetwork import N_ACTIONS
 from colloidnav.common.choices import LOSSES, TD_TARGETS
-from colloidnav.common.config import LearnerConfig
+from colloidnav.common.config import LearnerConfig, ReplayConfig
 from colloidnav.common.params import SENSOR_WIDTH
 from colloidnav.common.wire.protocol import NO_LABEL
 from colloidnav.services.learner.experimental import AdvantageLearningTarget, HLGaussLoss, HuberLoss
@@ -44,6 +45,8 @@ BATCH_FIELDS = (
 )
 """Required batch fields; `n_steps` (default 1), `weights` (default 1), `teacher_action`
 (default NO_LABEL) and `ids` are optional."""
+MAX_N_STEPS = ReplayConfig().n_step
+"""Default largest `n_steps` of a batch (replay.n_step's default)."""
 
 TARGETS: dict[str, Callable[[LearnerConfig], TDTarget]] = {
     "double-dqn": lambda cfg: DoubleDQNTarget(cfg.gamma),
@@ -127,18 +130,29 @@ class DoubleDQN:
     """Online and target Q-networks with their Adam optimiser; `update(batch)` is one step.
 
     `DoubleDQN()` is the learner `colloidnav train` runs: the defaults are
-    `common.config.LearnerConfig`'s, the image width `env.sensor_width`'s. The target
+    `common.config.LearnerConfig`'s, the image width `env.sensor_width`'s, the largest
+    `n_steps` a batch may hold `replay.n_step`'s (`max_n_steps`). The target
     network follows the online one by Polyak averaging (`target_tau`; 0: hard copies every
     `target_update_period` updates); actors and the evaluator get `acting`, a slower
     average of the online net (`acting_tau`; 0: the online net itself).
     """
 
     def __init__(
-        self, *, config: LearnerConfig | None = None, sensor_width: int = SENSOR_WIDTH
+        self, *, config: LearnerConfig | None = None, sensor_width: int = SENSOR_WIDTH,
+        max_n_steps: int = MAX_N_STEPS,
     ) -> None:
         self.config = config = dataclasses.replace(config or LearnerConfig())
         check_config(config)
         self.sensor_width = sensor_width
+        if max_n_steps < 1:
+            raise ValueError(f"max_n_steps must be >= 1, not {max_n_steps}")
+        self.max_n_steps = max_n_steps
+        self.ranges: dict[str, tuple[int, int, int | None]] = {
+            "action": (0, N_ACTIONS - 1, None),
+            "teacher_action": (0, N_ACTIONS - 1, NO_LABEL),
+            "n_steps": (1, max_n_steps, None),
+        }
+        """Integer field -> (lowest, highest, one more allowed value) of a usable batch."""
         self.device = resolve_device(config.device)
         with torch.random.fork_rng(devices=[]):  # seed the init without touching global RNG
             torch.manual_seed(config.seed)
@@ -160,12 +174,13 @@ class DoubleDQN:
     def update(self, batch: Any) -> dict[str, Any]:
         """One gradient step on `batch`; returns loss, mean_q, grad_norm and abs td_errors.
 
-        A batch with a NaN or inf, or a step whose loss or gradient norm is not finite, is
-        skipped: nothing changes (no step, no target update, `updates` stays) and the result
-        holds `skipped`, the reason ("batch", "loss" or "gradient"), and no td_errors."""
+        A batch with a NaN or inf ("batch") or with an action, teacher action or step count
+        out of range ("range"; `ranges`), or a step whose loss or gradient norm is not
+        finite ("loss", "gradient"), is skipped: nothing changes (no step, no target update,
+        `updates` stays) and the result holds `skipped`, the reason, and no td_errors."""
         t = self._transitions(batch)
-        if t is None:  # before any forward pass: BatchNorm statistics stay clean
-            return self._skipped("batch")
+        if isinstance(t, str):  # before any forward pass: BatchNorm statistics stay clean
+            return self._skipped(t)
         with torch.no_grad(), evaluating(self.online):
             y_B = self.td_target(self.online, self.target_net, t)
         out_BO = self.online.head_output(t.image, t.goal_offset)
@@ -227,8 +242,24 @@ class DoubleDQN:
             return
         _polyak(self.target_net, self.online, self.config.target_tau)
 
-    def _transitions(self, batch: Any) -> Transitions | None:
-        """The batch as tensors on the device; None if a float field holds a NaN or inf."""
+    def _in_range(self, name: str, array: np.ndarray) -> bool:
+        """Whether an integer field holds only whole values of its range (`ranges`)."""
+        rule = self.ranges.get(name)
+        if rule is None:
+            return True
+        if array.dtype.kind not in "iub" and not (
+            array.dtype.kind == "f" and np.array_equal(array, np.trunc(array))
+        ):
+            return False
+        low, high, extra = rule
+        ok = (array >= low) & (array <= high)
+        if extra is not None:
+            ok |= array == extra
+        return bool(ok.all())
+
+    def _transitions(self, batch: Any) -> Transitions | str:
+        """The batch as tensors on the device, or why it is unusable: "batch" if a float
+        field holds a NaN or inf, "range" if an integer field is out of its range."""
         fields: dict[str, tuple[torch.dtype | None, float | None]] = {
             "image": (None, None), "goal_offset": (torch.float32, None),
             "action": (torch.int64, None), "reward": (torch.float32, None),
@@ -236,7 +267,7 @@ class DoubleDQN:
             "terminated": (torch.float32, None), "n_steps": (torch.float32, 1.0),
             "weights": (torch.float32, 1.0), "teacher_action": (torch.int64, NO_LABEL),
         }
-        tensors, finite = {}, True
+        tensors, finite, in_range = {}, True, True
         for name, (dtype, default) in fields.items():
             value = _field(batch, name, default)
             if np.isscalar(value):  # an absent optional field: broadcast its default
@@ -244,12 +275,16 @@ class DoubleDQN:
             array = np.ascontiguousarray(value)
             if array.dtype.kind == "f" and not np.isfinite(array).all():
                 finite = False
+            elif not self._in_range(name, array):  # a bad action would fail the gather
+                in_range = False
             if not array.flags.writeable:  # e.g. decoded from a message; torch wants to own it
                 array = array.copy()
             tensor = torch.as_tensor(array)
             tensors[name] = tensor.to(device=self.device, dtype=dtype or tensor.dtype,
                                       non_blocking=True)
-        return Transitions(**tensors) if finite else None
+        if not finite:
+            return "batch"
+        return Transitions(**tensors) if in_range else "range"
 
     # --- state for checkpoints -----------------------------------------------------------
 

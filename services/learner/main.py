@@ -9,17 +9,21 @@ went out for `weights_heartbeat_s`. Checkpoints are written every
 that reads back whole (updates, weights version, optimiser state and all), setting damaged
 ones aside.
 
-Nothing non-finite gets through: an update whose batch, loss or gradient holds a NaN or inf
-is skipped and counted (colloidnav_learner_skipped_updates_total{reason}); weights that are
-not finite are never published or checkpointed (colloidnav_learner_withheld_weights_total)
-and the learner rolls back to its newest good checkpoint. A checkpoint that cannot be
-written (a full disk) is logged and counted (colloidnav_learner_checkpoint_errors_total) and
-tried again at the next interval.
+Nothing non-finite gets through: an update whose batch, loss or gradient holds a NaN or inf,
+or whose batch holds an action, teacher action or step count out of range, is skipped and
+counted (colloidnav_learner_skipped_updates_total{reason}); the priorities sent back are
+clamped to [MIN_PRIORITY, MAX_PRIORITY]; weights that are not finite are never published or
+checkpointed (colloidnav_learner_withheld_weights_total) and the learner rolls back to the
+newer of its newest good checkpoint and the copy it kept of the weights it last published
+(networks and optimiser, in memory: a run without a checkpoint folder recovers too). A
+checkpoint that cannot be written (a full disk) is logged and counted
+(colloidnav_learner_checkpoint_errors_total) and tried again at the next interval.
 """
 
 from __future__ import annotations
 
 import argparse
+import copy
 import dataclasses
 import logging
 import queue
@@ -45,6 +49,7 @@ from colloidnav.common.wire.keys import (
     load_client,
     load_server,
 )
+from colloidnav.common.wire.messages import clamp_priorities
 from colloidnav.common.wire.replay_client import (
     PrefetchingSampler,
     ReplayClient,
@@ -54,6 +59,7 @@ from colloidnav.common.wire.replay_client import (
 from colloidnav.common.wire.weights import WeightsPublisher
 from colloidnav.services.learner.checkpoint import (
     load_newest_checkpoint,
+    non_finite_entry,
     record_weights_version,
     recorded_weights_version,
     save_checkpoint,
@@ -64,8 +70,13 @@ log = logging.getLogger("colloidnav.learner")
 
 IDLE_PUBLISH_S = 1.0
 """While no batch arrives, re-send the current weights this often (for actors joining late)."""
-SKIP_REASONS = ("batch", "loss", "gradient")
-"""Label values of colloidnav_learner_skipped_updates_total{reason}."""
+SKIP_REASONS = {
+    "batch": "non-finite batch",
+    "range": "batch value out of range",
+    "loss": "non-finite loss",
+    "gradient": "non-finite gradient",
+}
+"""Label values of colloidnav_learner_skipped_updates_total{reason}, with what they mean."""
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -90,7 +101,8 @@ def make_learner(config: Config, device: str | None = None) -> DoubleDQN:
     """The run's DoubleDQN: the [learner] settings (`device` overrides learner.device) on
     images of env.sensor_width."""
     learner = dataclasses.replace(config.learner, device=device or config.learner.device)
-    return DoubleDQN(config=learner, sensor_width=config.env.sensor_width)
+    return DoubleDQN(config=learner, sensor_width=config.env.sensor_width,
+                     max_n_steps=config.replay.n_step)
 
 
 class LearnerMetrics:
@@ -127,7 +139,8 @@ class LearnerMetrics:
         )
         self.skipped = Counter(
             "colloidnav_learner_skipped_updates",
-            "Updates skipped because the batch, loss or gradient was not finite", ["reason"],
+            "Updates skipped because the batch, loss or gradient was not finite (reason=range: "
+            "a batch value out of range)", ["reason"],
             registry=r,
         )
         for reason in SKIP_REASONS:
@@ -191,6 +204,8 @@ class Learner:
         )
         self.stop = False
         self._skips = 0
+        self._good: dict[str, Any] | None = None
+        """`DoubleDQN.state_dict()` as last published (finite), to roll back to."""
         self._last_checkpoint = time.monotonic()
         self._last_publish = 0.0
 
@@ -215,13 +230,43 @@ class Learner:
         if self.dqn.weights_finite():
             return True
         self.metrics.withheld.labels(at=at).inc()
-        ckpt = self._load_newest(self.checkpoint_dir) if self.checkpoint_dir is not None else None
-        if ckpt is None:
-            log.error("weights not finite at %s: withheld (no good checkpoint to go back to)", at)
+        source = self._roll_back()
+        if source is None:
+            log.error("weights not finite at %s: withheld (no good checkpoint or published "
+                      "weights to go back to)", at)
         else:
             log.error("weights not finite at %s: withheld; rolled back to %s (updates=%d)",
-                      at, ckpt.path.name, self.dqn.updates)
+                      at, source, self.dqn.updates)
         return False
+
+    def _roll_back(self) -> str | None:
+        """Load the newer of the newest good checkpoint and the last published state (the
+        checkpoint on a tie); what was loaded, or None where there is neither."""
+        candidates: list[tuple[int, str, dict[str, Any]]] = []
+        if self.checkpoint_dir is not None:
+            ckpt, skipped = load_newest_checkpoint(self.checkpoint_dir)  # validated only
+            if skipped:
+                self.metrics.checkpoint_errors.labels(op="restore").inc(len(skipped))
+            if ckpt is not None:
+                updates = int(ckpt.learner.get("updates", ckpt.counters.get("updates", 0)))
+                candidates.append((updates, ckpt.path.name, ckpt.learner))
+        if self._good is not None:  # a copy: the optimiser would share the kept tensors
+            candidates.append((int(self._good["updates"]), "the last published weights",
+                               copy.deepcopy(self._good)))
+        if not candidates:
+            return None
+        _updates, source, state = max(candidates, key=lambda c: c[0])
+        self.dqn.load_state_dict(state)
+        return source
+
+    def _keep_good(self) -> None:
+        """Keep a copy of the (finite) state just published, unless nothing changed since
+        the last one or the optimiser state is not finite."""
+        if self._good is not None and self._good["updates"] == self.dqn.updates:
+            return
+        state = self.dqn.state_dict()
+        if non_finite_entry(state["optimizer"]) is None:
+            self._good = copy.deepcopy(state)
 
     def publish(self, new_version: bool = True) -> None:
         if not self._weights_ok("publish"):
@@ -235,6 +280,7 @@ class Learner:
             self._env_steps_at = time.monotonic()
         meta = {"updates": self.dqn.updates, "env_steps": self.env_steps, "time": time.time()}
         self.publisher.publish(self.weights_version, self.dqn.config.network, tensors, meta)
+        self._keep_good()
         if new_version and self.checkpoint_dir is not None:
             try:
                 record_weights_version(self.checkpoint_dir, self.weights_version)
@@ -305,14 +351,14 @@ class Learner:
 
     def learn(self, batch: Any) -> None:
         out = self.dqn.update(batch)
-        if "skipped" in out:  # non-finite batch, loss or gradient: nothing was applied
+        if "skipped" in out:  # an unusable batch, loss or gradient: nothing was applied
             self.metrics.skipped.labels(reason=out["skipped"]).inc()
             self._skips += 1
             if self._skips in (1, 10, 100) or self._skips % 1000 == 0:
-                log.warning("skipped update (non-finite %s): %d skipped so far",
-                            out["skipped"], self._skips)
+                log.warning("skipped update (%s): %d skipped so far",
+                            SKIP_REASONS.get(out["skipped"], out["skipped"]), self._skips)
             return
-        self.sampler.update_priorities(batch.ids, out["td_errors"])
+        self.sampler.update_priorities(batch.ids, clamp_priorities(out["td_errors"]))
         self.metrics.updates.inc()
         self.metrics.samples.inc(len(batch))
         self.metrics.loss.set(out["loss"])

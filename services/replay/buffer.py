@@ -14,6 +14,7 @@ from colloidnav.common.config import Config, LearnerConfig, ReplayConfig
 from colloidnav.common.params import SENSOR_WIDTH
 from colloidnav.common.sim.reward import reached
 from colloidnav.common.sim.sensing import body_frame_goal_offset
+from colloidnav.common.wire.messages import clamp_priorities
 from colloidnav.common.wire.protocol import (
     CHUNK_FIELDS,
     NO_LABEL,
@@ -186,13 +187,15 @@ class ReplayBuffer:
         return (np.asarray(priority) + PRIORITY_EPS) ** self.sampling.alpha
 
     def update_priorities(self, ids: np.ndarray, priorities: np.ndarray) -> int:
-        """Set priorities (|TD error|) by id; return how many ids were still stored."""
+        """Set priorities (|TD error|) by id; return how many ids were still stored. Each
+        priority is clamped to [0, MAX_PRIORITY] (NaN: 0, +inf: MAX_PRIORITY) first, so the
+        sum tree and the max priority stay finite and bounded whoever sent them."""
         slots = self.ids.lookup(ids)
         rows = np.flatnonzero(slots >= 0)
         if len(rows) == 0:
             return 0
         slots = slots[rows]
-        values = np.asarray(priorities, dtype=np.float64)[rows]
+        values = clamp_priorities(np.asarray(priorities, dtype=np.float64)[rows], floor=0.0)
         self.tree.set(slots, self._leaf_priority(values))
         self.max_priority = max(self.max_priority, float(values.max()))
         return len(rows)

@@ -3,10 +3,14 @@ sender's role, then store, serve, hold back or refuse it.
 
 Malformed frames are counted by reason and dropped, answered with an error when they carry a
 request id; they never reach the buffer. A request the sender's role may not make is counted
-and answered `forbidden`. Held-back requests wait in capped queues: inserts beyond their count
-or bytes are refused (queue_full), a sample request beyond its count evicts the oldest
-(answered queue_full). The per-client tables (heartbeat senders, clients heard from) drop
-their oldest entry when full; every drop is counted in colloidnav_replay_evicted_entries_total.
+and answered `forbidden`, from the type in the frame's header before its body is decoded (and
+again after decoding, for a frame whose header and body disagree). Info and snapshot requests
+are rate-limited per connection (`RequestBuckets`); one over its connection's rate is
+answered `rate_limited` and counted with the rejected messages. Held-back requests wait in
+capped queues: inserts beyond their count or bytes are refused (queue_full), a sample
+request beyond its count evicts the oldest (answered queue_full). The per-client tables
+(heartbeat senders, clients heard from, request buckets) drop their oldest entry when full;
+every drop of the first two is counted in colloidnav_replay_evicted_entries_total.
 """
 
 from __future__ import annotations
@@ -20,6 +24,7 @@ import zmq
 
 from colloidnav.common.wire import keys as k
 from colloidnav.common.wire import protocol as p
+from colloidnav.common.wire.codec import peek_fields
 from colloidnav.services.replay.buffer import ReplayBuffer
 from colloidnav.services.replay.chunk_ledger import ChunkLedger
 from colloidnav.services.replay.metrics import ReplayMetrics
@@ -27,6 +32,58 @@ from colloidnav.services.replay.rate_limiter import SampleToInsertRatio
 from colloidnav.services.replay.server_config import ServerConfig
 
 log = logging.getLogger("colloidnav.replay")
+
+REQUEST_RATES: dict[type, tuple[float, float]] = {
+    p.InfoRequest: (10.0, 20.0),
+    p.SnapshotRequest: (0.2, 2.0),
+}
+"""Request type -> (requests per second, burst) each connection may send: an info reply
+walks every stream and heartbeat, a snapshot writes the whole buffer."""
+
+
+class TokenBucket:
+    """`rate` tokens a second up to `burst`; each request takes one."""
+
+    def __init__(self, rate: float, burst: float, now: float) -> None:
+        self.rate, self.burst = rate, burst
+        self.tokens, self.at = burst, now
+
+    def take(self, now: float) -> bool:
+        self.tokens = min(self.burst, self.tokens + (now - self.at) * self.rate)
+        self.at = now
+        if self.tokens < 1.0:
+            return False
+        self.tokens -= 1.0
+        return True
+
+
+class RequestBuckets:
+    """A token bucket per (connection, request type) of REQUEST_RATES; the bucket of the
+    connection heard from longest ago is dropped past `max_entries` (a dropped one starts
+    full again)."""
+
+    def __init__(
+        self, max_entries: int, rates: dict[type, tuple[float, float]] | None = None
+    ) -> None:
+        self.max_entries = max_entries
+        self.rates = REQUEST_RATES if rates is None else rates
+        self._buckets: dict[tuple[bytes, type], TokenBucket] = {}
+
+    def allow(self, identity: bytes, cls: type, now: float | None = None) -> bool:
+        """Whether the connection `identity` may make a `cls` request now."""
+        rate = self.rates.get(cls)
+        if rate is None:
+            return True
+        now = time.monotonic() if now is None else now
+        key = (identity, cls)
+        bucket = self._buckets.pop(key, None) or TokenBucket(*rate, now)
+        self._buckets[key] = bucket  # the newest end
+        while len(self._buckets) > self.max_entries:
+            del self._buckets[next(iter(self._buckets))]
+        return bucket.take(now)
+
+    def __len__(self) -> int:
+        return len(self._buckets)
 
 
 class RequestDispatch:
@@ -49,6 +106,8 @@ class RequestDispatch:
     _forbidden_logged: set[tuple[str, str]]
     _refusals: k.RateLimitedLog
     instance: int
+    _request_buckets: RequestBuckets | None = None
+    """Made on the first rate-limited request (the server's constructor does not know it)."""
 
     def _receive_burst(self, limit: int = 256) -> bool:
         """Handle up to `limit` waiting messages; True if none is left waiting."""
@@ -76,17 +135,41 @@ class RequestDispatch:
             "unknown client key" if reason == "unknown_key"
             else "no CURVE keys or another server's key", n))
 
-    def _forbid(self, identity: bytes, role: str, msg: p.Message) -> None:
-        """A request the sender's role may not make: counted, answered `forbidden`."""
-        request = type(msg).__name__
+    def _forbid(self, identity: bytes, role: str, cls: type, rid: object) -> None:
+        """A request the sender's role may not make: counted, answered `forbidden` when it
+        carries a valid request id."""
+        request = cls.__name__
         self.metrics.forbidden.labels(role=role, request=request).inc()
         if (role, request) not in self._forbidden_logged:
             self._forbidden_logged.add((role, request))
             log.warning("forbidden role=%s request=%s (further ones only counted)",
                         role, request)
-        rid = getattr(msg, "rid", None)
-        if isinstance(rid, int):
+        if type(rid) is int and 0 <= rid < 2**63:
             self._error(identity, rid, "forbidden", f"{request} is not for the {role} role")
+
+    def _forbidden_by_header(self, identity: bytes, role: str, frame: bytes) -> bool:
+        """Refuse (True) a frame whose header names a type `role` may not send, before its
+        body is decoded: a forbidden frame costs a walk of its top-level headers."""
+        head = peek_fields(frame, ("type", "rid"))
+        name = head.get("type")
+        cls = p.MESSAGE_TYPES.get(name) if isinstance(name, str) else None
+        if cls is None or k.permitted_type(role, cls):
+            return False  # an unknown type is left to the decoder to name
+        self._forbid(identity, role, cls, head.get("rid"))
+        return True
+
+    def _rate_limited(self, identity: bytes, msg: p.Message) -> bool:
+        """Refuse (True) an info or snapshot request over its connection's rate."""
+        if type(msg) not in REQUEST_RATES:
+            return False
+        if self._request_buckets is None:
+            self._request_buckets = RequestBuckets(self.config.max_clients)
+        if self._request_buckets.allow(identity, type(msg)):
+            return False
+        rid = getattr(msg, "rid", 0)
+        self._refuse(identity, rid, "rate_limited",
+                     f"more than {REQUEST_RATES[type(msg)][0]:g} {type(msg).__name__} a second")
+        return True
 
     def _reject(self, identity: bytes | None, error: p.ProtocolError) -> None:
         self.metrics.rejected.labels(reason=error.reason).inc()
@@ -111,6 +194,8 @@ class RequestDispatch:
             self._reject(None, p.ProtocolError("bad_frames", f"{len(frames)} frames"))
             return
         identity, frame = frames
+        if role is not None and self._forbidden_by_header(identity, role, frame):
+            return
         try:
             msg = p.decode_message(
                 frame, max_frame_bytes=self.config.max_frame_bytes, width=self.config.width
@@ -119,7 +204,9 @@ class RequestDispatch:
             self._reject(identity, error)
             return
         if role is not None and not k.permitted(role, msg):
-            self._forbid(identity, role, msg)
+            self._forbid(identity, role, type(msg), getattr(msg, "rid", None))
+            return
+        if self._rate_limited(identity, msg):
             return
         now = time.monotonic()
         if isinstance(msg, p.InsertRequest):

@@ -1,4 +1,10 @@
-"""`colloidnav replay`: the replay server as a process (flags or COLLOIDNAV_* variables)."""
+"""`colloidnav replay`: the replay server as a process (flags or COLLOIDNAV_* variables).
+
+Its write-ahead log (`replay.wal`, on by default) lives in the snapshot folder, so without
+`--snapshot-dir` the server refuses to start unless the log is switched off (`--wal off` or
+`--set replay.wal=false`); it then starts with a warning that acknowledgements are not
+durable.
+"""
 
 from __future__ import annotations
 
@@ -7,7 +13,7 @@ import logging
 import signal
 from pathlib import Path
 
-from colloidnav.common.cliutil import apply_env_defaults
+from colloidnav.common.cliutil import UsageError, apply_env_defaults
 from colloidnav.common.config import add_config_arguments, load_config
 from colloidnav.common.logsetup import add_logging_arguments, setup_logging
 from colloidnav.common.metrics import serve_metrics
@@ -30,7 +36,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     a("--bind", default=DEFAULT_BIND,
       help="ZeroMQ endpoint (port * = any free; tcp://0.0.0.0:PORT: every interface)")
     a("--metrics-port", type=int, default=0, help="Prometheus port (0 = any free; -1 = off)")
-    a("--snapshot-dir", type=Path, default=None, help="snapshot folder (restored on start)")
+    a("--snapshot-dir", type=Path, default=None,
+      help="snapshot folder (restored on start), also the write-ahead log's; needed unless "
+      "--wal off")
     a("--snapshot-interval", type=float, default=None, help="seconds between snapshots")
     a(
         "--wal", choices=("on", "off"), default=None,
@@ -114,6 +122,20 @@ def resolve_from_config(args: argparse.Namespace) -> None:
             setattr(args, name, value)
 
 
+def check_durability(args: argparse.Namespace) -> None:
+    """UsageError for the write-ahead log on without a folder to keep it in; with the log
+    off and no folder, a warning: nothing the server acknowledges outlives it."""
+    if args.snapshot_dir is not None:
+        return
+    if args.wal == "on":
+        raise UsageError(
+            "the write-ahead log (replay.wal, on by default) needs a folder: pass "
+            "--snapshot-dir DIR, or --wal off (--set replay.wal=false) to run without durable "
+            "acknowledgements")
+    log.warning("no --snapshot-dir and the write-ahead log off: acknowledgements are not "
+                "durable, a restart or crash loses every stored transition")
+
+
 def run(args: argparse.Namespace) -> int:
     setup_logging("replay", args.log_level, args.log_format)
     resolve_from_config(args)
@@ -122,6 +144,7 @@ def run(args: argparse.Namespace) -> int:
     if args.metrics_port >= 0:
         check_bind(args.metrics_addr, keys=keys is not None, insecure=args.insecure,
                    what="the metrics endpoint")
+    check_durability(args)
     config = ServerConfig(
         bind=args.bind,
         capacity=args.capacity,

@@ -8,7 +8,19 @@ and their defaults: `services.replay.server_config`.
 Delivery is at least once, stored once: a chunk whose id (stream, seq) the chunk ledger holds
 is acknowledged but not stored again. With a snapshot folder and `wal` on, a stored chunk is
 logged first and acknowledged after the fsync that covers it (`wal.GroupCommit`); restoring
-reads the newest good snapshot, then the log.
+reads the newest good snapshot, then the logs.
+
+A failed fsync acknowledges nothing it should have covered. The chunks whose records it left
+in doubt stay stored in memory (the ring buffer cannot take a chunk back out), and the ledger
+keeps their ids, so nothing is stored twice; each held acknowledgement is answered queue_full
+instead, and the chunk's id goes into `_unlogged`. The sender resends it after its backoff;
+the resend is a duplicate, and for an id in `_unlogged` it is logged again (under its
+original `inserted` count) and acknowledged only after the fsync that covers that new record;
+then the id leaves `_unlogged`. So every acknowledged chunk has a record a good fsync made
+durable, or was acknowledged as a duplicate only once it had one (or two snapshots since
+held it: then `_unlogged` forgets it). The log the fsync failed on is set aside at once and
+a new log started (`wal.WriteAheadLog.replace_failed`). Chunks without an id (seq 0) cannot
+be recognised when resent and are stored again, as every resend of them is.
 """
 
 from __future__ import annotations
@@ -23,7 +35,6 @@ from collections.abc import Iterator
 
 import zmq
 
-from colloidnav.common.files import set_aside
 from colloidnav.common.wire import keys as k
 from colloidnav.common.wire import protocol as p
 from colloidnav.services.replay.buffer import ReplayBuffer
@@ -32,8 +43,14 @@ from colloidnav.services.replay.dispatch import RequestDispatch
 from colloidnav.services.replay.metrics import ReplayMetrics
 from colloidnav.services.replay.rate_limiter import SampleToInsertRatio
 from colloidnav.services.replay.server_config import ServerConfig
-from colloidnav.services.replay.snapshot import load_snapshot, save_snapshot
-from colloidnav.services.replay.wal import GroupCommit, LogReading, WriteAheadLog, replay_log
+from colloidnav.services.replay.snapshot import RetryBackoff, load_snapshot, save_snapshot
+from colloidnav.services.replay.wal import (
+    GroupCommit,
+    HeldAck,
+    LogReading,
+    WriteAheadLog,
+    replay_log,
+)
 
 log = logging.getLogger("colloidnav.replay")
 
@@ -64,6 +81,10 @@ class ReplayServer(RequestDispatch):
             if config.wal and config.snapshot_dir is not None else None
         )
         self._group = GroupCommit(self.wal, config.wal_fsync_ms)
+        self._unlogged: dict[tuple[int, int], list[int]] = {}
+        """Stored chunks whose log record no good fsync covers: id -> [inserted count before
+        it, snapshots taken since]."""
+        self._snapshot_retry = RetryBackoff()
         self.duplicates = 0
         self._pending_inserts: deque[tuple[bytes, p.InsertRequest, float, bytes]] = deque()
         self._pending_samples: deque[tuple[bytes, p.SampleRequest, float]] = deque()
@@ -102,30 +123,31 @@ class ReplayServer(RequestDispatch):
         return self.buffer.size
 
     def _replay_log(self, wal: WriteAheadLog) -> None:
-        """Store the logs' chunks that the snapshot lacks (the previous log, then the current
-        one: the previous matters when the newest snapshot was damaged and the one before it
-        restored); cut a torn tail, set a damaged log aside (after snapshotting what it gave)."""
+        """Store the logs' chunks that the snapshot lacks (the previous generation, then the
+        current one: the previous matters when the newest snapshot was damaged and the one
+        before it restored), each record compared with the snapshot's count; skip damaged
+        records (counted, one line per file), cut what follows the last whole record of the
+        current log, and snapshot at once when a damaged log gave chunks."""
         chunks = transitions = 0
         damaged = False
-        for path in (wal.previous_path, wal.path):
+        skip_below = self.buffer.inserted  # the snapshot's: what it holds
+        for path, limit in wal.paths():
             reading = LogReading()
-            got = replay_log(path, reading, self.buffer.inserted, self._store,
-                             self.config.width)
+            got = replay_log(path, reading, skip_below, self._store, self.config.width, limit)
             chunks, transitions = chunks + got[0], transitions + got[1]
             if reading.damaged:
                 damaged = True
                 self.metrics.snapshot_errors.labels(op="restore").inc()
-                bad = wal.set_aside() if path == wal.path else set_aside(path)
-                log.error("write-ahead log %s damaged (%s); kept %d chunks before it, set aside "
-                          "as %s", path.name, reading.damaged, got[0], bad.name if bad else "-")
-            elif path == wal.path:
+                log.error("write-ahead log %s damaged: %s; replayed %d chunks around it",
+                          path.name, reading.summary(), got[0])
+            if path == wal.path:
                 if reading.torn:
                     log.warning("write-ahead log ends in a torn record (a crash mid-append); cut")
                 wal.open(reading.good_bytes if wal.path.exists() else None)
         if chunks:
             log.info("replayed write-ahead log chunks=%d transitions=%d", chunks, transitions)
         if damaged and chunks:
-            self.snapshot()  # the set-aside log held them: make them durable again
+            self.snapshot()  # a fresh file for what the damaged log gave
 
     def bind(self) -> str:
         sock = self._ctx.socket(zmq.ROUTER)
@@ -197,43 +219,83 @@ class ReplayServer(RequestDispatch):
         if self.ledger.holds(chunk.stream, chunk.seq):  # a resend that waited behind its twin
             self._duplicate(identity, req)
             return
-        if self.wal is not None:
-            try:
-                self.wal.append(frame, self.buffer.inserted)
-            except OSError as exc:  # a full disk: not stored, the sender retries later
-                self.metrics.snapshot_errors.labels(op="wal").inc()
-                log.error("write-ahead log append failed error=%s", exc)
-                self._error(identity, req.rid, "queue_full", "cannot log it")
-                return
+        inserted_before = self.buffer.inserted
+        if self.wal is not None and not self._log(identity, req, frame, inserted_before):
+            return
         self._store(chunk)
         self.limiter.inserted(chunk.n)
-        self._ack(identity, p.encode(p.Ack(req.rid, chunk.n, self.buffer.size, self.instance)))
+        self._ack(identity, req, inserted_before if self.wal is not None else None)
         self.metrics.insert_latency.observe(time.perf_counter() - t0)
         self.metrics.inserts.inc(chunk.n)
 
+    def _log(self, identity: bytes, req: p.InsertRequest, frame: bytes, before: int) -> bool:
+        """Append the insert's record; False (answered queue_full) if the disk refuses."""
+        assert self.wal is not None
+        try:
+            self.wal.append(frame, before)
+        except OSError as exc:  # a full disk: not stored, the sender retries later
+            self.metrics.snapshot_errors.labels(op="wal").inc()
+            log.error("write-ahead log append failed error=%s", exc)
+            self._error(identity, req.rid, "queue_full", "cannot log it")
+            return False
+        return True
+
     def _duplicate(self, identity: bytes, req: p.InsertRequest) -> None:
-        """A chunk id held already: acknowledged (so the sender stops resending), not stored."""
+        """A chunk id held already: acknowledged (so the sender stops resending), not stored.
+        One whose record no good fsync covers (`_unlogged`) is logged again first."""
         self.duplicates += 1
         self.metrics.duplicates.inc()
-        self._ack(identity, p.encode(p.Ack(req.rid, req.chunk.n, self.buffer.size, self.instance)))
+        unlogged = self._unlogged.get((req.chunk.stream, req.chunk.seq))
+        if unlogged is None:
+            self._ack(identity, req, None)
+        elif self._log(identity, req, p.encode(req), unlogged[0]):
+            self._ack(identity, req, unlogged[0])
 
-    def _ack(self, identity: bytes, payload: bytes) -> None:
-        """Send now, or after the fsync that covers what came before it."""
-        if not self._group.hold(identity, payload):
+    def _ack(self, identity: bytes, req: p.InsertRequest, logged: int | None) -> None:
+        """Send now, or after the fsync that covers what came before it; `logged`: the
+        inserted count of the record this insert appended, if it appended one."""
+        payload = p.encode(p.Ack(req.rid, req.chunk.n, self.buffer.size, self.instance))
+        key = (req.chunk.stream, req.chunk.seq)
+        ack = HeldAck(identity, req.rid, payload,
+                      None if logged is None or key[1] == 0 else (key, logged))
+        if not self._group.hold(ack):
             self._send(identity, payload)
 
     def _commit(self) -> None:
-        """fsync the log, then send the acknowledgements it covers."""
+        """fsync the log, then send the acknowledgements it covers; if it failed, refuse them
+        (queue_full, so that their senders resend) and start a new log."""
         t0 = time.perf_counter()
         synced = self.wal is not None and self.wal.unsynced > 0
         held, error = self._group.commit()
         if synced:
             self.metrics.wal_sync_latency.observe(time.perf_counter() - t0)
-        if error is not None:
-            self.metrics.snapshot_errors.labels(op="wal").inc()
-            log.error("write-ahead log fsync failed error=%s", error)
-        for identity, payload in held:
-            self._send(identity, payload)
+        if error is None:
+            for ack in held:
+                if ack.logged is not None:
+                    self._unlogged.pop(ack.logged[0], None)
+                self._send(ack.identity, ack.payload)
+            return
+        self.metrics.snapshot_errors.labels(op="wal").inc()
+        for ack in held:
+            if ack.logged is not None:
+                self._unlogged.setdefault(ack.logged[0], [ack.logged[1], 0])
+            self._error(ack.identity, ack.rid, "queue_full", "not durable yet: resend it")
+        log.error("write-ahead log fsync failed error=%s; %d acknowledgements refused as "
+                  "queue_full", error, len(held))
+        self._replace_failed_log()
+
+    def _replace_failed_log(self) -> None:
+        """Set the log a failed fsync left in doubt aside and start a new one."""
+        assert self.wal is not None
+        if self.wal.failed is None:
+            return
+        try:
+            segment = self.wal.replace_failed()
+        except OSError as exc:  # the next append tries again (and is refused while it fails)
+            log.error("could not start a new write-ahead log error=%s", exc)
+            return
+        log.error("write-ahead log set aside as %s (read back to its last good fsync); "
+                  "a new log started", segment.name)
 
     def _sample(self, identity: bytes, req: p.SampleRequest) -> None:
         t0 = time.perf_counter()
@@ -284,12 +346,14 @@ class ReplayServer(RequestDispatch):
             self.config.snapshot_dir is not None
             and due
             and self.buffer.inserted != self.last_snapshot_inserted
+            and self._snapshot_retry.ready(now)
         ):
             self._commit()
             self.snapshot()
 
     def snapshot(self) -> None:
-        """Write a snapshot to the snapshot dir (none without one)."""
+        """Write a snapshot to the snapshot dir (none without one). A failed one is retried
+        by housekeeping after a backoff that doubles with each failure (`RetryBackoff`)."""
         directory = self.config.snapshot_dir
         if directory is None:
             return
@@ -298,13 +362,19 @@ class ReplayServer(RequestDispatch):
             path = save_snapshot(directory, self.buffer, self.limiter, self.ledger)
         except OSError as exc:  # a full disk must not take the buffer down with it
             self.metrics.snapshot_errors.labels(op="write").inc()
-            log.error("snapshot failed (next try in %.0f s) error=%s",
-                      self.config.snapshot_interval_s, exc)
+            wait = self._snapshot_retry.failed(time.monotonic())
+            log.error("snapshot failed (next try in %.0f s at the earliest) error=%s",
+                      max(wait, self.config.snapshot_interval_s), exc)
             self.last_snapshot_time = time.monotonic()
             return
+        self._snapshot_retry.succeeded()
         seconds = time.monotonic() - t0
         self.last_snapshot_time = time.monotonic()
         self.last_snapshot_inserted = self.buffer.inserted
+        for key in [key for key, entry in self._unlogged.items() if entry[1] >= 1]:
+            del self._unlogged[key]  # held by this snapshot and the one before
+        for entry in self._unlogged.values():
+            entry[1] += 1
         if self.wal is not None:
             try:
                 self.wal.rotate()  # the snapshot holds every chunk logged so far

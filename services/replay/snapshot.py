@@ -1,10 +1,14 @@
-"""Atomic snapshots of the replay buffer: write a temporary file, fsync, rename.
+"""Atomic snapshots of the replay buffer: write a temporary file, fsync, rename, fsync the
+folder.
 
 The snapshot before the newest stays as `replay-snapshot.prev.npz`. Restoring tries the
 newest, then the previous one: a file that does not read back whole (truncated, its zip CRC
-wrong, fields missing or of unequal length) is renamed to `<name>.bad`, set aside with a log
-line, so it is neither tried again nor rotated over the good previous file. A failed write (a
-full disk) removes its temporary file and raises OSError; the files already there stay.
+wrong, fields missing or of unequal length, values a chunk may not hold: NaN or infinite
+poses, actions out of range and the rest `common.wire.chunks` checks) is renamed to
+`<name>.bad` (the folder fsynced after), set aside with a log line, so it is neither tried
+again nor rotated over the good previous file. A failed write (a full disk) removes its
+temporary file and raises OSError; the files already there stay, and the server retries
+after a backoff (`RetryBackoff`).
 A snapshot also holds the chunk ledger (`ledger_*` arrays: the chunk ids stored, see
 `chunk_ledger`); versions from before it set such a snapshot aside as damaged. A field stored
 under its former name (`RENAMED`) is read under its present one.
@@ -12,6 +16,7 @@ under its former name (`RENAMED`) is read under its present one.
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import os
 from pathlib import Path
@@ -19,10 +24,13 @@ from pathlib import Path
 import numpy as np
 
 from colloidnav.common.files import BAD_SUFFIX, set_aside  # noqa: F401  (re-exported)
-from colloidnav.common.wire.protocol import OPTIONAL_FIELDS
+from colloidnav.common.wire.chunks import CHUNK_COLUMNS, MAX_RADIUS
+from colloidnav.common.wire.columns import check_values
+from colloidnav.common.wire.protocol import OPTIONAL_FIELDS, ProtocolError
 from colloidnav.services.replay.buffer import ReplayBuffer
 from colloidnav.services.replay.chunk_ledger import ChunkLedger
 from colloidnav.services.replay.rate_limiter import SampleToInsertRatio
+from colloidnav.services.replay.wal import sync_directory
 
 log = logging.getLogger("colloidnav.replay")
 
@@ -35,6 +43,30 @@ RENAMED = {"target": "goal"}
 
 class SnapshotError(ValueError):
     """A snapshot file that does not read back as a whole replay snapshot."""
+
+
+class RetryBackoff:
+    """When to retry a failing snapshot: `first_s` after the first failure, twice as long
+    after each further one, at most `longest_s`; a success starts over."""
+
+    def __init__(self, first_s: float = 1.0, longest_s: float = 300.0) -> None:
+        self.first_s, self.longest_s = first_s, longest_s
+        self.wait_s = 0.0
+        """The wait after the latest failure (0: the latest try succeeded)."""
+        self.next_try = 0.0
+        """time.monotonic() before which no retry is due."""
+
+    def ready(self, now: float) -> bool:
+        return now >= self.next_try
+
+    def failed(self, now: float) -> float:
+        """Count a failure at `now`; the seconds until the next try."""
+        self.wait_s = min(self.longest_s, 2 * self.wait_s if self.wait_s else self.first_s)
+        self.next_try = now + self.wait_s
+        return self.wait_s
+
+    def succeeded(self) -> None:
+        self.wait_s = self.next_try = 0.0
 
 
 def save_snapshot(
@@ -63,11 +95,7 @@ def save_snapshot(
     except BaseException:
         tmp.unlink(missing_ok=True)
         raise
-    dir_fd = os.open(directory, os.O_RDONLY)
-    try:
-        os.fsync(dir_fd)  # make the renames themselves durable
-    finally:
-        os.close(dir_fd)
+    sync_directory(directory)  # make the renames themselves durable
     return path
 
 
@@ -94,7 +122,27 @@ def read_snapshot(path: Path) -> dict[str, np.ndarray]:
             continue
         if (a.ndim == 0 or len(a) != rows):
             raise SnapshotError(f"{path.name}: {name} has {a.shape[:1]} rows, id {rows}")
+    _check_values(path, state)
     return state
+
+
+def _check_values(path: Path, state: dict[str, np.ndarray]) -> None:
+    """SnapshotError unless every stored row holds values a chunk may hold (the chunk
+    validator's checks), radii and priorities included."""
+    try:
+        check_values({k: c for k, c in CHUNK_COLUMNS.items() if k in state}, state)
+    except ProtocolError as exc:
+        raise SnapshotError(f"{path.name}: {exc.detail}") from None
+    except (TypeError, ValueError, IndexError) as exc:  # a field of another dtype or shape
+        raise SnapshotError(f"{path.name}: values unreadable ({exc})"[:300]) from None
+    with np.errstate(invalid="ignore"):
+        radius = state.get("radius", np.ones(1))
+        if not ((radius > 0) & (radius <= MAX_RADIUS)).all():
+            raise SnapshotError(f"{path.name}: a radius not in (0, {MAX_RADIUS:g}]")
+        if not (state["priority"] >= 0).all() or not np.isfinite(state["priority"]).all():
+            raise SnapshotError(f"{path.name}: a priority that is negative, NaN or infinite")
+        if not state["max_priority"][0] > 0 or not np.isfinite(state["max_priority"][0]):
+            raise SnapshotError(f"{path.name}: max_priority not positive and finite")
 
 
 def _check_fits(path: Path, state: dict[str, np.ndarray], buffer: ReplayBuffer) -> None:
@@ -112,6 +160,9 @@ def _check_fits(path: Path, state: dict[str, np.ndarray], buffer: ReplayBuffer) 
 
 def _skip(path: Path, exc: SnapshotError, skipped: list | None) -> None:
     bad = set_aside(path)
+    if bad is not None:
+        with contextlib.suppress(OSError):  # undone by a crash, it is set aside again
+            sync_directory(path.parent)
     log.error("skipped damaged snapshot %s (%s); set aside as %s", path.name, exc,
               bad.name if bad else "-")
     if skipped is not None:

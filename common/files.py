@@ -1,4 +1,4 @@
-"""Files the services keep on disk: setting a damaged one aside."""
+"""Files the services keep on disk: setting a damaged one aside, making renames durable."""
 
 from __future__ import annotations
 
@@ -22,3 +22,12 @@ def set_aside(path: str | Path) -> Path | None:
         log.error("could not set aside %s: %s", path, exc)
         return None
     return bad
+
+
+def sync_directory(directory: str | Path) -> None:
+    """fsync a folder, making the creates and renames in it durable."""
+    fd = os.open(directory, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)

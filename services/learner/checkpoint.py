@@ -24,7 +24,7 @@ from typing import Any
 
 import torch
 
-from colloidnav.common.files import BAD_SUFFIX, set_aside  # noqa: F401  (re-exported)
+from colloidnav.common.files import BAD_SUFFIX, set_aside, sync_directory  # noqa: F401 (re-exported)
 from colloidnav.services.learner.dqn import DoubleDQN
 
 log = logging.getLogger("colloidnav.learner")
@@ -115,7 +115,7 @@ def save_checkpoint(
     except BaseException:
         Path(tmp_name).unlink(missing_ok=True)
         raise
-    _fsync_dir(folder)  # make the rename itself durable
+    sync_directory(folder)  # make the rename itself durable
     for old in list_checkpoints(folder)[:-keep] if keep > 0 else []:
         old.unlink(missing_ok=True)
     return path
@@ -183,14 +183,6 @@ def load_newest_checkpoint(
             learner.load_state_dict(ckpt.learner)
         return ckpt, skipped
     return None, skipped
-
-
-def _fsync_dir(folder: Path) -> None:
-    fd = os.open(folder, os.O_RDONLY)
-    try:
-        os.fsync(fd)
-    finally:
-        os.close(fd)
 
 
 VERSION_FILE = "weights_version"

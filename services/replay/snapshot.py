@@ -23,14 +23,13 @@ from pathlib import Path
 
 import numpy as np
 
-from colloidnav.common.files import BAD_SUFFIX, set_aside  # noqa: F401  (re-exported)
+from colloidnav.common.files import BAD_SUFFIX, set_aside, sync_directory  # noqa: F401 (re-exported)
 from colloidnav.common.wire.chunks import CHUNK_COLUMNS, MAX_RADIUS
 from colloidnav.common.wire.columns import check_values
 from colloidnav.common.wire.protocol import OPTIONAL_FIELDS, ProtocolError
 from colloidnav.services.replay.buffer import ReplayBuffer
 from colloidnav.services.replay.chunk_ledger import ChunkLedger
 from colloidnav.services.replay.rate_limiter import SampleToInsertRatio
-from colloidnav.services.replay.wal import sync_directory
 
 log = logging.getLogger("colloidnav.replay")
 

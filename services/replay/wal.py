@@ -44,6 +44,7 @@ from typing import NamedTuple
 
 import msgpack
 
+from colloidnav.common.files import sync_directory
 from colloidnav.common.wire.protocol import (
     PROTOCOL_VERSION,
     InsertRequest,
@@ -64,15 +65,6 @@ _HEADER = struct.Struct("<4sIQI")  # magic, frame bytes, inserted before, crc32
 MAX_RECORD_BYTES = 256 * 1024 * 1024
 """A header announcing more is damage, not a record."""
 _SHORT, _LAST = "short", "last"  # a record running past the end; the last one, CRC wrong
-
-
-def sync_directory(directory: Path) -> None:
-    """fsync a folder, making the creates and renames in it durable."""
-    fd = os.open(directory, os.O_RDONLY)
-    try:
-        os.fsync(fd)
-    finally:
-        os.close(fd)
 
 
 @dataclass

@@ -38,12 +38,16 @@ def test_an_unknown_choice_is_refused(setting):
     "learner.device=auto", "env.physics=low-noise", "actor.teacher=none",
     "actor.maps=Procedural,TrainTraps", "evaluator.maps=LargeTest,PeriodicDense",
 ])
-def test_known_choices_are_accepted(setting):
-    load_config(sets=[setting])
+def test_known_choices_are_accepted_and_kept(setting):
+    key, value = setting.split("=")
+    section, name = key.split(".")
+    got = getattr(getattr(load_config(sets=[setting]), section), name)
+    assert (list(got) if isinstance(got, list | tuple) else got) == (
+        value.split(",") if "," in value else value)
 
 
 def test_loading_the_config_does_not_import_torch():
-    code = ("import sys; from common.config import load_config; "
+    code = ("import sys; from colloidnav.common.config import load_config; "
             "load_config(sets=['learner.network=fast']); print('torch' in sys.modules)")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                          check=True).stdout

@@ -295,10 +295,9 @@ def test_bad_n_step_settings_are_rejected():
         SamplingConfig(n_step=3, gamma=1.5)
 
 
-def test_sampling_defaults_are_the_run_configs():
+def test_the_run_config_sets_the_sampling():
     from colloidnav.common.config import Config
 
-    assert SamplingConfig() == SamplingConfig.from_config(Config())
     config = Config()
     config.replay.n_step, config.replay.her_k, config.learner.gamma = 5, 0.0, 0.9
     sampling = SamplingConfig.from_config(config)

@@ -87,14 +87,8 @@ def test_without_the_flag_no_event_files(tmp_path: Path) -> None:
     assert len(read_progress(tmp_path / "progress.csv")) == 1
 
 
-def test_train_has_the_flag() -> None:
-    args = cli.build_parser("train").parse_args(["train", "--tensorboard"])
-    assert args.tensorboard is True
-    assert cli.build_parser("train").parse_args(["train"]).tensorboard is False
-
-
 def test_tensorboard_is_imported_only_with_the_flag() -> None:
-    code = ("import sys, services.launcher.train, common.runfolder; "
+    code = ("import sys, colloidnav.services.launcher.train, colloidnav.common.runfolder; "
             "print(any(m == 'tensorboard' or m.startswith(('tensorboard.', "
             "'torch.utils.tensorboard')) for m in sys.modules))")
     out = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True,

@@ -53,7 +53,7 @@ class ServiceAddresses:
                 raise UsageError(f"{name} must be a TCP port (1-65535, or 0: a free one)")
         if replay_port and replay_port == weights_port:
             raise UsageError("--replay-port and --learner-port must differ")
-        probe = LOOPBACK if host == ANY else host
+        probe = LOOPBACK if host == ANY else host  # where free ports are looked for
         try:
             replay_port = replay_port or free_port(probe)
             weights_port = weights_port or free_port(probe)
@@ -64,32 +64,33 @@ class ServiceAddresses:
         return cls(host, reach, replay_port, weights_port)
 
     @property
-    def loopback_only(self) -> bool:
-        return ipaddress.IPv4Address(self.host).is_loopback
+    def local_host(self) -> str:
+        """Where this launcher's own children connect (loopback when binding every interface)."""
+        return LOOPBACK if self.host == ANY else self.host
 
-    def _endpoint(self, host: str, port: int) -> str:
-        return f"tcp://{host}:{port}"
+    def _endpoints(self, host: str) -> tuple[str, str]:
+        return f"tcp://{host}:{self.replay_port}", f"tcp://{host}:{self.weights_port}"
 
     @property
     def replay_bind(self) -> str:
-        return self._endpoint(self.host, self.replay_port)
+        return self._endpoints(self.host)[0]
 
     @property
     def weights_bind(self) -> str:
-        return self._endpoint(self.host, self.weights_port)
+        return self._endpoints(self.host)[1]
 
     @property
     def replay_local(self) -> str:
-        return self._endpoint(LOOPBACK if self.host == ANY else self.host, self.replay_port)
+        return self._endpoints(self.local_host)[0]
 
     @property
     def weights_local(self) -> str:
-        return self._endpoint(LOOPBACK if self.host == ANY else self.host, self.weights_port)
+        return self._endpoints(self.local_host)[1]
 
     @property
     def replay_reach(self) -> str:
-        return self._endpoint(self.reach_host, self.replay_port)
+        return self._endpoints(self.reach_host)[0]
 
     @property
     def weights_reach(self) -> str:
-        return self._endpoint(self.reach_host, self.weights_port)
+        return self._endpoints(self.reach_host)[1]

@@ -106,8 +106,7 @@ class RequestDispatch:
     _forbidden_logged: set[tuple[str, str]]
     _refusals: k.RateLimitedLog
     instance: int
-    _request_buckets: RequestBuckets | None = None
-    """Made on the first rate-limited request (the server's constructor does not know it)."""
+    _request_buckets: RequestBuckets
 
     def _receive_burst(self, limit: int = 256) -> bool:
         """Handle up to `limit` waiting messages; True if none is left waiting."""
@@ -162,8 +161,6 @@ class RequestDispatch:
         """Refuse (True) an info or snapshot request over its connection's rate."""
         if type(msg) not in REQUEST_RATES:
             return False
-        if self._request_buckets is None:
-            self._request_buckets = RequestBuckets(self.config.max_clients)
         if self._request_buckets.allow(identity, type(msg)):
             return False
         rid = getattr(msg, "rid", 0)

@@ -39,7 +39,7 @@ from colloidnav.common.wire import keys as k
 from colloidnav.common.wire import protocol as p
 from colloidnav.services.replay.buffer import ReplayBuffer
 from colloidnav.services.replay.chunk_ledger import ChunkLedger
-from colloidnav.services.replay.dispatch import RequestDispatch
+from colloidnav.services.replay.dispatch import RequestBuckets, RequestDispatch
 from colloidnav.services.replay.metrics import ReplayMetrics
 from colloidnav.services.replay.rate_limiter import SampleToInsertRatio
 from colloidnav.services.replay.server_config import ServerConfig
@@ -92,6 +92,7 @@ class ReplayServer(RequestDispatch):
         self._actors: dict[bytes, float] = {}
         self._learners: dict[bytes, float] = {}
         self._heartbeats: dict[str, tuple[float, p.Heartbeat]] = {}
+        self._request_buckets = RequestBuckets(config.max_clients)
         self._rejected_logged: set[str] = set()
         self._forbidden_logged: set[tuple[str, str]] = set()
         self._refusals = k.RateLimitedLog()

@@ -12,19 +12,8 @@ NETWORK_NAMES = (
     "paper",
     "fast",
     "fast-ray",
-    "fast-ray-wide",
-    "fast-ray-dueling",
-    "fast-ray-dau",
-    "fast-ray-hl",
-    "fast-ray-memory",
 )
 """learner.network: the keys of common.agent.network.NETWORKS."""
-
-LOSSES = ("mse", "huber")
-"""learner.loss: the keys of services.learner.dqn.TD_LOSSES."""
-
-TD_TARGETS = ("double-dqn", "advantage-learning")
-"""learner.td_target: the keys of services.learner.dqn.TARGETS."""
 
 DEVICE_PATTERN = re.compile(r"cpu|auto|cuda(:\d+)?|mps")
 """learner.device: cpu, cuda, cuda:N, auto (cuda when available), mps."""
@@ -35,6 +24,3 @@ PROXY_MODES = ("seen", "straight")
 TEACHERS = ("geodesic", "proxy", "none")
 """actor.teacher: the geodesic teacher or the cone towards the seen proxy
 (common.baselines.teacher), or none (the paper's method)."""
-
-TEACHER_CONES = ("free-space-mdp", "fixed")
-"""actor.teacher_cone: the keys of common.baselines.teacher.TEACHER_CONES."""

@@ -57,22 +57,12 @@ class ActorConfig:
         "particle has seen: ON within the cone towards the seen proxy target), or 'none' "
         "(the paper's method)",
     )
-    teacher_cone: str = opt(
-        "free-space-mdp",
-        "the geodesic teacher's ON cone: 'free-space-mdp' (the free-space MDP's half-angle at "
-        "the geodesic distance, 41 degrees near the target to 78 far; labels free space too) "
-        "or 'fixed' (teacher_angle everywhere; no label in free space)",
-    )
-    teacher_angle: float = opt(60.0, "half-angle (degrees) of the 'fixed' teacher cone")
     teacher_beta: float = opt(0.5, "share of episodes acted by the teacher at the start")
     teacher_beta_env_steps: int = opt(
         1_500_000, "env steps (this actor) over which teacher_beta anneals linearly to 0"
     )
     curriculum_start: list = opt([5.0, 20.0], "start-target distance range (a) at the start")
     curriculum_end: list = opt([15.0, 60.0], "distance range once the curriculum is done")
-    detour_fraction: float = opt(
-        0.0, "share of obstacle-map tasks drawn among those with L_s >= 1.15 x distance"
-    )
     curriculum_env_steps: int = opt(100_000, "env steps (this actor) to go from start to end")
     chunk_size: int = opt(256, "transitions per message to the replay server")
     heartbeat_s: float = opt(5.0, "seconds between heartbeats to the replay server")
@@ -94,17 +84,6 @@ class ReplayConfig:
     n_step: int = opt(
         3, "n-step returns built at sample time, for own and relabelled goals (1 = the paper)"
     )
-    shaping: float = opt(
-        0.0,
-        "weight k of the shaping potential k exp(-d / shaping_scale), d the goal distance "
-        "(geodesic on the actors' maps); 0 = the paper's sparse reward",
-    )
-    shaping_scale: float = opt(25.0, "length scale of the shaping potential (a)")
-    shaping_geodesic: bool = opt(
-        True,
-        "actors send geodesic goal distances for shaping (they read replay.* too); false: "
-        "the straight line for every goal, one potential, so the optimal policy is unchanged",
-    )
     min_size: int = opt(2_000, "transitions stored before any sample is served")
     samples_per_insert: float = opt(4.0, "target ratio of sampled to inserted transitions")
     error_buffer: float = opt(200_000.0, "tolerance of the ratio, in transitions")
@@ -125,17 +104,12 @@ class ReplayConfig:
 @dataclass
 class LearnerConfig:
     network: str = opt(
-        "fast-ray", "Q-network: 'fast-ray' (CPU-optimised, goal drawn in), 'fast', 'paper', "
-        "or an experimental variant of fast-ray (common.agent.experimental)"
+        "fast-ray", "Q-network: 'fast-ray' (CPU-optimised, goal drawn in), 'fast' (the same "
+        "encoder, goal as two inputs) or 'paper' (the authors' network)"
     )
     batch_size: int = opt(128, "transitions per update")
     lr: float = opt(3e-4, "Adam learning rate (the authors' code: 2.5e-4)")
     gamma: float = opt(0.99, "discount")
-    td_target: str = opt(
-        "double-dqn", "TD target: 'double-dqn' (the paper) or 'advantage-learning' (with "
-        "advantage_alpha)"
-    )
-    loss: str = opt("mse", "'mse' (as the authors' code) or 'huber'")
     grad_clip: float = opt(1.0, "gradient-norm clip")
     target_update_period: int = opt(100, "updates between hard target-network copies")
     target_tau: float = opt(0.005, "Polyak factor per update (0 = hard copies every period)")
@@ -156,11 +130,6 @@ class LearnerConfig:
         "(its bf16 kernels are about 5x slower)"
     )
     seed: int = opt(0, "seed of network initialisation")
-    advantage_alpha: float = opt(
-        0.0,
-        "alpha in (0, 1) of target = 'advantage-learning': the TD target less alpha x "
-        "(max_b Q(s, b) - Q(s, a)), which widens the action gap; 0 with 'double-dqn'",
-    )
     margin: float = opt(0.05, "m of DQfD's large-margin loss on teacher-labelled transitions")
     margin_weight: float = opt(
         1.0, "lambda of the large-margin loss; 0 = TD loss only (the paper's method)"
@@ -214,19 +183,47 @@ def _coerce(section: str, key: str, current: Any, value: Any) -> Any:
         raise ConfigError(f"{section}.{key}: cannot use {value!r} as {kind}") from None
 
 
-RETIRED: dict[tuple[str, str], Any] = {("actor", "n_step"): 1, ("actor", "gamma"): None}
-"""Keys that are gone, with the one value still accepted (and ignored) for them, so that the
-config files of earlier runs still load (None: any value); replay.n_step builds n-step
-returns now."""
+RETIRED_AT = "474d3cd"
+"""The last commit that still has the settings retired after they lost at the plateau
+(docs/experiments.md has their results)."""
+
+_LOST = f"it was measured, lost at the plateau and retired; reproduce on commit {RETIRED_AT}"
+RETIRED: dict[tuple[str, str], tuple[Any, str]] = {
+    ("actor", "n_step"): (1, "n-step returns are built by the replay at sample time "
+                             "(replay.n_step)"),
+    ("actor", "gamma"): (None, "the discount is learner.gamma"),
+    ("actor", "teacher_cone"): ("free-space-mdp", f"the 'fixed' teacher cone: {_LOST}"),
+    ("actor", "teacher_angle"): (None, f"the 'fixed' teacher cone: {_LOST}"),
+    ("actor", "detour_fraction"): (0.0, f"detour task sampling: {_LOST}"),
+    ("replay", "shaping"): (0.0, f"reward shaping: {_LOST}"),
+    ("replay", "shaping_scale"): (None, f"reward shaping: {_LOST}"),
+    ("replay", "shaping_geodesic"): (None, f"reward shaping: {_LOST}"),
+    ("learner", "td_target"): ("double-dqn", f"advantage learning: {_LOST}"),
+    ("learner", "advantage_alpha"): (0.0, f"advantage learning: {_LOST}"),
+    ("learner", "loss"): ("mse", f"the Huber loss: {_LOST}"),
+}
+"""Keys that are gone -> (the one value still accepted and ignored, None: any; why), so the
+config files that earlier runs saved still load, and any other value gets one line."""
+
+RETIRED_NETWORKS = ("fast-ray-wide", "fast-ray-dueling", "fast-ray-dau", "fast-ray-hl",
+                    "fast-ray-memory", "fast-ray-trail")
+"""learner.network values that are gone (`retired_network_message`)."""
+
+
+def retired_network_message(name: str) -> str | None:
+    """The one line for a retired learner.network value, None for any other name."""
+    if name not in RETIRED_NETWORKS:
+        return None
+    return (f"learner.network={name!r} is no longer a setting: {_LOST} (its network there: "
+            "common/agent/experimental.py)")
 
 
 def _retired(section: str, key: str, value: Any) -> bool:
     if (section, key) not in RETIRED:
         return False
-    accepted = RETIRED[section, key]
-    if accepted is not None and str(value) != str(accepted):
-        raise ConfigError(f"{section}.{key} is no longer a setting; n-step returns are built "
-                          "by the replay at sample time (replay.n_step)")
+    accepted, why = RETIRED[section, key]
+    if accepted is not None and _coerce(section, key, accepted, value) != accepted:
+        raise ConfigError(f"{section}.{key}={value!r} is no longer a setting: {why}")
     return True
 
 
@@ -261,15 +258,7 @@ def parse_assignments(items: list[str]) -> dict[str, dict[str, Any]]:
 
 def validate_choices(config: Config) -> None:
     """Settings that name one of a fixed set of choices must name a known one."""
-    from colloidnav.common.choices import (
-        DEVICE_PATTERN,
-        LOSSES,
-        NETWORK_NAMES,
-        PROXY_MODES,
-        TD_TARGETS,
-        TEACHER_CONES,
-        TEACHERS,
-    )
+    from colloidnav.common.choices import DEVICE_PATTERN, NETWORK_NAMES, PROXY_MODES, TEACHERS
     from colloidnav.common.params import PRESETS
     from colloidnav.common.sim.mapgen import MAP_FAMILIES, MAP_NAMES, check_training_maps
 
@@ -277,13 +266,13 @@ def validate_choices(config: Config) -> None:
         if value not in choices:
             raise ConfigError(f"{name}={value!r} is not one of: {', '.join(choices)}")
 
+    retired = retired_network_message(config.learner.network)
+    if retired:
+        raise ConfigError(retired)
     check("learner.network", config.learner.network, NETWORK_NAMES)
-    check("learner.loss", config.learner.loss, LOSSES)
-    check("learner.td_target", config.learner.td_target, TD_TARGETS)
     check("env.physics", config.env.physics, sorted(PRESETS))
     check("env.proxy", config.env.proxy, PROXY_MODES)
     check("actor.teacher", config.actor.teacher, TEACHERS)
-    check("actor.teacher_cone", config.actor.teacher_cone, TEACHER_CONES)
     for section, names, known in (("actor", config.actor.maps, (*MAP_NAMES, *MAP_FAMILIES)),
                                   ("evaluator", config.evaluator.maps, MAP_NAMES)):
         for name in names:
@@ -313,20 +302,18 @@ def load_config(path: str | Path | None = None, sets: list[str] | None = None) -
     apply(config, parse_assignments(env_sets))
     apply(config, parse_assignments(sets or []))
     validate_choices(config)
-    if config.learner.network == "fast-ray-hl" and config.replay.shaping:
-        # shaped returns leave [0, 1], the support of that network's value histograms
-        raise ConfigError("learner.network=fast-ray-hl learns values in [0, 1]; it cannot "
-                          "be combined with replay.shaping (shaped returns go below 0)")
-    alpha = config.learner.advantage_alpha
-    if config.learner.td_target == "advantage-learning" and not 0.0 < alpha < 1.0:
-        raise ConfigError(f"learner.advantage_alpha={alpha} must be in (0, 1) with "
-                          "learner.td_target=advantage-learning")
-    if config.learner.td_target != "advantage-learning" and alpha != 0.0:
-        raise ConfigError(f"learner.advantage_alpha={alpha} needs "
-                          "learner.td_target=advantage-learning")
     if not config.learner.weights_heartbeat_s > 0:
         raise ConfigError("learner.weights_heartbeat_s must be > 0 seconds")
     return config
+
+
+def config_field(key: str) -> tuple[type, str]:
+    """The type and the one-line documentation of a "section.key" setting."""
+    section, _, name = key.partition(".")
+    for f in dataclasses.fields(getattr(Config(), section)):
+        if f.name == name:
+            return type(f.default), f.metadata["doc"]
+    raise KeyError(key)
 
 
 def _toml_value(value: Any) -> str:

@@ -14,6 +14,7 @@ from typing import Any
 from colloidnav.common.agent.export import FORMATS, export_network, observation_spec
 from colloidnav.common.agent.policy import find_checkpoint, load_checkpoint_payload, load_policy
 from colloidnav.common.cliutil import UsageError
+from colloidnav.common.config import EnvConfig
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -47,7 +48,10 @@ def read_provenance(path: Path | None) -> dict[str, Any] | None:
 def run(args: argparse.Namespace) -> int:
     provenance = read_provenance(args.provenance)
     checkpoint = find_checkpoint(args.run)
-    policy = load_policy(checkpoint)
+    try:
+        policy = load_policy(checkpoint)
+    except ValueError as e:  # not a checkpoint, or one of a network this version lacks
+        raise UsageError(str(e)) from None
     payload = load_checkpoint_payload(checkpoint)
     config = payload.get("config") or {}
     env = config.setdefault("env", {})
@@ -58,7 +62,7 @@ def run(args: argparse.Namespace) -> int:
     except ValueError as e:
         raise UsageError(str(e)) from None
     spec = observation_spec(policy.sensor_width, policy.proxy, str(env.get("physics", "default")),
-                            int(env.get("max_episode_steps", 500)))
+                            int(env.get("max_episode_steps", EnvConfig().max_episode_steps)))
     learner = payload["learner"]
     spec["format"] = args.format
     spec["file"] = out.name

@@ -73,8 +73,6 @@ class Episode:
 def play(env: Any, policy: Any, seed: int) -> Episode:
     """Run one greedy episode of `policy` (a `QNetworkPolicy`) on `env` (a `ColloidNavEnv`)."""
     obs, info = env.reset(seed=seed)
-    policy.start(1)  # an empty obstacle memory, for a network that reads one
-    policy.focus(np.zeros(1, dtype=np.int64))
     poses = [np.r_[info["position"], info["orientation"]]]
     proxies, actions = [info["proxy"]], []
     done = False

@@ -14,11 +14,11 @@ def test_help_lists_subcommands():
 def test_bench_learner_names_the_networks_when_asked_for_an_unknown_one():
     done = subprocess.run(
         [sys.executable, "-m", "colloidnav", "bench", "learner", "--also",
-         "fast-ray-hl,nope"],
+         "fast,nope"],
         capture_output=True, text=True,
     )
     assert done.returncode == 2
-    assert "unknown network(s) nope" in done.stderr and "fast-ray-hl" in done.stderr
+    assert "unknown network(s) nope" in done.stderr and "fast-ray" in done.stderr
 
 
 # --- help, version, flags shared by every service ----------------------------------------------

@@ -103,7 +103,7 @@ def test_there_are_no_import_cycles() -> None:
 
 def test_the_checker_sees_a_cycle_and_a_role_crossing(tmp_path: Path) -> None:
     """The import reader itself: relative and absolute imports resolve to project modules."""
-    actor, learner = "colloidnav.services.actor", "colloidnav.services.learner.dqn"
+    actor, learner = "colloidnav.services.actor", "colloidnav.common.learning.dqn"
     protocol = "colloidnav.common.wire.protocol"
     known = {f"{actor}.main": tmp_path / "main.py", learner: tmp_path / "d.py",
              protocol: tmp_path / "p.py", actor: tmp_path / "i.py"}

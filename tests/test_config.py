@@ -2,7 +2,15 @@ import tomllib
 
 import pytest
 
-from colloidnav.common.config import Config, ConfigError, load_config, save_config, to_toml
+from colloidnav.common.config import (
+    RETIRED,
+    RETIRED_AT,
+    Config,
+    ConfigError,
+    load_config,
+    save_config,
+    to_toml,
+)
 
 
 def test_defaults_round_trip_through_toml(tmp_path):
@@ -51,12 +59,6 @@ def test_unknown_keys_and_bad_values_are_clear_errors(tmp_path):
         load_config(bad)
 
 
-def test_the_value_histogram_network_refuses_shaped_returns():
-    with pytest.raises(ConfigError, match=r"cannot be combined with replay\.shaping"):
-        load_config(sets=["learner.network=fast-ray-hl", "replay.shaping=0.8"])
-    assert load_config(sets=["learner.network=fast-ray-hl"]).learner.network == "fast-ray-hl"
-
-
 def test_config_files_of_earlier_runs_with_the_actors_n_step_still_load(tmp_path):
     path = tmp_path / "config.toml"
     path.write_text("[actor]\nn_step = 1\ngamma = 0.99\n")
@@ -65,12 +67,34 @@ def test_config_files_of_earlier_runs_with_the_actors_n_step_still_load(tmp_path
         load_config(sets=["actor.n_step=3"])
 
 
-def test_advantage_learning_is_chosen_by_learner_td_target():
-    config = load_config(
-        sets=["learner.td_target=advantage-learning", "learner.advantage_alpha=0.9"]
+RETIRED_SETTINGS = [
+    "replay.shaping=0.8", "actor.detour_fraction=0.3", "actor.teacher_cone=fixed",
+    "learner.td_target=advantage-learning", "learner.advantage_alpha=0.9", "learner.loss=huber",
+    "learner.network=fast-ray-memory", "learner.network=fast-ray-hl",
+]
+
+
+@pytest.mark.parametrize("setting", RETIRED_SETTINGS)
+def test_a_retired_setting_gets_one_line_naming_the_commit_to_reproduce_it_on(setting):
+    with pytest.raises(ConfigError) as error:
+        load_config(sets=[setting])
+    message = str(error.value)
+    assert "\n" not in message and RETIRED_AT in message and setting.split("=")[0] in message
+
+
+def test_a_config_saved_before_the_options_were_retired_still_loads(tmp_path):
+    """A run folder's config.toml from before lists every retired key at its default."""
+    path = tmp_path / "config.toml"
+    path.write_text(
+        "[actor]\nteacher_cone = \"free-space-mdp\"\nteacher_angle = 60.0\n"
+        "detour_fraction = 0.0\n[replay]\nshaping = 0.0\nshaping_scale = 25.0\n"
+        "shaping_geodesic = true\n[learner]\ntd_target = \"double-dqn\"\nloss = \"mse\"\n"
+        "advantage_alpha = 0.0\n"
     )
-    assert (config.learner.td_target, config.learner.advantage_alpha) == ("advantage-learning", 0.9)
-    with pytest.raises(ConfigError, match=r"needs learner\.td_target=advantage-learning"):
-        load_config(sets=["learner.advantage_alpha=0.9"])
-    with pytest.raises(ConfigError, match=r"must be in \(0, 1\)"):
-        load_config(sets=["learner.td_target=advantage-learning"])
+    assert load_config(path) == Config()
+
+
+def test_colloidnav_config_lists_no_retired_key():
+    text = to_toml(Config())
+    for section, key in RETIRED:
+        assert f"\n{key} = " not in text.split(f"[{section}]")[1].split("\n[")[0]

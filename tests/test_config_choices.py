@@ -15,16 +15,8 @@ def test_network_names_match_the_network_registry():
     assert sorted(NETWORK_NAMES) == sorted(NETWORKS)
 
 
-def test_target_and_loss_names_match_the_learners_registries():
-    from colloidnav.common.choices import LOSSES, TD_TARGETS
-    from colloidnav.services.learner.dqn import TARGETS, TD_LOSSES
-
-    assert tuple(TARGETS) == TD_TARGETS
-    assert tuple(TD_LOSSES) == LOSSES
-
-
 @pytest.mark.parametrize("setting", [
-    "learner.network=bogus", "learner.loss=l1", "learner.td_target=dqn", "learner.device=gpu",
+    "learner.network=bogus", "learner.device=gpu",
     "env.physics=bogus",
     "actor.teacher=oracle", "actor.maps=FreeSpace,Nowhere", "evaluator.maps=Moon,Nowhere",
 ])
@@ -34,7 +26,7 @@ def test_an_unknown_choice_is_refused(setting):
 
 
 @pytest.mark.parametrize("setting", [
-    "learner.network=fast-ray-dueling", "learner.loss=huber", "learner.device=cuda:1",
+    "learner.network=fast", "learner.network=paper", "learner.device=cuda:1",
     "learner.device=auto", "env.physics=low-noise", "actor.teacher=none",
     "actor.maps=Procedural,TrainTraps", "evaluator.maps=LargeTest,PeriodicDense",
 ])
@@ -65,12 +57,3 @@ def test_the_teacher_choices_match_the_teacher_module():
     from colloidnav.common.choices import TEACHERS
 
     assert TEACHERS == used == ("geodesic", "proxy", "none")
-
-
-def test_the_teacher_cones_match_the_teacher_module():
-    from colloidnav.common.baselines.teacher import TEACHER_CONES as used
-    from colloidnav.common.choices import TEACHER_CONES
-
-    assert tuple(used) == TEACHER_CONES
-    with pytest.raises(ConfigError, match="teacher_cone"):
-        load_config(sets=["actor.teacher_cone=round"])

@@ -120,25 +120,18 @@ def test_make_vec_uses_native_vector_env():
     assert obs["goal_offset"].shape == (8, 2)
 
 
-def test_detour_fraction_draws_tasks_that_need_a_detour():
+def test_the_evaluators_tasks_of_seed_5_are_those_the_results_were_measured_on():
+    """Every plateau result in docs/experiments.md scores the same 300 tasks per map: a
+    change to the task sampler's random stream would make new results incomparable."""
     from colloidnav.common.sim.envs import resolve_map
-    from colloidnav.common.sim.shortest_path import shortest_path_length
-    from colloidnav.common.sim.tasks import DETOUR_RATIO, sample_tasks
+    from colloidnav.common.sim.tasks import sample_tasks
 
-    train = resolve_map("TrainB")
-
-    def detour_share(fraction: float) -> float:
-        starts, goals = sample_tasks(train, 60, np.random.default_rng(1), (15.0, 40.0), fraction)
-        ratios = [
-            shortest_path_length(train, s[:2], g) / np.hypot(*(g - s[:2]))
-            for s, g in zip(starts, goals, strict=True)
-        ]
-        return float(np.mean(np.array(ratios) >= DETOUR_RATIO))
-
-    assert detour_share(1.0) > 0.9
-    assert detour_share(0.0) < 0.5
-    with pytest.raises(ValueError, match="detour_fraction"):
-        sample_tasks(train, 1, np.random.default_rng(0), (15.0, 40.0), 1.5)
+    starts, goals = sample_tasks(resolve_map("Rectangles"), 300, np.random.default_rng(5),
+                                 (20.0, 40.0))
+    np.testing.assert_allclose(starts[[0, 299]], [[8.045773, 77.300207, 5.057983],
+                                                  [59.774198, 47.114352, 1.236624]], atol=1e-6)
+    np.testing.assert_allclose(goals[[0, 299]], [[30.55863, 64.707441], [28.110085, 41.238098]],
+                               atol=1e-6)
 
 
 def test_an_unknown_reset_option_is_refused_naming_the_known_ones():

@@ -17,6 +17,7 @@ import torch
 
 import colloidnav
 from colloidnav.common.agent.policy import QNetworkPolicy, load_policy
+from colloidnav.common.config import RETIRED_AT
 from colloidnav.common.sim.envs import ColloidNavEnv
 from colloidnav.services.bench.imitation import save_policy
 
@@ -72,12 +73,15 @@ def test_both_formats_act_as_the_checkpoint(tmp_path: Path, arch: str,
         assert spec["source"]["updates"] == 7 and spec["source"]["network"] == arch
 
 
-def test_a_memory_network_and_a_bad_provenance_are_refused_in_one_line(tmp_path: Path) -> None:
-    save_policy(QNetworkPolicy.untrained("fast-ray-memory", seed=0),
-                tmp_path / "ckpt-0000000001.pt", 1)
+def test_a_retired_network_and_a_bad_provenance_are_refused_in_one_line(tmp_path: Path) -> None:
+    path = tmp_path / "ckpt-0000000001.pt"
+    save_policy(QNetworkPolicy.untrained("fast-ray", seed=0), path, 1)
+    payload = torch.load(path, weights_only=True)
+    payload["learner"]["config"]["network"] = "fast-ray-memory"  # a run from before 0.4.0
+    torch.save(payload, path)
     done = cli("export", str(tmp_path), "--out", str(tmp_path / "m.onnx"))
-    assert done.returncode == 2 and "obstacle memory" in done.stderr
-    assert len(done.stderr.strip().splitlines()) == 1
+    assert done.returncode == 2 and "fast-ray-memory" in done.stderr
+    assert RETIRED_AT in done.stderr and len(done.stderr.strip().splitlines()) == 1
     (tmp_path / "prov.json").write_text("[1, 2]")
     done = cli("export", str(tmp_path), "--out", str(tmp_path / "m.onnx"),
                "--provenance", str(tmp_path / "prov.json"))

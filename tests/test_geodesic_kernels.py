@@ -1,6 +1,6 @@
 """The geodesic kernels give exactly what scipy and plain numpy give: the Dijkstra distance
 fields over the 16-neighbour grid graph, and the bilinear distances and descent directions
-read from them (the teacher's labels and the shaping distances)."""
+read from them (the teacher's labels)."""
 
 from __future__ import annotations
 

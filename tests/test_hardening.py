@@ -52,7 +52,7 @@ W = SENSOR_WIDTH
 
 def chunk_arrays(n: int = 4, seed: int = 0) -> dict:
     c = synthetic_chunk(np.random.default_rng(seed), n)
-    return {**c.arrays(), "width": c.width, "radius": c.radius, "planes": c.planes}
+    return {**c.arrays(), "width": c.width, "radius": c.radius}
 
 
 def rebuilt(arrays: dict) -> p.TransitionChunk:
@@ -79,8 +79,7 @@ def _set(arrays: dict, name: str, index: tuple, value: float) -> dict:
         ("next_pose", (3, 2), -1e300),
         ("reward", (0,), 1e4),
         ("reward", (1,), -1e4),
-        ("goal_distance", (0,), 1e8),
-        ("next_goal_distance", (2,), np.float32(3e38)),
+        ("proxy", (0, 0), 1e7),
     ],
 )
 def test_chunk_fields_beyond_their_bounds_are_refused(name, index, value) -> None:
@@ -96,8 +95,8 @@ def test_chunk_values_at_the_bounds_pass() -> None:
     arrays = _set(arrays, "pose", (0, 0), -p.MAX_POSITION)
     arrays = _set(arrays, "next_pose", (0, 2), p.MAX_ANGLE)
     arrays = _set(arrays, "reward", (0,), -p.MAX_REWARD)
-    arrays = _set(arrays, "goal_distance", (0,), p.MAX_DISTANCE)
-    arrays = _set(arrays, "next_goal_distance", (0,), np.nan)  # unknown
+    arrays = _set(arrays, "proxy", (0, 1), p.MAX_POSITION)
+    arrays = _set(arrays, "next_proxy", (0, 0), np.nan)  # unknown: the straight line
     rebuilt({**arrays, "radius": p.MAX_RADIUS})
 
 

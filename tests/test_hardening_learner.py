@@ -19,6 +19,7 @@ from prometheus_client import CollectorRegistry
 
 from colloidnav.common.cliutil import free_port
 from colloidnav.common.config import Config, LearnerConfig
+from colloidnav.common.learning.dqn import DoubleDQN
 from colloidnav.common.wire import messages
 from colloidnav.common.wire.protocol import NO_LABEL
 from colloidnav.services.learner import checkpoint as ckpt_mod
@@ -28,7 +29,6 @@ from colloidnav.services.learner.checkpoint import (
     load_checkpoint,
     save_checkpoint,
 )
-from colloidnav.services.learner.dqn import DoubleDQN
 from colloidnav.services.learner.main import Learner, LearnerMetrics
 
 from conftest import make_batch

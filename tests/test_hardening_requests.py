@@ -15,12 +15,13 @@ import msgpack
 import numpy as np
 import pytest
 
+from colloidnav.common.learning import SamplingConfig
 from colloidnav.common.wire import messages
 from colloidnav.common.wire import protocol as p
 from colloidnav.common.wire.replay_client import ReplayClient, ReplayError
 from colloidnav.services.bench.replay import synthetic_chunk
 from colloidnav.services.replay import dispatch
-from colloidnav.services.replay.buffer import ReplayBuffer, SamplingConfig
+from colloidnav.services.replay.buffer import ReplayBuffer
 from colloidnav.services.replay.server import ReplayServer, ServerConfig, serve_in_thread
 
 DECODE = p.decode_message

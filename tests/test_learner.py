@@ -6,10 +6,10 @@ import numpy as np
 import pytest
 import torch
 
-from colloidnav.common.agent.experimental import VALUE_BINS, VALUE_RANGE
 from colloidnav.common.agent.network import q_values
 from colloidnav.common.agent.policy import load_policy
 from colloidnav.common.config import LearnerConfig
+from colloidnav.common.learning.dqn import DoubleDQN, resolve_device
 from colloidnav.common.params import SENSOR_WIDTH
 from colloidnav.common.wire.protocol import NO_LABEL
 from colloidnav.services.learner.checkpoint import (
@@ -18,8 +18,6 @@ from colloidnav.services.learner.checkpoint import (
     load_checkpoint,
     save_checkpoint,
 )
-from colloidnav.services.learner.dqn import DoubleDQN, resolve_device
-from colloidnav.services.learner.experimental import hl_gauss_target
 
 from conftest import make_batch
 
@@ -59,16 +57,15 @@ def test_double_dqn_target_online_picks_target_evaluates() -> None:
 
 def test_the_default_learner_is_the_one_training_runs() -> None:
     from colloidnav.common.config import Config
-    from colloidnav.services.learner.losses import LargeMarginLoss, SquaredError
-    from colloidnav.services.learner.main import make_learner
-    from colloidnav.services.learner.targets import DoubleDQNTarget
+    from colloidnav.common.learning import build_learner
+    from colloidnav.common.learning.losses import LargeMarginLoss
+    from colloidnav.common.learning.targets import DoubleDQNTarget
 
-    default, trained = DoubleDQN(), make_learner(Config())
+    default, trained = DoubleDQN(), build_learner(Config())
     assert default.config == trained.config == Config().learner
     assert default.sensor_width == trained.sensor_width == Config().env.sensor_width
     for learner in (default, trained):
         assert type(learner.td_target) is DoubleDQNTarget
-        assert type(learner.td_loss) is SquaredError
         assert type(learner.margin_loss) is LargeMarginLoss
         assert learner.acting is not learner.online  # acting_tau = 0.001
     for a, b in zip(default.online.state_dict().values(), trained.online.state_dict().values(),
@@ -107,42 +104,6 @@ def test_the_default_update_is_double_dqn_plus_the_large_margin_loss() -> None:
         np.mean(q_now.argmax(1)[labelled] == teacher[labelled]))
 
 
-def test_advantage_learning_lowers_only_the_non_greedy_actions_targets() -> None:
-    learner = fp32_learner(gamma=0.9, td_target="advantage-learning", advantage_alpha=0.5)
-    set_constant_q(learner.online, 0.0, 1.0)
-    set_constant_q(learner.target_net, 5.0, 2.0)  # at s: max 5 (OFF), gap of ON = 3
-    batch = make_batch(16)
-    out = learner.update(batch)
-
-    bootstrap = 0.9**batch.n_steps * (1.0 - batch.terminated) * 2.0
-    gap = np.where(batch.action == 1, 3.0, 0.0)  # OFF is greedy under the target: no gap
-    td_target = batch.reward + bootstrap - 0.5 * gap
-    q_taken = batch.action.astype(np.float64)
-    np.testing.assert_allclose(out["td_errors"], np.abs(q_taken - td_target), rtol=1e-5)
-
-
-def test_advantage_learning_takes_the_gap_at_s_and_bootstraps_from_s_prime() -> None:
-    """Networks that tell observations apart: swapping s and s' would change the target."""
-    learner = fp32_learner("fast", gamma=0.9, td_target="advantage-learning", advantage_alpha=0.7,
-                           seed=3)
-    batch = make_batch(32, seed=4)
-    q_next_online = q_values(learner.online, batch.next_image, batch.next_goal_offset)
-    q_next = q_values(learner.target_net, batch.next_image, batch.next_goal_offset)
-    q_now = q_values(learner.target_net, batch.image, batch.goal_offset)
-    with torch.no_grad():  # the online net's Q(s, a) as update() computes it (train mode)
-        q_online = learner.online.train()(torch.from_numpy(batch.image),
-                                          torch.from_numpy(batch.goal_offset)).numpy()
-    rows = np.arange(32)
-    bootstrap = q_next[rows, q_next_online.argmax(1)]
-    gap = q_now.max(1) - q_now[rows, batch.action]
-    assert gap.max() > 0  # some taken actions are not greedy under the target net
-    td_target = (batch.reward + 0.9**batch.n_steps * (1 - batch.terminated) * bootstrap
-                 - 0.7 * gap)
-    out = learner.update(batch)
-    np.testing.assert_allclose(out["td_errors"], np.abs(q_online[rows, batch.action] - td_target),
-                               rtol=1e-4, atol=1e-6)
-
-
 def test_terminal_transitions_do_not_bootstrap_but_truncated_ones_do() -> None:
     learner = fp32_learner()
     set_constant_q(learner.online, 0.0, 0.0)
@@ -153,16 +114,6 @@ def test_terminal_transitions_do_not_bootstrap_but_truncated_ones_do() -> None:
     out = learner.update(batch)
     expected = np.abs(batch.reward + 0.99 * 3.0 * np.array([0, 1, 0, 1]))
     np.testing.assert_allclose(out["td_errors"], expected, rtol=1e-5)
-
-
-def test_huber_loss_is_linear_for_large_errors() -> None:
-    learner = fp32_learner(loss="huber")  # delta 1
-    set_constant_q(learner.online, 0.0, 0.0)
-    batch = make_batch(8)
-    batch.terminated[:] = 1
-    batch.reward[:] = 10.0
-    batch.weights[:] = 1.0
-    assert learner.update(batch)["loss"] == pytest.approx(10.0 - 0.5, rel=1e-5)
 
 
 def test_importance_weights_scale_the_loss() -> None:
@@ -261,42 +212,6 @@ def test_fast_network_learns_a_target_dependent_bandit(bf16: bool) -> None:
     assert accuracy > 0.9
 
 
-def test_hl_gauss_target_is_a_histogram_centred_on_y_and_clipped_to_the_support() -> None:
-    support = torch.linspace(*VALUE_RANGE, VALUE_BINS)
-    y = torch.tensor([0.0, 0.3712, 0.95, 1.0])
-    p = hl_gauss_target(y, VALUE_BINS)
-    torch.testing.assert_close(p.sum(dim=1), torch.ones(4))
-    torch.testing.assert_close((p * support).sum(dim=1), y, atol=1e-4, rtol=0)
-    width = support[1] - support[0]
-    spread = ((p * (support - y[:, None]) ** 2).sum(dim=1)).sqrt()
-    assert ((spread > 0.6 * width) & (spread < 1.2 * width)).all()  # about HL_SIGMA bins
-    beyond = hl_gauss_target(torch.tensor([-3.0, 7.0]), VALUE_BINS)
-    assert beyond[0].argmax() == 0 and beyond[1].argmax() == VALUE_BINS - 1
-
-
-def test_histogram_network_learns_the_bandit_by_classification() -> None:
-    """`fast-ray-hl`: the loss is a cross-entropy (not zero at the optimum: the target
-    histogram has width), and the mean of the learned histograms ranks the actions."""
-    learner = DoubleDQN(config=LearnerConfig(network="fast-ray-hl", lr=1e-3, target_tau=0.0,
-                                             acting_tau=0.0, margin_weight=0.0))
-    losses = []
-    for step in range(250):
-        batch = make_batch(64, seed=step)
-        ahead = batch.goal_offset[:, 0] > 0
-        batch.reward = np.where(batch.action == ahead, 0.8, 0.2).astype(np.float32)
-        batch.terminated[:] = 1.0
-        batch.weights[:] = 1.0
-        out = learner.update(batch)
-        losses.append(out["loss"])
-    assert np.mean(losses[-20:]) < 0.6 * np.mean(losses[:20])
-    test = make_batch(200, seed=999)
-    q = q_values(learner.online, test.image, test.goal_offset)
-    assert np.mean(q.argmax(axis=1) == (test.goal_offset[:, 0] > 0)) > 0.9
-    chosen = q[np.arange(200), (test.goal_offset[:, 0] > 0).astype(int)]
-    assert abs(float(np.median(chosen)) - 0.8) < 0.1  # Q is the value, not a score
-    assert np.abs(out["td_errors"]).max() < 0.5
-
-
 def test_checkpoint_round_trip_resumes_exactly(tmp_path) -> None:
     config = dict(target_update_period=4, seed=3)
     uninterrupted = fp32_learner(**config)
@@ -352,9 +267,8 @@ def test_cuda_requested_but_unavailable_is_a_clear_error() -> None:
 
 
 def test_bad_config_values_are_rejected() -> None:
-    for bad in (dict(loss="l1"), dict(td_target="dqn"), dict(target_tau=1.5), dict(acting_tau=-1),
-                dict(target_update_period=0), dict(advantage_alpha=0.5),
-                dict(td_target="advantage-learning", advantage_alpha=1.0), dict(margin=-1.0)):
+    for bad in (dict(network="fast-ray-hl"), dict(target_tau=1.5), dict(acting_tau=-1),
+                dict(target_update_period=0), dict(margin=-1.0)):
         with pytest.raises(ValueError):
             DoubleDQN(config=LearnerConfig(**bad))
     with pytest.raises(TypeError):

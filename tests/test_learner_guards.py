@@ -19,6 +19,7 @@ from prometheus_client import CollectorRegistry
 
 from colloidnav.common.cliutil import free_port
 from colloidnav.common.config import Config, LearnerConfig
+from colloidnav.common.learning.dqn import DoubleDQN
 from colloidnav.common.params import SENSOR_WIDTH
 from colloidnav.services.learner import checkpoint as ckpt_mod
 from colloidnav.services.learner.checkpoint import (
@@ -26,7 +27,6 @@ from colloidnav.services.learner.checkpoint import (
     load_checkpoint,
     save_checkpoint,
 )
-from colloidnav.services.learner.dqn import DoubleDQN
 from colloidnav.services.learner.main import Learner, LearnerMetrics
 
 torch.set_num_threads(1)

@@ -10,9 +10,9 @@ import torch
 from colloidnav.common.agent.network import DEFAULT_NETWORK
 from colloidnav.common.agent.policy import load_policy
 from colloidnav.common.config import LearnerConfig
+from colloidnav.common.learning.dqn import DoubleDQN
 from colloidnav.common.params import SENSOR_WIDTH
 from colloidnav.services.learner.checkpoint import load_checkpoint, save_checkpoint
-from colloidnav.services.learner.dqn import DoubleDQN
 
 torch.set_num_threads(1)
 W = SENSOR_WIDTH
@@ -30,9 +30,9 @@ def free_port() -> int:
 def replay_server():
     import threading
 
+    from colloidnav.common.learning import SamplingConfig
     from colloidnav.common.wire.protocol import make_chunk
     from colloidnav.common.wire.replay_client import ReplayClient
-    from colloidnav.services.replay.buffer import SamplingConfig
     from colloidnav.services.replay.server import ReplayServer, ServerConfig
 
     server = ReplayServer(ServerConfig(

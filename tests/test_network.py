@@ -6,12 +6,6 @@ import numpy as np
 import pytest
 import torch
 
-from colloidnav.common.agent.experimental import (
-    VALUE_RANGE,
-    AdvantageUpdatingHead,
-    DuelingHead,
-    ValueHistogramHead,
-)
 from colloidnav.common.agent.network import (
     NETWORKS,
     build_network,
@@ -20,8 +14,7 @@ from colloidnav.common.agent.network import (
     q_values,
     state_dict_to_numpy,
 )
-from colloidnav.common.agent.qnetwork import QNetwork
-from colloidnav.common.params import SENSOR_WIDTH, PhysicsParams
+from colloidnav.common.params import SENSOR_WIDTH
 
 torch.set_num_threads(1)
 W = SENSOR_WIDTH
@@ -123,46 +116,6 @@ def test_fast_ray_draws_the_goal_into_the_image() -> None:
     assert behind[1:, :, int(centre + 2) :].sum() == 0
     far = overlay(image[:1], torch.tensor([[40.0, 0.0]]))[0]
     assert far[2].sum() == 0 and far[1, rows[0]].sum() == W // 2 + 1  # from -0.5 a on
-
-
-def test_histogram_head_gives_q_as_the_mean_of_each_actions_histogram() -> None:
-    net = build_network("fast-ray-hl")
-    assert isinstance(net.head, ValueHistogramHead)
-    image, goal = observations(6, seed=5)
-    with torch.no_grad():
-        logits = net.head.logits(net.head_output(torch.as_tensor(image), torch.as_tensor(goal)))
-    assert logits.shape == (6, 2, net.head.bins)
-    support = torch.linspace(*VALUE_RANGE, net.head.bins)
-    expected = (logits.softmax(dim=-1) * support).sum(dim=-1)
-    torch.testing.assert_close(torch.as_tensor(q_values(net, image, goal)), expected,
-                               rtol=1e-4, atol=1e-5)
-    assert not any("support" in key for key in net.state_dict())  # a constant, not weights
-
-
-def q_and_raw_head_output(net: QNetwork) -> tuple[torch.Tensor, torch.Tensor]:
-    """Q of a network's greedy path and its head's raw outputs, on the same observations."""
-    image, goal = observations(6, seed=4)
-    captured: dict[str, torch.Tensor] = {}
-    net.head.register_forward_hook(lambda _m, _i, out: captured.update(raw=out.float()))
-    return torch.as_tensor(q_values(net, image, goal)), captured["raw"]
-
-
-def test_dueling_head_is_value_plus_centred_advantage() -> None:
-    net = build_network("fast-ray-dueling")
-    assert isinstance(net.head, DuelingHead)
-    q, raw = q_and_raw_head_output(net)
-    expected = raw[:, :1] + raw[:, 1:] - raw[:, 1:].mean(dim=1, keepdim=True)
-    torch.testing.assert_close(q, expected, rtol=1e-4, atol=1e-5)
-    assert raw.shape[1] == 3
-
-
-def test_advantage_updating_head_scales_the_gap_by_the_control_step() -> None:
-    net = build_network("fast-ray-dau")
-    assert isinstance(net.head, AdvantageUpdatingHead)
-    q, raw = q_and_raw_head_output(net)
-    torch.testing.assert_close(q.max(dim=1).values, raw[:, 0], rtol=1e-4, atol=1e-5)  # max Q = V
-    gap = (raw[:, 2] - raw[:, 1]) * PhysicsParams().control_interval
-    torch.testing.assert_close(q[:, 1] - q[:, 0], gap, rtol=1e-3, atol=1e-5)
 
 
 def test_the_goal_branch_reads_checkpoints_that_named_it_target_net() -> None:

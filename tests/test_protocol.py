@@ -126,21 +126,21 @@ def test_rejected_request_keeps_its_rid_for_an_error_reply(chunk):
     assert err.value.rid == 7
 
 
-def test_trail_marks_travel_in_a_second_bit_plane_and_never_become_obstacles():
-    trail = synthetic_chunk(np.random.default_rng(2), 40, planes=2)
-    images = trail.images()
-    assert set(np.unique(images)) == {0, 1, 2}
-    assert trail.image.shape == (40, p.packed_len(30, 2)) == (40, 2 * p.packed_len(30))
-    msg = p.decode_message(p.encode(p.InsertRequest(3, trail)), width=30)
-    assert msg.chunk.planes == 2
-    np.testing.assert_array_equal(msg.chunk.images(), images)
-    # one plane cannot hold a trail mark: refused, not silently turned into an obstacle
+def test_images_are_one_bit_plane_and_a_pixel_one_bit_cannot_hold_is_refused():
+    chunk = synthetic_chunk(np.random.default_rng(2), 40)
+    assert chunk.image.shape == (40, p.packed_len(30)) == (40, 113)
+    msg = p.decode_message(p.encode(p.InsertRequest(3, chunk)), width=30)
+    np.testing.assert_array_equal(msg.chunk.images(), chunk.images())
+    images = chunk.images()
+    images[0, 0, 0] = 2  # not an obstacle pixel: refused, not silently turned into one
     with pytest.raises(p.ProtocolError) as err:
-        p.pack_images(images, planes=1)
+        p.pack_images(images)
     assert err.value.reason == "bad_value"
-    with pytest.raises(p.ProtocolError) as err:
-        p.decode_message(msgpack.packb(wire(trail, chunk={**wire(trail)["chunk"], "planes": 9})))
-    assert err.value.reason == "bad_value"
+    for planes in (2, 9):  # a sender that packs more than one plane is refused
+        with pytest.raises(p.ProtocolError) as err:
+            p.decode_message(msgpack.packb(wire(chunk, chunk={**wire(chunk)["chunk"],
+                                                              "planes": planes})))
+        assert err.value.reason == "bad_value"
 
 
 def test_every_message_type_round_trips_frame_for_frame(chunk):

@@ -10,6 +10,7 @@ import pytest
 from colloidnav.common.agent.policy import QNetworkPolicy, load_policy
 from colloidnav.common.baselines.policies import run_episodes
 from colloidnav.common.config import ConfigError, load_config
+from colloidnav.common.learning import SamplingConfig
 from colloidnav.common.params import PROXY_RADIUS, PhysicsParams
 from colloidnav.common.sim import rollout
 from colloidnav.common.sim.envs import ColloidNavEnv, ColloidNavVectorEnv
@@ -18,7 +19,7 @@ from colloidnav.common.sim.proxy import SeenProxy, StraightProxy, make_proxy
 from colloidnav.common.sim.sensing import body_frame_goal_offset, render_images
 from colloidnav.common.wire.protocol import make_chunk
 from colloidnav.services.bench.imitation import save_policy
-from colloidnav.services.replay.buffer import ReplayBuffer, SamplingConfig
+from colloidnav.services.replay.buffer import ReplayBuffer
 
 GOAL = np.array([[90.0, 40.0]])
 

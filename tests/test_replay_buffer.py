@@ -5,6 +5,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from colloidnav.common.config import RETIRED_AT
 from colloidnav.common.sim.reward import compute_reward
 from colloidnav.common.sim.sensing import body_frame_goal_offset
 from colloidnav.common.wire.protocol import make_chunk, unpack_images
@@ -223,19 +224,26 @@ def test_snapshot_round_trip_restores_order_priorities_and_counters(tmp_path):
     assert restored.sample(200)["relabelled"].any()
 
 
-def test_a_buffer_of_two_plane_images_keeps_them_through_a_snapshot(tmp_path):
+def test_a_snapshot_of_two_plane_images_is_refused_naming_the_commit(tmp_path):
+    """A snapshot of an obstacle-memory run (two bit planes) cannot be read as one plane."""
     buffer, limiter = ReplayBuffer(50), SampleToInsertRatio(2.0, 10, 50.0)
-    chunk = synthetic_chunk(np.random.default_rng(3), 40, planes=2)
-    buffer.insert(chunk)
-    assert buffer.planes == 2 and not buffer.adopt_planes(1)
-    with pytest.raises(ValueError, match="image planes"):
-        buffer.insert(synthetic_chunk(np.random.default_rng(4), 5))
+    buffer.insert(synthetic_chunk(np.random.default_rng(3), 40))
     save_snapshot(tmp_path, buffer, limiter)
     restored = ReplayBuffer(50)
     assert load_snapshot(tmp_path, restored, SampleToInsertRatio(2.0, 10, 50.0)) == 40
-    assert restored.planes == 2
-    stored = unpack_images(restored.data["image"][:40], 30, 2)  # arrival order
-    np.testing.assert_array_equal(stored, chunk.images())
+    stored = unpack_images(restored.data["image"][:40], 30)  # arrival order
+    np.testing.assert_array_equal(stored, synthetic_chunk(np.random.default_rng(3), 40).images())
+    real_state = buffer.state
+
+    def two_planes() -> dict:
+        state = real_state()
+        state["meta"][2] = 2
+        return state
+
+    buffer.state = two_planes  # type: ignore[method-assign]
+    save_snapshot(tmp_path, buffer, limiter)
+    with pytest.raises(ValueError, match=RETIRED_AT):
+        load_snapshot(tmp_path, ReplayBuffer(50), SampleToInsertRatio(2.0, 10, 50.0))
 
 
 @settings(max_examples=60, deadline=None)

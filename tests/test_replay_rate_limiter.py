@@ -7,13 +7,13 @@ import numpy as np
 import pytest
 import zmq
 
+from colloidnav.common.learning import SamplingConfig
 from colloidnav.common.wire.replay_client import (
     PrefetchingSampler,
     ReplayClient,
     ReplayTimeout,
     ReplayUnavailable,
 )
-from colloidnav.services.replay.buffer import SamplingConfig
 from colloidnav.services.replay.rate_limiter import SampleToInsertRatio
 from colloidnav.services.replay.server import ServerConfig, serve_in_thread
 

@@ -248,22 +248,3 @@ def test_a_chunk_of_the_wrong_sensor_width_is_refused_with_an_error():
             assert client.info()["size"] == 0
     finally:
         stop(proc)
-
-
-def test_trail_images_come_back_from_a_real_server_with_their_marks():
-    proc, ep, _ = start_server(PLAIN)
-    try:
-        with ReplayClient(ep, timeout_s=10) as client:
-            client.insert(synthetic_chunk(np.random.default_rng(0), 200, planes=2))
-            client.flush()
-            batch = client.sample(64)
-            assert set(np.unique(batch.image)) == {0, 1, 2}
-            assert set(np.unique(batch.next_image)) == {0, 1, 2}
-            assert client.info()["planes"] == 2
-            # a one-plane actor joining the two-plane buffer is told so
-            client.insert(synthetic_chunk(np.random.default_rng(1), 10))
-            with pytest.raises(ReplayError, match="bad_value"):
-                client.flush()
-            assert client.info()["size"] == 200
-    finally:
-        stop(proc)

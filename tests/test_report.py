@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 from pathlib import Path
 
 import numpy as np
@@ -32,7 +33,7 @@ TEACHER_CONFIG = {
     "env": {"physics": "default"},
     "actor": {"maps": ["FreeSpace", "Procedural", "TrainA", "TrainB"],
               "map_weights": [0.2, 0.5, 0.15, 0.15], "teacher": "geodesic",
-              "teacher_angle": 60.0, "teacher_beta": 0.5},
+              "teacher_beta": 0.5},
     "learner": {"margin_weight": 1.0},
 }
 PAPER_CONFIG = {
@@ -41,6 +42,45 @@ PAPER_CONFIG = {
               "teacher": "none", "teacher_beta": 0.5},
     "learner": {"margin_weight": 0.0},
 }
+
+
+MACHINE_PATH = re.compile(r"(?<![\w.<>])/(?:[\w.-]+/)*[\w.-]+")
+"""An absolute path in a text: '/work/runs/x', '/tmp/out' (not '<T>/<T>_MDP' or 'a / b')."""
+
+
+def _machine_paths(value: object) -> list[str]:
+    """Every absolute path a summary names, in its keys, values or words of its values."""
+    if isinstance(value, dict):
+        return [p for k, v in value.items() for p in _machine_paths(k) + _machine_paths(v)]
+    if isinstance(value, list):
+        return [p for v in value for p in _machine_paths(v)]
+    return MACHINE_PATH.findall(value) if isinstance(value, str) else []
+
+
+def _assert_no_machine_path(out: Path, *roots: Path) -> None:
+    """summary.json and report.md in `out` name no absolute path, the test's folders least."""
+    summary = json.loads((out / "summary.json").read_text())
+    report = (out / "report.md").read_text()
+    assert _machine_paths(summary) == []
+    assert MACHINE_PATH.findall(report) == []
+    for root in (out, *roots):
+        assert str(root.resolve()) not in json.dumps(summary) + report
+
+
+def test_the_path_check_finds_absolute_paths_and_nothing_else():
+    assert _machine_paths({"command": "colloidnav report --run /work/runs/a --out docs/r",
+                           "x": ["(checkpoint `/tmp/x/ckpt.pt`)"]}) == [
+        "/work/runs/a", "/tmp/x/ckpt.pt"]
+    assert _machine_paths(["<T>/<T>_MDP", "Free / Rect", "runs/a/checkpoints/c.pt",
+                           "vmax/tau", "1/2"]) == []
+
+
+def test_the_committed_report_names_no_machine_path():
+    folder = Path(__file__).resolve().parents[1] / "docs" / "report"
+    _assert_no_machine_path(folder)
+    summary = json.loads((folder / "summary.json").read_text())
+    for source in (summary["provenance"], summary["baseline"]["provenance"]):
+        assert source["checkpoint"].startswith("checkpoints/ckpt-") and source["commit"]
 
 
 def _write_checkpoint(folder: Path, config: dict, seed: int) -> Path:
@@ -95,6 +135,20 @@ def test_quick_report_of_a_checkpoint_writes_every_figure(drl_report: tuple[int,
     assert "colloidnav report --run" in report
     for name in FIGURES:
         assert f"]({name})" in report, name
+
+
+def test_the_report_names_its_run_without_machine_paths(drl_report: tuple[int, Path]):
+    _, out = drl_report
+    s = json.loads((out / "summary.json").read_text())
+    # the run folder lies outside the working folder: its name alone; the checkpoint
+    # inside it; no commit or config file recorded in this run's files
+    assert s["provenance"] == {"run": "run", "checkpoint": "checkpoints/ckpt-00000010.pt",
+                               "commit": "unknown", "config": None, "settings": {},
+                               "settings_not_in_this_code": {}}
+    assert s["command"] == "colloidnav report --run run --out out --quick"
+    report = (out / "report.md").read_text()
+    assert "(run `run`, checkpoint `checkpoints/ckpt-00000010.pt`, commit `unknown`)" in report
+    _assert_no_machine_path(out, out.parent)
 
 
 def test_summary_holds_the_headline_numbers(drl_report: tuple[int, Path]):
@@ -165,18 +219,33 @@ def test_quick_report_scores_the_reference_policies_beside_the_agent(
     assert "## Training distribution and method" in report and "an older run" in report
 
 
-def test_baseline_agent_is_scored_beside_the_evaluated_one(tmp_path: Path):
-    main_run = _write_checkpoint(tmp_path / "teacher", TEACHER_CONFIG, seed=0)
+def test_baseline_agent_is_scored_beside_the_evaluated_one(tmp_path: Path,
+                                                          monkeypatch: pytest.MonkeyPatch):
+    main_run = _write_checkpoint(tmp_path / "runs" / "teacher", TEACHER_CONFIG, seed=0)
+    (main_run / "run.json").write_text(json.dumps({"state": "finished", "commit": "abc1234"}))
+    (main_run / "config.toml").write_text("[learner]\nseed = 0\n")
     paper_run = _write_checkpoint(tmp_path / "paper", PAPER_CONFIG, seed=1)
     out = tmp_path / "out"
-    rc = main(["report", "--run", str(main_run), "--baseline", str(paper_run), "--out",
+    monkeypatch.chdir(tmp_path / "runs")  # the evaluated run relative, the baseline outside
+    rc = main(["report", "--run", "teacher", "--baseline", str(paper_run), "--out",
                str(out), "--quick", "--quiet", "--only", "success"])
     assert rc == 0
     s = json.loads((out / "summary.json").read_text())
     assert s["training"]["method"] == "with teacher (geodesic)"
     assert s["baseline"]["training"]["method"] == PAPER_METHOD
-    assert s["baseline"]["checkpoint"].endswith("ckpt-00000003.pt")
-    assert "--baseline" in s["command"]
+    # each run by its folder, its checkpoint inside it, its commit and its own settings
+    assert s["provenance"] == {
+        "run": "teacher", "checkpoint": "checkpoints/ckpt-00000003.pt", "commit": "abc1234",
+        "config": "config.toml", "settings": {}, "settings_not_in_this_code": {}}
+    assert s["baseline"]["provenance"] == {
+        "run": "paper", "checkpoint": "checkpoints/ckpt-00000003.pt", "commit": "unknown",
+        "config": None, "settings_not_in_this_code": {},
+        "settings": {"actor.maps": ["FreeSpace", "TrainA", "TrainB"],
+                     "actor.map_weights": [0.3, 0.35, 0.35], "actor.teacher": "none",
+                     "learner.margin_weight": 0.0}}
+    assert s["command"] == ("colloidnav report --run teacher --baseline paper --out out "
+                            "--only success --quick")
+    _assert_no_machine_path(out, tmp_path)
     base = s["success_rate_baseline"]
     assert base["label"] == "baseline DRL, paper's method (no teacher)"
     assert set(base["maps"]) == set(s["success_rate"]) | set(s["success_rate_training_maps"])
@@ -186,6 +255,9 @@ def test_baseline_agent_is_scored_beside_the_evaluated_one(tmp_path: Path):
     assert {k: v["episodes"] for k, v in sc["baseline"]["maps"].items()} == {
         k: v["episodes"] for k, v in sc["maps"].items()}
     report = (out / "report.md").read_text()
+    assert ("From run `paper`, checkpoint `checkpoints/ckpt-00000003.pt`, trained on commit "
+            "`unknown`, config not in the run folder; settings other than this code's "
+            "defaults: `actor.maps=FreeSpace,TrainA,TrainB`") in report
     side_by_side = next(line for line in report.splitlines()
                         if line.startswith("| map |") and "reference:" in line)
     assert "DRL, with teacher (geodesic)" in side_by_side
@@ -194,7 +266,7 @@ def test_baseline_agent_is_scored_beside_the_evaluated_one(tmp_path: Path):
     # the training distribution and method of both runs, from their checkpoints
     assert "FreeSpace 0.2, Procedural 0.5, TrainA 0.15, TrainB 0.15" in report
     assert "FreeSpace 0.3, TrainA 0.35, TrainB 0.35" in report
-    assert "geodesic (cone 60 degrees) | 0.50 | 1.00" in report
+    assert "geodesic | 0.50 | 1.00" in report
     assert "| none | - | 0.00 |" in report
     csv_rows = (out / "success.csv").read_text().splitlines()
     assert any(r.startswith("Moon,baseline,") for r in csv_rows)
@@ -246,7 +318,9 @@ def test_rule_policy_needs_no_run_and_skips_fig5(tmp_path: Path):
     report = (out / "report.md").read_text()
     assert "Fig. 5 is not drawn" in report and "rule reference policy" in report
     assert "None: `rule` is a reference policy, not a trained run." in report
-    assert s["training"] is None
+    assert s["training"] is None and s["provenance"] is None
+    assert s["command"].startswith("colloidnav report --out rule --policy rule")
+    _assert_no_machine_path(out, tmp_path)
 
 
 def test_drl_without_a_checkpoint_is_a_usage_error(tmp_path: Path, capsys):

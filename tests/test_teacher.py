@@ -10,24 +10,23 @@ import torch
 
 from colloidnav.common.baselines.teacher import (
     FREE_SPACE_CONE,
-    FixedCone,
     FreeSpaceMDPCone,
     GeodesicPolicy,
     teacher_actions,
 )
+from colloidnav.common.learning.losses import LargeMarginLoss
 from colloidnav.common.sim.envs import ColloidNavVectorEnv
 from colloidnav.common.sim.geodesic import EpisodeDistances
 from colloidnav.common.sim.mapgen import TEST_MAPS, check_training_maps, get_map, procedural_map
 from colloidnav.common.sim.maps import ObstacleMap
 from colloidnav.common.wire import protocol as p
-from colloidnav.services.learner.losses import LargeMarginLoss
 
-CONES = (FixedCone(60.0), FreeSpaceMDPCone())
+CONES = (FreeSpaceMDPCone(),)
 
 
 def teacher(m: ObstacleMap, pose: tuple[float, float, float], goal: tuple[float, float]) -> int:
-    """The geodesic teacher's action with either cone, through both of its paths (policy and
-    actor fields): all four must agree."""
+    """The geodesic teacher's action through both of its paths (policy and actor fields):
+    both must agree."""
     pose_a, goal_a = np.array([pose]), np.array([goal])
     fields = EpisodeDistances([m], 1)
     fields.refresh(np.array([0]), np.array([0]), goal_a)
@@ -35,8 +34,7 @@ def teacher(m: ObstacleMap, pose: tuple[float, float, float], goal: tuple[float,
     actions = set()
     for cone in CONES:
         actions.add(int(GeodesicPolicy(m, cone)(None, pose_a, goal_a)[0]))
-        actions.add(int(teacher_actions(cone, pose_a[:, 2], direction, distance,
-                                        fields.open)[0]))
+        actions.add(int(teacher_actions(cone, pose_a[:, 2], direction, distance)[0]))
     assert len(actions) == 1, actions
     return actions.pop()
 
@@ -89,7 +87,7 @@ def test_teacher_backs_out_of_a_u_trap_mouth() -> None:
     assert teacher(m, (50.0, 10.0, math.atan2(20.0, 10.0)), goal) == 1
 
 
-def test_fixed_cone_gives_no_label_in_free_space_and_the_mdp_cone_its_own_policy() -> None:
+def test_the_mdp_cone_labels_free_space_by_its_own_policy() -> None:
     free = get_map("FreeSpace")
     fields = EpisodeDistances([free], 3)
     goals = np.array([[0.0, 3.0], [0.0, 30.0], [0.0, 30.0]])
@@ -99,9 +97,7 @@ def test_fixed_cone_gives_no_label_in_free_space_and_the_mdp_cone_its_own_policy
     np.testing.assert_allclose(distance, [3.0, 30.0, 30.0])
     # the target straight ahead (+y) at 3 a and 30 a, seen 60 degrees off the heading
     heading = np.radians([90.0 - 60.0, 90.0 - 60.0, 90.0 - 80.0])
-    fixed = teacher_actions(FixedCone(60.0), heading, direction, distance, fields.open)
-    assert (fixed == p.NO_LABEL).all()
-    mdp = teacher_actions(FreeSpaceMDPCone(), heading, direction, distance, fields.open)
+    mdp = teacher_actions(FreeSpaceMDPCone(), heading, direction, distance)
     # near the target the MDP's cone is narrow (OFF at 60 degrees), far from it wide (ON at
     # 60), and never as wide as 80 degrees
     assert mdp.tolist() == [0, 1, 0]
@@ -139,7 +135,7 @@ def test_margin_loss_is_zero_once_q_ranks_the_teacher_first_by_the_margin() -> N
 
 def test_margin_loss_moves_the_greedy_action_to_the_teachers() -> None:
     from colloidnav.common.config import LearnerConfig
-    from colloidnav.services.learner.dqn import DoubleDQN
+    from colloidnav.common.learning.dqn import DoubleDQN
 
     rng = np.random.default_rng(0)
     n = 64
@@ -191,7 +187,8 @@ def test_a_labelled_chunk_round_trips_and_an_old_version_is_refused() -> None:
 
 
 def test_replay_drops_the_label_of_a_relabelled_goal() -> None:
-    from colloidnav.services.replay.buffer import ReplayBuffer, SamplingConfig
+    from colloidnav.common.learning import SamplingConfig
+    from colloidnav.services.replay.buffer import ReplayBuffer
 
     buffer = ReplayBuffer(64, sampling=SamplingConfig(her_k=4.0, prioritized=False), seed=0)
     chunk = _chunk(teacher_action=np.array([1, 1, 1]), episode_id=np.full(3, 9))

@@ -23,7 +23,6 @@ from torch import nn
 
 from colloidnav.common.agent.qnetwork import GoalOverlay, QNetwork
 from colloidnav.common.params import PROXY_RADIUS, TARGET_RADIUS, physics_preset
-from colloidnav.common.sim.memory import reads_memory
 
 FORMATS = ("onnx", "torchscript")
 SIDECAR_VERSION = 1
@@ -36,9 +35,6 @@ class PortableQ(nn.Module):
 
     def __init__(self, net: QNetwork) -> None:
         super().__init__()
-        if reads_memory(net):
-            raise ValueError("a network that reads the obstacle memory cannot be exported: "
-                             "its image needs the memory drawn in by colloidnav")
         net = copy.deepcopy(net).float().eval()
         net.to(memory_format=torch.contiguous_format)  # type: ignore[call-overload]
         net.bf16 = False

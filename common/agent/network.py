@@ -9,7 +9,6 @@ Networks (`NETWORKS`; the parts they are built from: `common.agent.qnetwork`):
   image (the straight segment towards it and its disc), so that "the way to the goal is
   blocked by this wall" is a local image feature rather than something the MLP head must
   compose from two separate branches. Same observation, a different input encoding.
-- options measured without gain: `common.agent.experimental`.
 
 Acting always runs in eval mode under `torch.inference_mode` (`q_values`, `greedy_actions`):
 BatchNorm uses its running statistics and never updates them while acting.
@@ -25,13 +24,12 @@ import numpy as np
 import torch
 from torch import nn
 
-from colloidnav.common.agent.experimental import EXPERIMENTAL_NETWORKS
 from colloidnav.common.agent.qnetwork import QNetwork, fast_network, fast_ray_network, paper_network
+from colloidnav.common.config import retired_network_message
 from colloidnav.common.params import SENSOR_WIDTH
 
 NETWORKS: dict[str, Callable[[int], QNetwork]] = {
     "paper": paper_network, "fast": fast_network, "fast-ray": fast_ray_network,
-    **EXPERIMENTAL_NETWORKS,
 }
 DEFAULT_NETWORK = "fast-ray"
 
@@ -41,7 +39,9 @@ def build_network(name: str = DEFAULT_NETWORK, width: int = SENSOR_WIDTH) -> QNe
     try:
         builder = NETWORKS[name]
     except KeyError:
-        raise ValueError(f"unknown network {name!r}; choose one of {sorted(NETWORKS)}") from None
+        retired = retired_network_message(name)
+        raise ValueError(retired or f"unknown network {name!r}; choose one of "
+                         f"{sorted(NETWORKS)}") from None
     if width < 6 or (name != "paper" and width % 6 != 0):
         raise ValueError(f"network {name!r} needs a sensor width that is a multiple of 6 "
                          f"(its strides 3 then 2), not {width}")

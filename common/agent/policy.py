@@ -24,7 +24,6 @@ from colloidnav.common.agent.network import (
 )
 from colloidnav.common.agent.qnetwork import QNetwork
 from colloidnav.common.params import SENSOR_WIDTH
-from colloidnav.common.sim.memory import ObstacleMemory, reads_memory
 from colloidnav.common.sim.proxy import DEFAULT_PROXY, PROXY_MODES
 
 _CKPT = re.compile(r"^ckpt-(\d+)\.pt$")
@@ -32,11 +31,6 @@ _CKPT = re.compile(r"^ckpt-(\d+)\.pt$")
 
 class QNetworkPolicy:
     """Greedy in the learned Q: argmax over Q(OFF), Q(ON) from the body-frame observation.
-
-    A network that reads the obstacle memory (`common.sim.memory`) gets it drawn into its
-    images from what each particle's own views showed this episode, placed by its pose:
-    `run_episodes` calls `start(n)` and `focus(rows)` as for any policy with memory.
-    Without `start`, such a network acts with an empty memory.
 
     `proxy` is the proxy planner the network was trained with (`common.sim.proxy`, a
     checkpoint's env.proxy): `run_episodes` plans its observations' proxy targets with it,
@@ -55,16 +49,6 @@ class QNetworkPolicy:
         self.arch = arch
         self.version = version
         self.proxy = proxy
-        self.memory: ObstacleMemory | None = None
-        self.rows = np.zeros(0, dtype=np.int64)
-
-    def start(self, n: int) -> None:
-        """n fresh episodes: an empty memory each, if the network reads one."""
-        self.memory = ObstacleMemory(n) if reads_memory(self.net) else None
-
-    def focus(self, rows: np.ndarray) -> None:
-        """The episodes (rows of `start`'s batch) the next call's particles belong to."""
-        self.rows = np.asarray(rows, dtype=np.int64)
 
     @classmethod
     def untrained(cls, arch: str, seed: int = 0, width: int = SENSOR_WIDTH,
@@ -93,11 +77,7 @@ class QNetworkPolicy:
         self, observation: dict[str, np.ndarray], pose: np.ndarray | None = None,
         goal: np.ndarray | None = None,
     ) -> np.ndarray:
-        image = observation["image"]
-        if self.memory is not None and pose is not None and reads_memory(self.net):
-            image = image.copy()
-            self.memory.draw(image, pose, self.rows)
-        return greedy_actions(self.net, image, observation["goal_offset"])
+        return greedy_actions(self.net, observation["image"], observation["goal_offset"])
 
     def act(self, observation: dict[str, np.ndarray]) -> int:
         """The greedy action (0 OFF, 1 ON) for one observation of a `ColloidNavEnv`."""

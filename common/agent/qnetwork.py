@@ -5,8 +5,7 @@ A `QNetwork` reads an observation (image, goal offset) through four parts:
   `GoalOverlay` (the obstacles plus the straight segment towards the goal and its disc);
 - `image_net`: the convolutions;
 - `goal_net`: the goal branch, Linear(2 -> 32) + ReLU on the body-frame goal offset / W;
-- `head`: the MLP on both branches' features, whose class says what its outputs mean:
-  `QHead` gives Q(OFF), Q(ON) directly (other heads: `common.agent.experimental`).
+- `head`: the MLP on both branches' features (`QHead`), whose outputs are Q(OFF), Q(ON).
 
 Every network takes raw observations: `image` uint8 (B, W, W) of 0/1 obstacle pixels and
 `goal` float32 (B, 2), the body-frame (forward, left) offset of the (proxy) goal,
@@ -82,16 +81,10 @@ class GoalOverlay(nn.Module):
 
 
 class QHead(nn.Sequential):
-    """features -> hidden -> ReLU -> outputs; this plain head's outputs are Q(OFF), Q(ON).
+    """features -> hidden -> ReLU -> Q(OFF), Q(ON)."""
 
-    Other heads keep the layers and change what the outputs mean (`q_values`)."""
-
-    def __init__(self, features: int, hidden: int, outputs: int = N_ACTIONS) -> None:
-        super().__init__(nn.Linear(features, hidden), nn.ReLU(), nn.Linear(hidden, outputs))
-
-    def q_values(self, out_BO: torch.Tensor) -> torch.Tensor:
-        """Q of each action (B, 2) from the head's raw float32 output."""
-        return out_BO
+    def __init__(self, features: int, hidden: int) -> None:
+        super().__init__(nn.Linear(features, hidden), nn.ReLU(), nn.Linear(hidden, N_ACTIONS))
 
 
 FAST_BF16 = torch.backends.cpu.get_cpu_capability() == "AVX512"
@@ -111,7 +104,7 @@ class QNetwork(nn.Module):
 
     def __init__(
         self, *, inputs: nn.Module, image_net: nn.Module, image_features: int, hidden: int,
-        width: int, bf16: bool, channels_last: bool, head: type[QHead] = QHead,
+        width: int, bf16: bool, channels_last: bool,
     ) -> None:
         super().__init__()
         self.width = width
@@ -120,7 +113,7 @@ class QNetwork(nn.Module):
         self.inputs = inputs
         self.image_net = image_net
         self.goal_net = nn.Sequential(nn.Linear(2, GOAL_FEATURES), nn.ReLU())
-        self.head = head(image_features + GOAL_FEATURES, hidden)
+        self.head = QHead(image_features + GOAL_FEATURES, hidden)
         for module in self.modules():
             if isinstance(module, nn.Conv2d | nn.Linear):
                 nn.init.xavier_uniform_(module.weight)  # Glorot uniform, as the paper's code
@@ -132,10 +125,6 @@ class QNetwork(nn.Module):
 
     def forward(self, image: torch.Tensor, goal: torch.Tensor) -> torch.Tensor:
         """image (B, W, W) uint8 or float, goal (B, 2) float -> q_BA float32 (B, 2)."""
-        return self.head.q_values(self.head_output(image, goal))
-
-    def head_output(self, image: torch.Tensor, goal: torch.Tensor) -> torch.Tensor:
-        """The head's raw float32 output (B, outputs); `head.q_values` turns it into Q."""
         image_BCWW = self.inputs(image, goal)
         if self.channels_last:
             image_BCWW = image_BCWW.contiguous(memory_format=torch.channels_last)
@@ -186,8 +175,6 @@ def fast_network(
     goal_overlay: bool = False,
     channels_out: tuple[int, int] = (16, 32),
     hidden: int = 128,
-    head: type[QHead] = QHead,
-    inputs: ImageOnly | GoalOverlay | None = None,
 ) -> QNetwork:
     """Non-overlapping strided convolutions 30 -> 10 -> 5 pixels, ~110k parameters, bf16.
 
@@ -201,11 +188,9 @@ def fast_network(
     channels) 75, the same with BatchNorm 54. Run 2: overlapping 46, k3s3-k2s2 (this one)
     123 (fp32: 114), with 32-64 channels 92, k2s2-k3s3 84, a single k5s5 140. Two layers
     cost little over one and compose 6x6-pixel features. `colloidnav bench learner`
-    measures paper against this net. `inputs`, if given, replaces the image encoding that
-    `goal_overlay` chooses.
+    measures paper against this net.
     """
-    if inputs is None:
-        inputs = GoalOverlay(width) if goal_overlay else ImageOnly()
+    inputs = GoalOverlay(width) if goal_overlay else ImageOnly()
     layers: list[nn.Module] = []
     size, channels = width, inputs.channels
     for out_channels, kernel in zip(channels_out, (3, 2), strict=True):
@@ -213,7 +198,7 @@ def fast_network(
         size, channels = conv_out(size, kernel, kernel, 0), out_channels
     return QNetwork(
         inputs=inputs, image_net=nn.Sequential(*layers), image_features=channels * size * size,
-        hidden=hidden, width=width, bf16=True, channels_last=True, head=head,
+        hidden=hidden, width=width, bf16=True, channels_last=True,
     )
 
 

@@ -20,18 +20,26 @@ the first step and `focus(rows)` before each, naming the particles still running
 from __future__ import annotations
 
 import numpy as np
+from numba import njit
 
-from colloidnav.common.baselines.teacher import (
-    FixedCone,
-    FreeSpaceMDPCone,
-    GeodesicPolicy,
-    cone_or_straight,
-)
+from colloidnav.common.baselines.teacher import FreeSpaceMDPCone, GeodesicPolicy, cone_or_straight
 from colloidnav.common.params import SENSOR_WIDTH
 from colloidnav.common.sim.geodesic import GridGraph, descent, dijkstra
 from colloidnav.common.sim.maps import ObstacleMap
-from colloidnav.common.sim.memory import paint_kernel
+from colloidnav.common.sim.proxy import paint_view
 from colloidnav.common.sim.sensing import render_images
+
+
+@njit(cache=True)
+def paint_kernel(image, x, y, theta, canvas, origin, rows, inv_cell, changed):
+    """Obstacle pixels (bit 0) of image p, rendered at pose (x, y, theta)[p], into the
+    (H, W) canvas rows[p] of `canvas` (cells 1 / inv_cell a wide, in canvas cells from
+    origin[rows[p]]); changed[p] is set where a cell was new."""
+    for p in range(image.shape[0]):
+        q = rows[p]
+        if paint_view(image, p, x[p], y[p], theta[p], canvas, q, inv_cell, origin[q, 0],
+                      origin[q, 1]):
+            changed[p] = True
 
 
 class ExplorerPolicy:
@@ -40,7 +48,7 @@ class ExplorerPolicy:
 
     needs_image = False
 
-    def __init__(self, obstacle_map: ObstacleMap, cone: FixedCone | FreeSpaceMDPCone,
+    def __init__(self, obstacle_map: ObstacleMap, cone: FreeSpaceMDPCone,
                  width: int = SENSOR_WIDTH) -> None:
         if obstacle_map.unbounded or obstacle_map.periodic:
             raise ValueError("the explorer plans on bounded, non-periodic maps only")
@@ -93,7 +101,7 @@ class ExplorerPolicy:
 
 
 def explorer_for(obstacle_map: ObstacleMap,
-                 cone: FixedCone | FreeSpaceMDPCone) -> ExplorerPolicy | GeodesicPolicy:
+                 cone: FreeSpaceMDPCone) -> ExplorerPolicy | GeodesicPolicy:
     """The explorer on a bounded map; in free space (nothing to see) and on periodic maps
     the geodesic teacher, which takes the straight line there."""
     if obstacle_map.unbounded or obstacle_map.periodic:

@@ -5,10 +5,11 @@ Actors label transitions with its action (`teacher_action`, for the learner's la
 loss) and act by it in a share of episodes; the agent's network still reads only its own
 view and the body-frame target.
 
-`geodesic`: ON when the heading lies within `angle` of the steepest descent of the geodesic
-distance to the goal (`common.sim.geodesic`), else OFF to let rotational diffusion turn the
-particle. One Dijkstra per episode; a step costs five field look-ups per particle. On maps
-without a distance field (free space, periodic maps) it gives no label.
+`geodesic`: ON when the heading lies within the free-space MDP's cone (`FreeSpaceMDPCone`)
+about the steepest descent of the geodesic distance to the goal (`common.sim.geodesic`),
+else OFF to let rotational diffusion turn the particle. One Dijkstra per episode; a step
+costs five field look-ups per particle. In free space the descent is the straight line to
+the goal; on periodic maps, which have no distance field, it gives no label.
 
 `proxy`: ON when the heading lies within the cone about the direction to the proxy target
 planned on what the particle has seen (`common.sim.proxy`, env.proxy=seen), at the distance
@@ -31,14 +32,10 @@ from pathlib import Path
 import numpy as np
 
 from colloidnav.common.choices import TEACHERS  # noqa: F401  (actor.teacher's choices, re-exported)
-from colloidnav.common.config import ActorConfig
 from colloidnav.common.params import PhysicsParams
 from colloidnav.common.sim.geodesic import GoalDistance, descent
 from colloidnav.common.sim.maps import ObstacleMap
 from colloidnav.common.wire.protocol import NO_LABEL
-
-DEFAULT_ANGLE_DEG = ActorConfig().teacher_angle
-"""Half-angle of the fixed ON cone around the geodesic descent: actor.teacher_angle's default."""
 
 FREE_SPACE_CONE = (
     (2.0, 41.2), (4.0, 42.2), (6.0, 47.0), (8.0, 50.9), (10.0, 54.2), (12.0, 59.1),
@@ -65,24 +62,10 @@ def free_space_cone(policy: np.ndarray, target: np.ndarray,
     return out
 
 
-class FixedCone:
-    """ON within a fixed half-angle of the descent; no label in free space."""
-
-    labels_free_space = False
-
-    def __init__(self, angle_deg: float = DEFAULT_ANGLE_DEG) -> None:
-        self.angle_deg = angle_deg
-
-    def half_angle(self, distance: np.ndarray) -> np.ndarray:
-        return np.full(len(distance), math.radians(self.angle_deg))
-
-
 class FreeSpaceMDPCone:
     """ON within the free-space MDP's half-angle at the (geodesic) distance to the goal
     (FREE_SPACE_CONE, interpolated, held at its ends): narrow near the target, wide far from
     it. In free space it is the MDP's own policy, so free space is labelled too."""
-
-    labels_free_space = True
 
     def __init__(self, table: tuple[tuple[float, float], ...] = FREE_SPACE_CONE) -> None:
         self.d = np.array([row[0] for row in table])
@@ -90,16 +73,6 @@ class FreeSpaceMDPCone:
 
     def half_angle(self, distance: np.ndarray) -> np.ndarray:
         return np.interp(np.nan_to_num(distance, nan=0.0), self.d, self.angle)
-
-
-TEACHER_CONES = {"free-space-mdp": FreeSpaceMDPCone, "fixed": FixedCone}
-"""actor.teacher_cone's choices."""
-
-
-def make_cone(cfg: ActorConfig) -> FixedCone | FreeSpaceMDPCone:
-    if cfg.teacher_cone == "fixed":
-        return FixedCone(cfg.teacher_angle)
-    return FreeSpaceMDPCone()
 
 
 def cone_actions(heading: np.ndarray, direction: np.ndarray,
@@ -113,18 +86,14 @@ def cone_actions(heading: np.ndarray, direction: np.ndarray,
     return out
 
 
-def teacher_actions(cone: FixedCone | FreeSpaceMDPCone, heading: np.ndarray,
-                    direction: np.ndarray, distance: np.ndarray,
-                    free_space: np.ndarray) -> np.ndarray:
+def teacher_actions(cone: FreeSpaceMDPCone, heading: np.ndarray,
+                    direction: np.ndarray, distance: np.ndarray) -> np.ndarray:
     """The geodesic teacher's uint8 actions: `cone_actions` with the cone's half-angle at each
-    distance; NO_LABEL in free space (rows `free_space`) unless the cone labels it."""
-    if not cone.labels_free_space and free_space.any():
-        direction = direction.copy()
-        direction[free_space] = np.nan
+    distance."""
     return cone_actions(heading, direction, cone.half_angle(distance))
 
 
-def cone_or_straight(cone: FixedCone | FreeSpaceMDPCone, pose: np.ndarray, goal: np.ndarray,
+def cone_or_straight(cone: FreeSpaceMDPCone, pose: np.ndarray, goal: np.ndarray,
                      direction: np.ndarray, distance: np.ndarray) -> np.ndarray:
     """int64 (n,) actions of the cone about `direction` (n, 2) at `distance` (n,) for poses
     (n, 3); rows without a direction (NaN) take the straight line to their goal (n, 2), so
@@ -137,7 +106,7 @@ def cone_or_straight(cone: FixedCone | FreeSpaceMDPCone, pose: np.ndarray, goal:
     return cone_actions(pose[:, 2], direction, cone.half_angle(distance)).astype(np.int64)
 
 
-def proxy_cone_actions(cone: FixedCone | FreeSpaceMDPCone, pose: np.ndarray,
+def proxy_cone_actions(cone: FreeSpaceMDPCone, pose: np.ndarray,
                        proxy: np.ndarray) -> np.ndarray:
     """uint8 (n,): the `proxy` teacher's actions for poses (n, 3) heading for world proxy
     points (n, 2): the cone about the direction to each point at the distance to it."""
@@ -154,7 +123,7 @@ class ProxyConePolicy:
     needs_image = False
     proxy = "seen"
 
-    def __init__(self, cone: FixedCone | FreeSpaceMDPCone) -> None:
+    def __init__(self, cone: FreeSpaceMDPCone) -> None:
         self.cone = cone
 
     def __call__(
@@ -174,9 +143,9 @@ class GeodesicPolicy:
     needs_image = False
 
     def __init__(self, obstacle_map: ObstacleMap,
-                 cone: FixedCone | FreeSpaceMDPCone | float = DEFAULT_ANGLE_DEG) -> None:
+                 cone: FreeSpaceMDPCone | None = None) -> None:
         self.map = obstacle_map
-        self.cone = FixedCone(cone) if isinstance(cone, int | float) else cone
+        self.cone = cone or FreeSpaceMDPCone()
         self.solver = GoalDistance(obstacle_map)
         self._index: dict[tuple[float, float], int] = {}
         self._fields: list[np.ndarray] = []

@@ -20,7 +20,6 @@ from gymnasium.vector.utils import batch_space
 from colloidnav.common.params import SENSOR_WIDTH, PhysicsParams, physics_preset
 from colloidnav.common.sim.mapgen import MAP_FAMILIES, get_map
 from colloidnav.common.sim.maps import ObstacleMap, load_map
-from colloidnav.common.sim.memory import MEMORY_PLANES, ObstacleMemory
 from colloidnav.common.sim.proxy import DEFAULT_PROXY, make_proxy
 from colloidnav.common.sim.render import Window, contains, episode_window, render_frame
 from colloidnav.common.sim.reward import compute_reward, reached
@@ -48,14 +47,14 @@ def resolve_physics(physics: PhysicsParams | str) -> PhysicsParams:
     return physics_preset(physics) if isinstance(physics, str) else physics
 
 
-def observation_space(sensor_width: int, channel_first: bool, planes: int = 1) -> spaces.Dict:
-    """The space of `common.sim.rollout.observe`'s observations: a 0/1 obstacle image (with
-    `planes` 2, the obstacle memory in bit 1) and the body-frame goal offset."""
+def observation_space(sensor_width: int, channel_first: bool) -> spaces.Dict:
+    """The space of `common.sim.rollout.observe`'s observations: a 0/1 obstacle image and
+    the body-frame goal offset."""
     shape = (1, sensor_width, sensor_width) if channel_first else (sensor_width, sensor_width)
     lim = float(sensor_width)
     return spaces.Dict(
         {
-            "image": spaces.Box(0, 2**planes - 1, shape=shape, dtype=np.uint8),
+            "image": spaces.Box(0, 1, shape=shape, dtype=np.uint8),
             "goal_offset": spaces.Box(-lim, lim, shape=(2,), dtype=np.float32),
         }
     )
@@ -226,12 +225,10 @@ class ColloidNavVectorEnv(VectorEnv):
         physics: PhysicsParams | str = "default",
         max_episode_steps: int = 500,
         distance_range: tuple[float, float] = DEFAULT_DISTANCE_RANGE,
-        detour_fraction: float = 0.0,
         sensor_width: int = SENSOR_WIDTH,
         channel_first: bool = False,
         fresh_map_slots: int = 4,
         episodes_per_map: int = 8,
-        obstacle_memory: bool = False,
         proxy: str = DEFAULT_PROXY,
     ) -> None:
         if obstacle_map is not None:  # the keyword gymnasium.make_vec passes from the registry
@@ -258,14 +255,9 @@ class ColloidNavVectorEnv(VectorEnv):
         self.params = resolve_physics(physics)
         self.max_episode_steps = int(max_episode_steps)
         self.distance_range = (float(distance_range[0]), float(distance_range[1]))
-        self.detour_fraction = float(detour_fraction)
         self.sensor_width = int(sensor_width)
         self.channel_first = channel_first
-        # what each particle has seen this episode, for networks that read it
-        self.memory = ObstacleMemory(int(num_envs)) if obstacle_memory else None
-        self.image_planes = MEMORY_PLANES if obstacle_memory else 1
-        self.single_observation_space = observation_space(self.sensor_width, channel_first,
-                                                          self.image_planes)
+        self.single_observation_space = observation_space(self.sensor_width, channel_first)
         self.single_action_space = spaces.Discrete(2)
         self.observation_space = batch_space(self.single_observation_space, self.num_envs)
         self.action_space = batch_space(self.single_action_space, self.num_envs)
@@ -294,7 +286,7 @@ class ColloidNavVectorEnv(VectorEnv):
         for m in np.unique(self.map_index[idx]):
             sel = idx[self.map_index[idx] == m]
             starts, goals = sample_tasks(
-                self.maps[m], sel.size, self._rng, self.distance_range, self.detour_fraction
+                self.maps[m], sel.size, self._rng, self.distance_range
             )
             self.pose[sel] = starts
             self.goal[sel] = goals
@@ -304,8 +296,6 @@ class ColloidNavVectorEnv(VectorEnv):
             self.goal[idx] = np.broadcast_to(np.asarray(options["goal"], float), (idx.size, 2))
         self.steps[idx] = 0
         self.planner.reset(idx, self.pose[idx], self.goal[idx])
-        if self.memory is not None:
-            self.memory.reset(idx)
         self.episode_ids[idx] = self._episodes_started + np.arange(idx.size)
         self._episodes_started += idx.size
 
@@ -321,8 +311,6 @@ class ColloidNavVectorEnv(VectorEnv):
             obs = observe(self.maps[m], pose[sel], goal[sel], w, self.planner, idx[sel])
             image[sel], offset[sel] = obs["image"], obs["goal_offset"]
             self.proxy_point[idx[sel]] = obs["proxy"]
-        if self.memory is not None:
-            self.memory.draw(image, pose, idx)
         if self.channel_first:
             image = image[:, None]
         return {"image": image, "goal_offset": offset}

@@ -1,4 +1,4 @@
-"""Geodesic distance to a goal over a map's free cells, for reward shaping in training.
+"""Geodesic distance to a goal over a map's free cells, for the map-aware teacher.
 
 A grid graph over the free cells, with 16 neighbours (the 8 king moves and the 8 knight
 moves; a move may not cut an obstacle cell's corner), runs up to about 5% longer than the
@@ -8,8 +8,8 @@ whole episode; positions read it by bilinear interpolation between cell centres,
 distance changes smoothly as a particle moves. The search (`dijkstra`, over a `GridGraph`)
 and the reads (`interpolate`, `descent`) are numba kernels.
 
-The agent never sees these distances: only the replay server uses them, to shape rewards
-with a potential (`services.replay.buffer`, which also says where that is exact).
+The agent never sees these distances: the geodesic teacher (`common.baselines.teacher`)
+labels actions by their descent, and the report and benchmarks measure with them.
 """
 
 from __future__ import annotations
@@ -301,13 +301,6 @@ class EpisodeDistances:
                 self.fields[i] = np.inf
                 self.fields[i, : field.shape[0], : field.shape[1]] = field
             self.episode[i] = episode_ids[i]
-
-    def distances(self, map_index: np.ndarray, xy: np.ndarray) -> np.ndarray:
-        """float32 (n,): each particle's distance to its goal, bilinear between the finite
-        cell centres around it; NaN where unknown (the replay then uses Euclidean)."""
-        out = interpolate(self.fields, np.arange(len(self.fields)), self.cell, xy)
-        out[~self.known] = np.nan
-        return out.astype(np.float32)
 
     def descent(self, xy: np.ndarray, goals: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(n, 2) unit vectors of steepest descent towards each particle's goal and (n,) the

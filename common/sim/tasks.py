@@ -8,46 +8,22 @@ from collections.abc import Callable
 import numpy as np
 
 from colloidnav.common.sim.maps import ObstacleMap
-from colloidnav.common.sim.shortest_path import shortest_path_length
 
-__all__ = ["DEFAULT_DISTANCE_RANGE", "DETOUR_RATIO", "FreshMaps", "sample_tasks"]
+__all__ = ["DEFAULT_DISTANCE_RANGE", "FreshMaps", "sample_tasks"]
 
 DEFAULT_DISTANCE_RANGE = (20.0, 40.0)
 """Start-goal distance of random tasks, in a (the evaluation range)."""
-
-DETOUR_RATIO = 1.15
-"""L_s / distance from which a task counts as a detour (`sample_tasks`)."""
-
-
-def _detours(
-    obstacle_map: ObstacleMap, start: np.ndarray, candidates: np.ndarray, ok: np.ndarray,
-    d: np.ndarray, tries: int = 8,
-) -> np.ndarray:
-    """The first of (up to `tries`) candidates `ok` that need a detour, or none."""
-    for j in ok[:tries]:
-        if shortest_path_length(obstacle_map, start, candidates[j]) >= DETOUR_RATIO * d[j]:
-            return np.array([j])
-    return ok[:0]
-
 
 def sample_tasks(
     obstacle_map: ObstacleMap,
     n: int,
     rng: np.random.Generator,
     distance_range: tuple[float, float],
-    detour_fraction: float = 0.0,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Random free starts (n, 3) and free goals (n, 2) at a distance within the range.
-
-    On obstacle maps, each task is drawn with probability `detour_fraction` among pairs whose
-    shortest path L_s is at least DETOUR_RATIO times their distance (the tasks that need a
-    real detour), when one is found within a few tries; otherwise among all pairs.
-    """
+    """Random free starts (n, 3) and free goals (n, 2) at a distance within the range."""
     lo, hi = distance_range
     if not 0 <= lo <= hi:
         raise ValueError(f"distance range must satisfy 0 <= lo <= hi, got {distance_range}")
-    if not 0.0 <= detour_fraction <= 1.0:
-        raise ValueError(f"detour_fraction must lie in [0, 1], got {detour_fraction}")
     starts = np.empty((n, 3))
     goals = np.empty((n, 2))
     starts[:, 2] = rng.uniform(0.0, 2 * np.pi, n)
@@ -58,15 +34,14 @@ def sample_tasks(
         phi = rng.uniform(0.0, 2 * np.pi, n)
         goals[:] = starts[:, :2] + np.stack([r * np.cos(phi), r * np.sin(phi)], axis=1)
         return starts, goals
-    want_detour = rng.random(n) < detour_fraction
+    # n uniforms drawn and not used: each seed keeps the tasks its figures were measured on
+    rng.random(n)
     for i in range(n):
-        for attempt in range(200):
+        for _ in range(200):
             start = obstacle_map.sample_free(rng, 1)[0]
             candidates = obstacle_map.sample_free(rng, 64)
             d = np.hypot(*(candidates - start).T)
             ok = np.flatnonzero((d >= lo) & (d <= hi))
-            if ok.size and want_detour[i] and attempt < 10:
-                ok = _detours(obstacle_map, start, candidates, ok, d)
             if ok.size:
                 starts[i, :2] = start
                 goals[i] = candidates[rng.choice(ok)]

@@ -36,7 +36,7 @@ class SampleBatch:
 
     ids: np.ndarray = column("<u8")  # uint64 (B,)
     image: np.ndarray = column("|u1", ("bits",))
-    """uint8 (B, W, W): bit 0 obstacles, bits 1-2 memories (common.sim.memory)."""
+    """uint8 (B, W, W): 0/1 obstacle pixels."""
     goal_offset: np.ndarray = column("<f4", (2,), finite=True)  # float32 (B, 2)
     action: np.ndarray = column("|u1", read_as="<i8")  # int64 (B,)
     reward: np.ndarray = column("<f4", finite=True)  # float32 (B,)
@@ -66,22 +66,20 @@ BATCH_FIELDS: dict[str, tuple[str, tuple]] = {
 @dataclass(eq=False)
 class PackedBatch:
     """A batch as the replay stores and sends it: `arrays` follow BATCH_FIELDS (any dtype
-    that converts), images bit-packed in `planes` bit planes of a W = `width` image."""
+    that converts), images of W = `width` bit-packed."""
 
     arrays: dict[str, np.ndarray]
     width: int
-    planes: int = 1
 
 
 class BatchSpec(Spec):
-    """A batch on the wire: {width, planes, n, fields: {name: array}}; a PackedBatch is sent,
+    """A batch on the wire: {width, n, fields: {name: array}}; a PackedBatch is sent,
     a SampleBatch received."""
 
     def encode(self, value: PackedBatch) -> dict:
         arrays = value.arrays
         return {
             "width": value.width,
-            "planes": value.planes,
             "n": len(arrays["ids"]),
             "fields": {
                 name: encode_array(np.asarray(arrays[name], dtype=col.dtype))
@@ -97,17 +95,16 @@ class BatchSpec(Spec):
             raise ProtocolError("bad_schema", "batch needs int width, int n and fields")
         if not 1 <= w <= MAX_WIDTH or not 0 <= n <= MAX_BATCH_SIZE:
             raise ProtocolError("bad_value", "batch width or size out of range")
-        planes = raw.get("planes", 1)
-        check_planes(planes)
+        check_planes(raw)
         if set(fields) != set(BATCH_COLUMNS):
             raise ProtocolError("bad_schema", "batch fields differ from the schema")
         out: dict[str, np.ndarray] = {}
         for key, col in BATCH_COLUMNS.items():
-            a = decode_array(fields[key], key, col.dtype, col.shape(n, w, planes))
+            a = decode_array(fields[key], key, col.dtype, col.shape(n, w))
             if col.finite and not np.isfinite(a).all():
                 raise ProtocolError("non_finite", f"batch {key} holds NaN or inf")
             if col.image:
-                a = unpack_images(a, w, planes)
+                a = unpack_images(a, w)
             elif col.read_as is not None:
                 a = a.astype(col.read_as)
             out[key] = a

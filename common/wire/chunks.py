@@ -48,23 +48,18 @@ MAX_RADIUS = 1e3
 """Largest proxy-target radius of a chunk, in a."""
 MAX_REWARD = 1e3
 """Largest |reward| of a transition (an n-step sum included)."""
-MAX_DISTANCE = 1e7
-"""Largest geodesic goal distance of a transition, in a."""
 
 _XY = abs_at_most(MAX_POSITION, f"{{name}}: |x| or |y| > {MAX_POSITION:g}", slice(0, 2))
 _THETA = abs_at_most(MAX_ANGLE, f"{{name}}: |theta| > {MAX_ANGLE:g}", 2)
 _PROXY = nan_or_within(
     -MAX_POSITION, MAX_POSITION, f"{{name}}: NaN or |x|, |y| <= {MAX_POSITION:g}")
-_DISTANCE = nan_or_within(
-    0.0, MAX_DISTANCE, f"{{name}} must be NaN or a distance in [0, {MAX_DISTANCE:g}]"
-)
 
 
 @dataclass(eq=False)
 class TransitionChunk:
     """n transitions as one array per field; construction validates every array.
 
-    `image` and `next_image` hold the bit-packed images (n, planes * ceil(W*W/8)); use
+    `image` and `next_image` hold the bit-packed images (n, ceil(W*W/8)); use
     `make_chunk` to build a chunk from (n, W, W) images and loosely typed arrays.
     `goal` is the episode's world-frame goal (x, y).
     `terminated` means the goal was reached (no bootstrap); `truncated` means the time
@@ -99,10 +94,6 @@ class TransitionChunk:
     terminated: np.ndarray = column("|b1", checks=(zero_or_one,))
     truncated: np.ndarray = column("|b1", checks=(zero_or_one,))
     n_steps: np.ndarray = column("|u1", checks=(at_least(1, "n_steps < 1"),), default=1)
-    goal_distance: np.ndarray = column(
-        "<f4", checks=(_DISTANCE,), default=np.nan, optional=True)
-    next_goal_distance: np.ndarray = column(
-        "<f4", checks=(_DISTANCE,), default=np.nan, optional=True)
     teacher_action: np.ndarray = column("|u1", checks=(at_most(
         NO_LABEL, f"teacher_action not in {{0, 1, {NO_LABEL} (none)}}"),), default=NO_LABEL)
     proxy: np.ndarray = column("<f8", (2,), checks=(_PROXY,), default=np.nan, optional=True)
@@ -110,7 +101,6 @@ class TransitionChunk:
         "<f8", (2,), checks=(_PROXY,), default=np.nan, optional=True)
     width: int = SENSOR_WIDTH
     radius: float = PROXY_RADIUS
-    planes: int = 1
     stream: int = 0
     seq: int = 0
 
@@ -122,10 +112,10 @@ class TransitionChunk:
         return len(self.id)
 
     def images(self) -> np.ndarray:
-        return unpack_images(self.image, self.width, self.planes)
+        return unpack_images(self.image, self.width)
 
     def next_images(self) -> np.ndarray:
-        return unpack_images(self.next_image, self.width, self.planes)
+        return unpack_images(self.next_image, self.width)
 
     def arrays(self) -> dict[str, np.ndarray]:
         return {name: getattr(self, name) for name in CHUNK_COLUMNS}
@@ -137,17 +127,15 @@ CHUNK_FIELDS: dict[str, tuple[str, tuple]] = {
 }
 """name -> (dtype, trailing shape) of every chunk array; "bits": the packed image length."""
 OPTIONAL_FIELDS = tuple(name for name, col in CHUNK_COLUMNS.items() if col.optional)
-"""May be absent on the wire (senders from before reward shaping): they then read NaN. A
-replay server from before them refuses chunks that carry them: upgrade the replay first."""
+"""May be absent on the wire: they then read NaN (`proxy`, `next_proxy`: the straight line)."""
 
 
-def check_layout(width: Any, planes: Any, n: int, required_width: int | None = None) -> None:
-    """The sizes every array shape follows from: sensor width, bit planes, row count."""
+def check_layout(width: Any, n: int, required_width: int | None = None) -> None:
+    """The sizes every array shape follows from: sensor width and row count."""
     if type(width) is not int or not 1 <= width <= MAX_WIDTH:
         raise ProtocolError("bad_value", "width out of range")
     if required_width is not None and width != required_width:
         raise ProtocolError("bad_value", f"sensor width {width} != {required_width}")
-    check_planes(planes)
     if not 1 <= n <= MAX_CHUNK_LEN:
         raise ProtocolError("bad_shape", f"chunk length {n} not in [1, {MAX_CHUNK_LEN}]")
 
@@ -155,7 +143,7 @@ def check_layout(width: Any, planes: Any, n: int, required_width: int | None = N
 def validate_chunk(chunk: TransitionChunk, width: int | None = None) -> None:
     """Raise ProtocolError unless every field has its dtype, shape and a sane value."""
     n = len(chunk.id) if isinstance(chunk.id, np.ndarray) else -1
-    check_layout(chunk.width, chunk.planes, n, width)
+    check_layout(chunk.width, n, width)
     if not isinstance(chunk.radius, float) or not math.isfinite(chunk.radius):
         raise ProtocolError("non_finite", "radius is not a finite float")
     if chunk.radius <= 0:
@@ -167,7 +155,7 @@ def validate_chunk(chunk: TransitionChunk, width: int | None = None) -> None:
         if type(value) is not int or not 0 <= value < 2**64:
             raise ProtocolError("bad_schema", f"chunk {name} must be an int in [0, 2**64)")
     arrays = {name: getattr(chunk, name) for name in CHUNK_COLUMNS}
-    check_columns(CHUNK_COLUMNS, arrays, n, chunk.width, chunk.planes)
+    check_columns(CHUNK_COLUMNS, arrays, n, chunk.width)
 
 
 def make_chunk(
@@ -175,12 +163,11 @@ def make_chunk(
     ids: np.ndarray,
     width: int = SENSOR_WIDTH,
     radius: float | None = None,
-    planes: int = 1,
     **fields: Any,
 ) -> TransitionChunk:
     """Build a chunk from (n, W, W) images and arrays of any numeric dtype (scalars broadcast
     over the rows); the keywords are the chunk's fields (`ids` for `id`), those with a default
-    may be left out. `planes` bit planes per pixel (`common.sim.memory.image_planes`)."""
+    may be left out."""
     ids = np.asarray(ids, dtype="<u8").reshape(-1)
     n = len(ids)
     unknown = set(fields) - set(CHUNK_COLUMNS) | ({"id"} & set(fields))
@@ -200,7 +187,7 @@ def make_chunk(
             continue
         value = fields.get(name, col.default)
         if col.image:
-            arrays[name] = pack_images(value, planes)
+            arrays[name] = pack_images(value)
         elif col.trail:
             value = np.asarray(value, dtype=col.dtype)
             if value.ndim == 0:  # a default: every row
@@ -211,20 +198,17 @@ def make_chunk(
             arrays[name][...] = value
     return TransitionChunk(
         **arrays, width=int(width), radius=float(PROXY_RADIUS if radius is None else radius),
-        planes=planes,
     )
 
 
 class ChunkSpec(Spec):
-    """A chunk on the wire: {width, radius, planes, n, stream, seq, fields: {name: array}}.
-    A sender from before trail images sends no planes (1), one from before chunk identities
-    no stream and seq (0: never deduplicated)."""
+    """A chunk on the wire: {width, radius, n, stream, seq, fields: {name: array}}. A chunk
+    without stream and seq (0) is never deduplicated; "planes", if sent, must be 1."""
 
     def encode(self, value: TransitionChunk) -> dict:
         return {
             "width": value.width,
             "radius": value.radius,
-            "planes": value.planes,
             "n": value.n,
             "stream": value.stream,
             "seq": value.seq,
@@ -241,19 +225,18 @@ class ChunkSpec(Spec):
             raise ProtocolError("bad_schema", "chunk needs int width, int n and fields")
         if type(radius) is not float:
             raise ProtocolError("bad_schema", "chunk radius is not a float")
-        planes = raw.get("planes", 1)
-        check_layout(w, planes, n, width)
+        check_planes(raw)
+        check_layout(w, n, width)
         if not set(CHUNK_FIELDS) - set(OPTIONAL_FIELDS) <= set(fields) <= set(CHUNK_FIELDS):
             raise ProtocolError("bad_schema", "chunk fields differ from the schema")
         arrays = {
-            key: decode_array(fields[key], key, col.dtype, col.shape(n, w, planes))
+            key: decode_array(fields[key], key, col.dtype, col.shape(n, w))
             if key in fields
-            else np.full(col.shape(n, w, planes), col.default, dtype=col.dtype)
+            else np.full(col.shape(n, w), col.default, dtype=col.dtype)
             for key, col in CHUNK_COLUMNS.items()
         }
         return TransitionChunk(
-            **arrays, width=w, radius=radius, planes=planes,
-            stream=raw.get("stream", 0), seq=raw.get("seq", 0),
+            **arrays, width=w, radius=radius, stream=raw.get("stream", 0), seq=raw.get("seq", 0),
         )
 
 

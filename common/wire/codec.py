@@ -41,8 +41,6 @@ MAX_MAP_LEN = MAX_STATS_ITEMS
 """Largest msgpack map of any message (a stats map)."""
 MAX_WIDTH = 1024
 """Largest sensor width W of an image on the wire."""
-MAX_PLANES = 4
-"""Most bit planes of a packed image (pixel values below 2**MAX_PLANES)."""
 
 # Rejection reasons, the label values of `..._rejected_messages_total{reason=...}`.
 REASONS = (
@@ -75,41 +73,33 @@ class ProtocolError(ValueError):
 # ---------------------------------------------------------------- packed images
 
 
-def packed_len(width: int, planes: int = 1) -> int:
-    """Bytes of one bit-packed W x W image of `planes` bit planes."""
-    return planes * ((width * width + 7) // 8)
+def packed_len(width: int) -> int:
+    """Bytes of one bit-packed W x W image."""
+    return (width * width + 7) // 8
 
 
-def pack_images(images: np.ndarray, planes: int = 1) -> np.ndarray:
-    """(n, W, W) of values below 2**planes -> (n, planes * ceil(W*W/8)) uint8, plane 0
-    (the lowest bit: obstacles) first. Raises ProtocolError for a value that does not fit:
-    squeezing a trail mark (2) into one plane would silently turn it into an obstacle."""
+def pack_images(images: np.ndarray) -> np.ndarray:
+    """(n, W, W) of 0/1 obstacle pixels -> (n, ceil(W*W/8)) uint8. Raises ProtocolError for
+    any other pixel value, which one bit cannot hold."""
     flat = np.asarray(images).reshape(len(images), -1)
     if flat.dtype == bool:
         flat = flat.view(np.uint8)
     if flat.dtype.kind not in "iu":
         raise ProtocolError("bad_dtype", f"images must be integers or bools, not {flat.dtype}")
-    if flat.size and (int(flat.max()) >> planes or int(flat.min()) < 0):
-        raise ProtocolError(
-            "bad_value", f"pixel value {int(flat.max())} does not fit {planes} bit plane(s)"
-        )
-    if planes == 1:
-        return np.packbits(flat, axis=1)
-    return np.concatenate([np.packbits((flat >> k) & 1, axis=1) for k in range(planes)], axis=1)
+    if flat.size and (int(flat.max()) > 1 or int(flat.min()) < 0):
+        raise ProtocolError("bad_value", f"pixel value {int(flat.max())} is not 0 or 1")
+    return np.packbits(flat, axis=1)
 
 
-def unpack_images(bits: np.ndarray, width: int, planes: int = 1) -> np.ndarray:
-    """(n, planes * ceil(W*W/8)) uint8 -> (n, W, W) uint8, the inverse of `pack_images`."""
-    per = packed_len(width)
-    out = np.unpackbits(bits[:, :per], axis=1, count=width * width)
-    for k in range(1, planes):
-        out |= np.unpackbits(bits[:, k * per : (k + 1) * per], axis=1, count=width * width) << k
-    return out.reshape(len(bits), width, width)
+def unpack_images(bits: np.ndarray, width: int) -> np.ndarray:
+    """(n, ceil(W*W/8)) uint8 -> (n, W, W) uint8, the inverse of `pack_images`."""
+    return np.unpackbits(bits, axis=1, count=width * width).reshape(len(bits), width, width)
 
 
-def check_planes(planes: Any) -> None:
-    if type(planes) is not int or not 1 <= planes <= MAX_PLANES:
-        raise ProtocolError("bad_value", f"image planes must be an int in 1..{MAX_PLANES}")
+def check_planes(raw: dict) -> None:
+    """Images are one bit plane: a message may say so ("planes": 1) or say nothing."""
+    if raw.get("planes", 1) != 1:
+        raise ProtocolError("bad_value", "images have one bit plane (\"planes\": 1)")
 
 
 # ---------------------------------------------------------------- arrays

@@ -38,8 +38,8 @@ class Column:
     def image(self) -> bool:
         return self.trail == ("bits",)
 
-    def shape(self, n: int, width: int, planes: int) -> tuple[int, ...]:
-        return (n, *(packed_len(width, planes) if d == "bits" else d for d in self.trail))
+    def shape(self, n: int, width: int) -> tuple[int, ...]:
+        return (n, *(packed_len(width) if d == "bits" else d for d in self.trail))
 
 
 def column(dtype: str, trail: tuple = (), **spec: Any) -> Any:
@@ -99,15 +99,14 @@ def nan_or_within(lo: float, hi: float, detail: str) -> Check:
     return check
 
 
-def check_columns(cols: dict[str, Column], arrays: dict[str, Any], n: int, width: int,
-                  planes: int) -> None:
+def check_columns(cols: dict[str, Column], arrays: dict[str, Any], n: int, width: int) -> None:
     """Every column's dtype and shape, then finiteness, then its value checks."""
     for name, col in cols.items():
         a = arrays[name]
         if not isinstance(a, np.ndarray) or a.dtype.str != col.dtype:
             got = getattr(a, "dtype", type(a))
             raise ProtocolError("bad_dtype", f"{name}: {got} is not {col.dtype}")
-        if a.shape != col.shape(n, width, planes):
+        if a.shape != col.shape(n, width):
             raise ProtocolError("bad_shape", f"{name}: shape {a.shape}")
     check_values(cols, arrays)
 

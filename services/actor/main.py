@@ -30,7 +30,7 @@ from colloidnav.common.agent.network import (
 )
 from colloidnav.common.baselines.teacher import (
     TEACHERS,
-    make_cone,
+    FreeSpaceMDPCone,
     proxy_cone_actions,
     teacher_actions,
 )
@@ -41,7 +41,6 @@ from colloidnav.common.metrics import serve_metrics
 from colloidnav.common.sim.envs import ColloidNavVectorEnv
 from colloidnav.common.sim.geodesic import EpisodeDistances
 from colloidnav.common.sim.mapgen import check_training_maps
-from colloidnav.common.sim.memory import reads_memory
 from colloidnav.common.wire.keys import (
     ClientKeys,
     add_key_arguments,
@@ -100,8 +99,8 @@ class ChunkBuffer:
     """Collects per-step arrays of all particles until a chunk is full."""
 
     FIELDS = ("episode_id", "step", "image", "next_image", "pose", "next_pose", "goal",
-              "action", "reward", "terminated", "truncated", "goal_distance",
-              "next_goal_distance", "teacher_action", "proxy", "next_proxy")
+              "action", "reward", "terminated", "truncated", "teacher_action", "proxy",
+              "next_proxy")
 
     def __init__(self) -> None:
         self.clear()
@@ -150,11 +149,9 @@ class Actor:
             physics=config.env.physics,
             max_episode_steps=config.env.max_episode_steps,
             distance_range=tuple(cfg.curriculum_start),
-            detour_fraction=cfg.detour_fraction,
             sensor_width=config.env.sensor_width,
             fresh_map_slots=cfg.fresh_map_slots,
             episodes_per_map=cfg.episodes_per_map,
-            obstacle_memory=reads_memory(self.net),
             proxy=config.env.proxy,
         )
         self.version = -1
@@ -177,30 +174,23 @@ class Actor:
         self.metrics_address = ""
         self._last_heartbeat = 0.0
         self.obs, _ = self.env.reset(seed=seed)
-        # Geodesic distance fields (a Dijkstra per episode) for the teacher, and for the
-        # replay when it shapes rewards with them; goal distances are sent only then (NaN
-        # otherwise, which the replay reads as the straight line).
+        # Geodesic distance fields (a Dijkstra per episode) for the geodesic teacher
         self.teacher = cfg.teacher != "none"
-        self.cone = make_cone(cfg)
-        self.send_distances = config.replay.shaping > 0 and config.replay.shaping_geodesic
+        self.cone = FreeSpaceMDPCone()
         self.distances = (
-            EpisodeDistances(self.env.maps, cfg.num_envs)
-            if self.send_distances or cfg.teacher == "geodesic" else None
+            EpisodeDistances(self.env.maps, cfg.num_envs) if cfg.teacher == "geodesic" else None
         )
-        self.goal_distance = self._fresh_distances()
+        self._refresh_distances()
         # particles whose episode the teacher acts in (a share teacher_beta of new episodes)
         self.by_teacher = np.zeros(cfg.num_envs, dtype=bool)
         self._draw_teacher_episodes(np.ones(cfg.num_envs, dtype=bool))
         metrics.epsilon.set(float(self.epsilons.mean()))
 
-    def _fresh_distances(self) -> np.ndarray:
+    def _refresh_distances(self) -> None:
+        """The geodesic teacher's distance fields for the episodes now running."""
         env = self.env
-        if self.distances is None:
-            return np.full(env.num_envs, np.nan, dtype=np.float32)
-        self.distances.refresh(env.episode_ids, env.map_index, env.goal)
-        if not self.send_distances:
-            return np.full(env.num_envs, np.nan, dtype=np.float32)
-        return self.distances.distances(env.map_index, env.pose[:, :2])
+        if self.distances is not None:
+            self.distances.refresh(env.episode_ids, env.map_index, env.goal)
 
     def teacher_beta(self) -> float:
         cfg = self.config.actor
@@ -224,8 +214,7 @@ class Actor:
         if not self.teacher or self.distances is None:
             return np.full(env.num_envs, NO_LABEL, dtype=np.uint8)
         direction, distance = self.distances.descent(env.pose[:, :2], env.goal)
-        return teacher_actions(self.cone, env.pose[:, 2], direction, distance,
-                               self.distances.open)
+        return teacher_actions(self.cone, env.pose[:, 2], direction, distance)
 
     def poll_weights(self) -> None:
         weights = self.weights.poll()
@@ -244,9 +233,6 @@ class Actor:
                 net = build_network(weights.arch, self.config.env.sensor_width).eval()
             except ValueError as e:  # a network this version does not know
                 raise WeightsMismatch(str(e)) from None
-            if reads_memory(net) != reads_memory(self.net):
-                raise WeightsMismatch(f"network {weights.arch} reads the obstacle memory "
-                                      "differently from this actor's images")
         load_numpy_state_dict(net, weights.tensors)
         if net is not self.net:
             log.info("learner switched network to %s", weights.arch)
@@ -282,17 +268,8 @@ class Actor:
                     env.maps[m].name, int(sel.sum()), int((terminated & sel).sum())
                 )
         next_pose = np.concatenate([info["position"], info["orientation"][:, None]], axis=1)
-        goal_distance = self.goal_distance
-        next_goal_distance = goal_distance
-        # the fields are still those of the ended episodes
-        if self.send_distances and self.distances is not None:
-            next_goal_distance = self.distances.distances(map_index, info["position"])
-            self.goal_distance = next_goal_distance
-            if done.any():
-                self.goal_distance = np.where(done, self._fresh_distances(), next_goal_distance)
-        elif done.any():
-            self._fresh_distances()  # the teacher's fields for the new episodes
         if done.any():
+            self._refresh_distances()  # the teacher's fields for the new episodes
             self._draw_teacher_episodes(done)
         transitions = dict(
             episode_id=(self.incarnation << 32) | episode_id.astype(np.uint64),
@@ -306,8 +283,6 @@ class Actor:
             reward=reward,
             terminated=terminated,
             truncated=truncated,
-            goal_distance=goal_distance,
-            next_goal_distance=next_goal_distance,
             teacher_action=teacher_action,
             proxy=proxy,
             next_proxy=info["proxy"],
@@ -332,7 +307,6 @@ class Actor:
             weights_version=self.version,
             width=self.config.env.sensor_width,
             radius=None,  # the default proxy radius
-            planes=self.env.image_planes,  # 2 where the obstacle memory is drawn in
             **arrays,
         )
 

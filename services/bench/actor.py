@@ -33,7 +33,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="the actor's network (default: the config's learner.network)")
     parser.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
                         help="config override for the actor (repeatable), e.g. --set "
-                             "replay.shaping=0.8 to time the geodesic goal distances")
+                             "env.proxy=straight to time the actor without the planner")
 
 
 def run(args: argparse.Namespace) -> int:

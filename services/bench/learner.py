@@ -29,9 +29,9 @@ import torch
 from colloidnav.common.agent.network import DEFAULT_NETWORK, NETWORKS, greedy_actions
 from colloidnav.common.agent.qnetwork import FAST_BF16
 from colloidnav.common.config import LearnerConfig
+from colloidnav.common.learning.dqn import DoubleDQN
 from colloidnav.common.params import SENSOR_WIDTH
 from colloidnav.services.bench.flops import MATMUL_SIZE, count_flops, matmul_peak
-from colloidnav.services.learner.dqn import DoubleDQN
 
 UPDATE_BATCHES = (64, 128, 256)
 INFERENCE_BATCHES = (32, 128, 256)

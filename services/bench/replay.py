@@ -38,15 +38,14 @@ PARTICLES = 32  # a chunk holds CHUNK / PARTICLES steps of this many concurrent 
 
 
 def synthetic_chunk(
-    rng: np.random.Generator, n: int, width: int = SENSOR_WIDTH, planes: int = 1
+    rng: np.random.Generator, n: int, width: int = SENSOR_WIDTH
 ) -> TransitionChunk:
-    """Random but well-formed transitions of PARTICLES interleaved episodes; with planes=2
-    the images also carry trail marks (value 2)."""
+    """Random but well-formed transitions of PARTICLES interleaved episodes."""
     pose = np.c_[rng.uniform(0, 70, (n, 2)), rng.uniform(-np.pi, np.pi, n)]
 
     def images() -> np.ndarray:
         u = rng.random((n, width, width))
-        return (u < 0.2).astype(np.uint8) + 2 * ((u > 0.9) & (planes > 1))
+        return (u < 0.2).astype(np.uint8)
 
     return make_chunk(
         ids=np.arange(n),
@@ -64,7 +63,6 @@ def synthetic_chunk(
         terminated=np.zeros(n, bool),
         truncated=np.zeros(n, bool),
         width=width,
-        planes=planes,
     )
 
 

@@ -26,11 +26,10 @@ from colloidnav.common.baselines.policies import (
     run_episodes,
 )
 from colloidnav.common.baselines.teacher import (
-    TEACHER_CONES,
+    FreeSpaceMDPCone,
     GeodesicPolicy,
     MDPBankPolicy,
     ProxyConePolicy,
-    make_cone,
 )
 from colloidnav.common.config import Config
 from colloidnav.common.params import physics_preset
@@ -51,10 +50,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     a("--episodes", type=int, default=300, help="tasks per map (the evaluator's, seed --seed)")
     a("--seed", type=int, default=5, help="seed of the tasks")
     a("--mdp-targets", type=int, default=4, help="targets planned per map for the MDP (0: none)")
-    a("--cone", choices=sorted(TEACHER_CONES), default=None,
-      help="the geodesic teacher's ON cone (default: actor.teacher_cone's)")
-    a("--angle", type=float, default=None,
-      help="half-angle of the 'fixed' cone in degrees (default: actor.teacher_angle's)")
 
 
 def _score(policy: Policy, m: ObstacleMap, starts: np.ndarray, goals: np.ndarray,
@@ -95,11 +90,7 @@ def bank_tasks(m: ObstacleMap, targets: int, per_target: int, rng: np.random.Gen
 
 def run(args: argparse.Namespace) -> int:
     config = Config()
-    if args.cone is not None:
-        config.actor.teacher_cone = args.cone
-    if args.angle is not None:
-        config.actor.teacher_angle = args.angle
-    cone = make_cone(config.actor)
+    cone = FreeSpaceMDPCone()
     max_steps = config.env.max_episode_steps
     distance = tuple(config.evaluator.distance_range)
     params = physics_preset(config.env.physics)
@@ -131,7 +122,6 @@ def run(args: argparse.Namespace) -> int:
                  for k, v in row.items() if isinstance(v, dict)]
         print(f"{name:11s} ({row['split']}): " + "; ".join(cells), flush=True)
     if args.json:
-        print(json.dumps({"cone": config.actor.teacher_cone,
-                          "angle_deg": config.actor.teacher_angle, "distance_range": distance,
+        print(json.dumps({"cone": "free-space-mdp", "distance_range": distance,
                           "episodes": args.episodes, "seed": args.seed, "maps": results}))
     return 0

@@ -25,7 +25,7 @@ from typing import Any
 import torch
 
 from colloidnav.common.files import BAD_SUFFIX, set_aside, sync_directory  # noqa: F401 (re-exported)
-from colloidnav.services.learner.dqn import DoubleDQN
+from colloidnav.common.learning.dqn import DoubleDQN
 
 log = logging.getLogger("colloidnav.learner")
 

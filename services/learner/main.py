@@ -24,7 +24,6 @@ from __future__ import annotations
 
 import argparse
 import copy
-import dataclasses
 import logging
 import queue
 import signal
@@ -38,6 +37,7 @@ from prometheus_client import CollectorRegistry, Counter, Gauge
 from colloidnav.common.agent.network import state_dict_to_numpy
 from colloidnav.common.cliutil import apply_env_defaults
 from colloidnav.common.config import Config, add_config_arguments, load_config
+from colloidnav.common.learning import build_learner
 from colloidnav.common.logsetup import add_logging_arguments, setup_logging
 from colloidnav.common.metrics import register_service_metrics, serve_metrics
 from colloidnav.common.wire.keys import (
@@ -64,7 +64,6 @@ from colloidnav.services.learner.checkpoint import (
     recorded_weights_version,
     save_checkpoint,
 )
-from colloidnav.services.learner.dqn import DoubleDQN
 
 log = logging.getLogger("colloidnav.learner")
 
@@ -95,14 +94,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     a("--torch-threads", type=int, default=1,
       help="torch intra-op CPU threads (1: the actors keep the other cores)")
     apply_env_defaults(parser)
-
-
-def make_learner(config: Config, device: str | None = None) -> DoubleDQN:
-    """The run's DoubleDQN: the [learner] settings (`device` overrides learner.device) on
-    images of env.sensor_width."""
-    learner = dataclasses.replace(config.learner, device=device or config.learner.device)
-    return DoubleDQN(config=learner, sensor_width=config.env.sensor_width,
-                     max_n_steps=config.replay.n_step)
 
 
 class LearnerMetrics:
@@ -182,7 +173,7 @@ class Learner:
         self.replay_keys = replay_keys
         self.metrics = metrics
         self.checkpoint_dir = checkpoint_dir
-        self.dqn = make_learner(config, device)
+        self.dqn = build_learner(config, device)
         self.weights_version = 0
         self.env_steps = 0  # transitions the replay server had received, at the last check
         self._env_steps_at = 0.0

@@ -1,18 +1,17 @@
-"""Replay storage: preallocated ring arrays, FIFO eviction, priorities and HER sampling.
+"""Replay storage: preallocated ring arrays, FIFO eviction, priorities and sampling.
 
-Stored rows are one-step transitions as actors send them; n-step returns are built at
-sample time, for the goal each sample ends up with (`ReplayBuffer._n_step_return`).
+Stored rows are one-step transitions as actors send them; each sample's goal (its own or a
+hindsight one) and n-step return are built at sample time by the learning rule's array
+functions (`common.learning.returns`).
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import numpy as np
 
-from colloidnav.common.config import Config, LearnerConfig, ReplayConfig
+from colloidnav.common.learning.returns import hindsight_goals, n_step_return
+from colloidnav.common.learning.settings import SamplingConfig
 from colloidnav.common.params import SENSOR_WIDTH
-from colloidnav.common.sim.reward import reached
 from colloidnav.common.sim.sensing import body_frame_goal_offset
 from colloidnav.common.wire.messages import clamp_priorities
 from colloidnav.common.wire.protocol import (
@@ -28,61 +27,6 @@ from colloidnav.services.replay.sumtree import SumTree
 
 PRIORITY_EPS = 1e-6
 """Added to |TD error| so that no transition gets probability zero."""
-
-
-_REPLAY, _LEARNER = ReplayConfig(), LearnerConfig()
-
-
-@dataclass(frozen=True)
-class SamplingConfig:
-    """How the buffer samples: the [replay] settings of `common.config` (same names, same
-    defaults) and the learner's discount; `from_config` takes them from a run's config."""
-
-    prioritized: bool = _REPLAY.prioritized
-    """Proportional prioritised sampling; False samples uniformly."""
-    alpha: float = _REPLAY.alpha
-    """Priority exponent: P(i) ~ p_i^alpha."""
-    beta: float = _REPLAY.beta
-    """Importance-weight exponent: w_i = (N P(i))^-beta / max_j w_j."""
-    her_k: float = _REPLAY.her_k
-    """HER "future" ratio: a transition is relabelled with probability k / (k + 1)."""
-    n_step: int = _REPLAY.n_step
-    """Returns over up to n stored one-step transitions, built at sample time for the goal
-    each sample ends up with (its own or a relabelled one)."""
-    gamma: float = _LEARNER.gamma
-    """Discount of the n-step returns (learner.gamma)."""
-    shaping: float = _REPLAY.shaping
-    """Weight k of the shaping potential Phi = k exp(-d / shaping_scale), d the distance to
-    the goal (geodesic where the actor sent it, else Euclidean); 0 = the paper's reward."""
-    shaping_scale: float = _REPLAY.shaping_scale
-    """Length scale of the potential, in a."""
-
-    def __post_init__(self) -> None:
-        if not 1 <= self.n_step <= 255:  # n_steps travels as uint8
-            raise ValueError(f"n_step must be in 1..255, not {self.n_step}")
-        if not 0.0 < self.gamma <= 1.0:
-            raise ValueError(f"gamma must be in (0, 1], not {self.gamma}")
-        if not 0.0 <= self.shaping <= 1.0:
-            raise ValueError(f"shaping must be in [0, 1], not {self.shaping}")
-        if not self.shaping_scale > 0.0:
-            raise ValueError(f"shaping_scale must be positive, not {self.shaping_scale}")
-
-    @classmethod
-    def from_config(cls, config: Config) -> SamplingConfig:
-        r = config.replay
-        return cls(prioritized=r.prioritized, alpha=r.alpha, beta=r.beta, her_k=r.her_k,
-                   n_step=r.n_step, gamma=config.learner.gamma, shaping=r.shaping,
-                   shaping_scale=r.shaping_scale)
-
-
-@dataclass(frozen=True)
-class NStepReturn:
-    """The return side of each sample's Bellman target (`ReplayBuffer._n_step_return`)."""
-
-    last: np.ndarray  # slot of the last step followed; its next state is s_n
-    reward: np.ndarray  # float32: the n-step return R, shaping included
-    terminated: np.ndarray  # bool: the goal was reached within the n steps
-    n_steps: np.ndarray  # uint8: n
 
 
 class ReplayBuffer:
@@ -104,12 +48,10 @@ class ReplayBuffer:
         self.width = width
         self.sampling = sampling or SamplingConfig()
         self.rng = np.random.default_rng(seed)
-        self.planes = 1
         self.data: dict[str, np.ndarray] = {}
-        self._allocate_images()
         for name, (dtype, trail) in CHUNK_FIELDS.items():
-            if "bits" not in trail:
-                self.data[name] = np.zeros((capacity, *trail), dtype=dtype)
+            shape = [packed_len(width) if d == "bits" else d for d in trail]
+            self.data[name] = np.zeros((capacity, *shape), dtype=dtype)
         self.data["radius"] = np.zeros(capacity, dtype=np.float32)
         self.tree = SumTree(capacity)
         self.episodes = EpisodeIndex(capacity)
@@ -118,22 +60,6 @@ class ReplayBuffer:
         self.size = 0
         self.next_slot = 0
         self.inserted = 0  # transitions ever inserted
-
-    def _allocate_images(self) -> None:
-        bits = packed_len(self.width, self.planes)
-        for name in ("image", "next_image"):
-            self.data[name] = np.zeros((self.capacity, bits), dtype=CHUNK_FIELDS[name][0])
-
-    def adopt_planes(self, planes: int) -> bool:
-        """Store images of `planes` bit planes from now on; only possible before the first
-        insert (the actors' network decides, and it does not change during a run)."""
-        if planes == self.planes:
-            return True
-        if self.inserted:
-            return False
-        self.planes = planes
-        self._allocate_images()
-        return True
 
     @property
     def nbytes(self) -> int:
@@ -144,8 +70,6 @@ class ReplayBuffer:
     # ------------------------------------------------------------ insert and evict
 
     def insert(self, chunk: TransitionChunk) -> None:
-        if not self.adopt_planes(chunk.planes):
-            raise ValueError(f"chunk has {chunk.planes} image planes, the buffer {self.planes}")
         arrays = chunk.arrays()
         n = chunk.n
         if n > self.capacity:  # only the newest fit
@@ -223,8 +147,9 @@ class ReplayBuffer:
         d = self.data
         pose = d["pose"][slots]
         goal = d["goal"][slots]
-        relabelled = self._hindsight_goals(slots, goal)
-        ret = self._n_step_return(slots, goal, relabelled, pose)
+        cfg = self.sampling
+        relabelled = hindsight_goals(d, self.episodes, slots, goal, cfg.her_k, self.rng)
+        ret = n_step_return(d, self.episodes, slots, goal, relabelled, cfg.n_step, cfg.gamma)
         # s and s_n in one call: the proxy target seen from both poses. The actor's planned
         # proxy holds for the episode's own goal; a relabelled goal (or a sender without
         # proxies, NaN) takes the straight line, clipped to the radius.
@@ -255,125 +180,6 @@ class ReplayBuffer:
             "teacher_action": teacher_action,
         }
 
-    def _n_step_return(
-        self, slots: np.ndarray, goal: np.ndarray, relabelled: np.ndarray, pose: np.ndarray
-    ) -> NStepReturn:
-        """The return side of the Bellman target y = R + gamma^n (1 - terminated) Q(s_n, .)
-        for each sample and its goal (own or relabelled); the learner's target class
-        completes it (`services.learner.targets.DoubleDQNTarget`).
-
-        - R: the sparse reward is paid only on arrival, so R = gamma^(k-1) when the goal is
-          reached at step k <= n, else 0 (for a relabelled goal, arrival is recomputed from
-          the stored next positions by the environment's own `reached`); plus the shaping
-          gamma^n Phi(s_n) - Phi(s) when replay.shaping > 0;
-        - n: the steps followed along the stored episode, up to replay.n_step; fewer on
-          arrival, at the end of the stored episode or at a gap in its steps;
-        - terminated: the goal was reached (no bootstrap); a time limit is not an arrival;
-        - last: the slot of the last step, whose next state is s_n.
-        """
-        d = self.data
-        reward = d["reward"][slots]
-        terminated = d["terminated"][slots]
-        if relabelled.any():
-            hit = reached(d["next_pose"][slots[relabelled], :2], goal[relabelled])
-            reward[relabelled] = hit.astype(np.float32)
-            terminated[relabelled] = hit
-        last, n_steps = slots, np.ones(len(slots), dtype=np.uint8)
-        if self.sampling.n_step > 1:
-            last, n_steps = self._extend(slots, goal, terminated)
-            extended = last != slots  # followed beyond their first step
-            reward[extended] = np.where(
-                terminated[extended], self.sampling.gamma ** (n_steps[extended] - 1.0), 0.0
-            )
-        if self.sampling.shaping > 0:
-            reward = reward + self._shaping(
-                slots, last, goal, relabelled, terminated, n_steps, pose, d["next_pose"][last]
-            )
-        return NStepReturn(last=last, reward=reward, terminated=terminated, n_steps=n_steps)
-
-    def _shaping(
-        self,
-        slots: np.ndarray,
-        last: np.ndarray,
-        goal: np.ndarray,
-        relabelled: np.ndarray,
-        terminated: np.ndarray,
-        n_steps: np.ndarray,
-        pose: np.ndarray,
-        next_pose: np.ndarray,
-    ) -> np.ndarray:
-        """Potential-based shaping gamma^n Phi(s') - Phi(s), Phi = 0 once the goal is reached
-        (Ng, Harada & Russell 1999: with one potential the optimal policy is unchanged and the
-        signal is denser).
-
-        The actor's geodesic distances hold for its own goal only; relabelled goals, and
-        transitions without one, use the straight-line distance. With geodesic distances the
-        learner thus sees two potentials for similar observations (own and relabelled
-        goals), so the guarantee is only approximate; the straight line everywhere
-        (actors with replay.shaping_geodesic = false) keeps it.
-        """
-        d = self.data
-        cfg = self.sampling
-
-        def distance(stored: np.ndarray, xy: np.ndarray) -> np.ndarray:
-            euclid = np.hypot(*(xy[:, :2] - goal).T)
-            return np.where(relabelled | np.isnan(stored), euclid, stored)
-
-        d0 = distance(d["goal_distance"][slots], pose)
-        d1 = distance(d["next_goal_distance"][last], next_pose)
-        phi0 = cfg.shaping * np.exp(-d0 / cfg.shaping_scale)
-        phi1 = np.where(terminated, 0.0, cfg.shaping * np.exp(-d1 / cfg.shaping_scale))
-        return (cfg.gamma ** n_steps.astype(np.float64) * phi1 - phi0).astype(np.float32)
-
-    def _extend(
-        self, slots: np.ndarray, goal: np.ndarray, terminated: np.ndarray
-    ) -> tuple[np.ndarray, np.ndarray]:
-        """Follow each sample up to n_step steps along its episode until it reaches its
-        goal; sets `terminated` in place, returns the last slot and the step count. A sample
-        stops early at the end of the stored episode or at a gap in its steps."""
-        d = self.data
-        last = slots.copy()
-        n_steps = np.ones(len(slots), dtype=np.uint8)
-        active = ~terminated
-        episode_ids, first_step = d["episode_id"][slots], d["step"][slots].astype(np.int64)
-        for offset in range(1, self.sampling.n_step):
-            rows = np.flatnonzero(active)
-            if len(rows) == 0:
-                break
-            later = self.episodes.later(episode_ids[rows], slots[rows], offset)
-            ok = later >= 0
-            ok[ok] = (d["episode_id"][later[ok]] == episode_ids[rows[ok]]) & (
-                d["step"][later[ok]].astype(np.int64) == first_step[rows[ok]] + offset
-            )
-            active[rows[~ok]] = False
-            rows, later = rows[ok], later[ok]
-            last[rows] = later
-            n_steps[rows] += 1
-            hit = reached(d["next_pose"][later, :2], goal[rows])
-            terminated[rows] = hit
-            active[rows] = ~hit
-        return last, n_steps
-
-    def _hindsight_goals(self, slots: np.ndarray, goal: np.ndarray) -> np.ndarray:
-        """Replace goals in place for a k/(k+1) share of the samples; return the mask."""
-        k = self.sampling.her_k
-        mask = np.zeros(len(slots), dtype=bool)
-        if k <= 0:
-            return mask
-        rows = np.flatnonzero(self.rng.random(len(slots)) < k / (k + 1))
-        if len(rows) == 0:
-            return mask
-        episode_ids = self.data["episode_id"][slots[rows]]
-        future = self.episodes.future(episode_ids, slots[rows], self.rng)
-        # A future slot must still belong to the same episode (guards against actors that
-        # reuse episode ids); otherwise the transition keeps its own goal.
-        ok = future >= 0
-        ok[ok] = self.data["episode_id"][future[ok]] == episode_ids[ok]
-        rows, future = rows[ok], future[ok]
-        goal[rows] = self.data["next_pose"][future, :2]
-        mask[rows] = True
-        return mask
-
     # ------------------------------------------------------------ snapshot support
 
     def state(self) -> dict[str, np.ndarray]:
@@ -381,7 +187,7 @@ class ReplayBuffer:
         order = self._arrival_order()
         state = {name: a[order] for name, a in self.data.items()}
         state["priority"] = self.tree.get(order)
-        state["meta"] = np.array([self.inserted, self.width, self.planes], dtype=np.int64)
+        state["meta"] = np.array([self.inserted, self.width, 1], dtype=np.int64)  # 1 bit plane
         state["max_priority"] = np.array([self.max_priority])
         return state
 

@@ -243,14 +243,8 @@ class RequestDispatch:
         self, identity: bytes, msg: p.InsertRequest, frame: bytes, now: float
     ) -> None:
         """Acknowledge a duplicate, refuse what does not fit, store or hold back the rest."""
-        planes = msg.chunk.planes
         if self.ledger.holds(msg.chunk.stream, msg.chunk.seq):
             self._duplicate(identity, msg)
-        elif planes != self.buffer.planes and (
-            self._pending_inserts or not self.buffer.adopt_planes(planes)
-        ):
-            self._refuse(identity, msg.rid, "bad_value",
-                         f"{planes} image planes; this buffer stores {self.buffer.planes}")
         elif (
             self._pending_bytes + len(frame) > self.config.max_pending_bytes
             or len(self._pending_inserts) >= self.config.max_pending_inserts

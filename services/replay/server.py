@@ -302,7 +302,7 @@ class ReplayServer(RequestDispatch):
         t0 = time.perf_counter()
         batch = self.buffer.sample(req.batch_size)
         self.limiter.sampled(req.batch_size)
-        packed = p.PackedBatch(batch, self.buffer.width, self.buffer.planes)
+        packed = p.PackedBatch(batch, self.buffer.width)
         self._send(identity, p.encode(p.BatchReply(req.rid, packed, self.instance)))
         self.metrics.sample_latency.observe(time.perf_counter() - t0)
         self.metrics.samples.inc(req.batch_size)
@@ -390,7 +390,6 @@ class ReplayServer(RequestDispatch):
             "size": b.size,
             "capacity": b.capacity,
             "width": b.width,
-            "planes": b.planes,
             "inserted": b.inserted,
             "limiter_inserts": lim.inserts,
             "limiter_samples": lim.samples,
@@ -404,7 +403,6 @@ class ReplayServer(RequestDispatch):
             "beta": b.sampling.beta,
             "her_k": b.sampling.her_k,
             "n_step": b.sampling.n_step,
-            "shaping": b.sampling.shaping,
             "snapshot_inserted": self.last_snapshot_inserted,
             "protocol_version": p.PROTOCOL_VERSION,
             "wal": self.wal is not None,

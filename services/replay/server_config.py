@@ -8,28 +8,13 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from colloidnav.common.config import Config, ReplayConfig
+from colloidnav.common.learning import SamplingConfig
 from colloidnav.common.params import SENSOR_WIDTH
 from colloidnav.common.wire import keys as k
-from colloidnav.services.replay.buffer import SamplingConfig
 
 _REPLAY = ReplayConfig()
 DEFAULT_BIND = "tcp://127.0.0.1:5555"
 DEFAULT_MAX_FRAME_BYTES = 16 * 1024 * 1024
-
-
-def sampling_config(config: Config) -> SamplingConfig:
-    """The buffer's sampling as a config's [replay] section (and the learner's gamma) set it."""
-    r = config.replay
-    return SamplingConfig(
-        prioritized=r.prioritized,
-        alpha=r.alpha,
-        beta=r.beta,
-        her_k=r.her_k,
-        n_step=r.n_step,
-        gamma=config.learner.gamma,
-        shaping=r.shaping,
-        shaping_scale=r.shaping_scale,
-    )
 
 
 @dataclass(frozen=True)
@@ -37,7 +22,7 @@ class ServerConfig:
     bind: str = DEFAULT_BIND
     capacity: int = _REPLAY.capacity
     width: int = SENSOR_WIDTH
-    sampling: SamplingConfig = field(default_factory=lambda: sampling_config(Config()))
+    sampling: SamplingConfig = field(default_factory=SamplingConfig)
     min_size: int = _REPLAY.min_size
     """Transitions stored before any sample is served."""
     samples_per_insert: float = _REPLAY.samples_per_insert
@@ -66,6 +51,20 @@ class ServerConfig:
     keys: k.ServerKeys | None = None
     """CURVE keys (common.wire.keys): only known clients connect, each limited to its role's
     requests; None: plain, and every client may ask anything."""
+
+    @classmethod
+    def from_config(cls, config: Config, **settings: object) -> ServerConfig:
+        """The server a run's config describes: its [replay] section, the sensor width of
+        [env] and the sampling's discount (learner.gamma); `settings` are the server's own
+        (bind, snapshot_dir, keys, ...)."""
+        r = config.replay
+        return cls(
+            capacity=r.capacity, width=config.env.sensor_width,
+            sampling=SamplingConfig.from_config(config), min_size=r.min_size,
+            samples_per_insert=r.samples_per_insert, error_buffer=r.error_buffer,
+            snapshot_interval_s=r.snapshot_interval_s, wal=r.wal, wal_fsync_ms=r.wal_fsync_ms,
+            wal_max_mb=r.wal_max_mb, **settings,  # type: ignore[arg-type]
+        )
 
     @property
     def wal_max_bytes(self) -> int:

@@ -23,6 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
+from colloidnav.common.config import RETIRED_AT
 from colloidnav.common.files import BAD_SUFFIX, set_aside, sync_directory  # noqa: F401 (re-exported)
 from colloidnav.common.wire.chunks import CHUNK_COLUMNS, MAX_RADIUS
 from colloidnav.common.wire.columns import check_values
@@ -190,9 +191,10 @@ def load_snapshot(
         width = int(state["meta"][1])
         if width != buffer.width:
             raise ValueError(f"snapshot has sensor width {width}, server {buffer.width}")
-        planes = int(state["meta"][2]) if len(state["meta"]) > 2 else 1  # older snapshots: 1
-        if not buffer.adopt_planes(planes):
-            raise ValueError(f"snapshot has {planes} image planes, server {buffer.planes}")
+        planes = int(state["meta"][2]) if len(state["meta"]) > 2 else 1
+        if planes != 1:
+            raise ValueError(f"snapshot has {planes} image planes (an obstacle-memory run, "
+                             f"retired: reproduce on commit {RETIRED_AT}); images have one")
         try:
             _check_fits(path, state, buffer)
         except SnapshotError as exc:

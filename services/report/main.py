@@ -61,24 +61,28 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     apply_env_defaults(parser)
 
 
-def _agent(source: str) -> tuple[Any, str, dict[str, Any], str | None]:
-    """(policy, checkpoint path, training setup, physics preset) of a run or checkpoint."""
+def _agent(source: str) -> tuple[Any, dict[str, Any], dict[str, Any], str | None]:
+    """(policy, provenance, training setup, physics preset) of a run or checkpoint; the
+    provenance names the run folder, the checkpoint in it, the commit and the config
+    without machine paths (`provenance.provenance`)."""
     import torch
 
     from colloidnav.common.agent.policy import find_checkpoint, load_checkpoint_payload, load_policy
+    from colloidnav.services.report.provenance import provenance
     from colloidnav.services.report.references import training_setup
 
     torch.set_num_threads(1)
     path = find_checkpoint(source)
-    config = load_checkpoint_payload(path).get("config", {})
+    payload = load_checkpoint_payload(path)
+    config = payload.get("config", {})
     env = config.get("env", {}) if isinstance(config, dict) else {}
     physics = env.get("physics") if isinstance(env, dict) else None
-    return load_policy(path), str(path), training_setup(config), physics
+    return load_policy(path), provenance(path, payload), training_setup(config), physics
 
 
-def _policy(args: argparse.Namespace) -> tuple[Any, str | None, dict[str, Any] | None,
-                                               str | None]:
-    """(policy, checkpoint path, its training setup, physics preset named by its config)."""
+def _policy(args: argparse.Namespace) -> tuple[Any, dict[str, Any] | None,
+                                               dict[str, Any] | None, str | None]:
+    """(policy, its provenance, its training setup, physics preset named by its config)."""
     from colloidnav.common.baselines.policies import make_policy
 
     if args.policy != "drl":
@@ -120,11 +124,18 @@ def _steps(ctx: Context, run_dir: Path | None) -> dict[str, Callable[[], dict[st
 
 
 def _command(args: argparse.Namespace) -> str:
-    """The command line that reproduces this report."""
+    """The command line that reproduces this report, its paths written without the machine's
+    folders (relative to the working folder, or the folder's name: `provenance.shown_path`)."""
+    from colloidnav.services.report.provenance import shown_path, shown_source
+
     parts = ["colloidnav", "report"]
     for flag in ("run", "checkpoint", "baseline", "out", "policy", "physics", "only"):
         value = getattr(args, flag)
         if value is not None and not (flag == "policy" and value == "drl"):
+            if flag in ("run", "checkpoint", "baseline"):
+                value = shown_source(value)
+            elif flag == "out":
+                value = shown_path(value)
             parts += [f"--{flag}", str(value)]
     parts += ["--quick"] * args.quick + ["--skip-mdp"] * args.skip_mdp
     if args.seed:
@@ -151,10 +162,10 @@ def run(args: argparse.Namespace) -> int:
     t0 = time.perf_counter()
     progress = Progress(args.quiet)
     try:
-        policy, checkpoint, setup, run_physics = _policy(args)
-        baseline = baseline_path = baseline_setup = None
+        policy, source, setup, run_physics = _policy(args)
+        baseline = baseline_source = baseline_setup = None
         if args.baseline is not None:
-            baseline, baseline_path, baseline_setup, _ = _agent(args.baseline)
+            baseline, baseline_source, baseline_setup, _ = _agent(args.baseline)
         physics = args.physics or run_physics or "default"
         params = physics_preset(physics)
         wanted = STEPS if args.only is None else tuple(x.strip() for x in args.only.split(","))
@@ -189,9 +200,9 @@ def run(args: argparse.Namespace) -> int:
         progress(f"{name}: done in {seconds[name]:.1f} s")
     summary: dict[str, Any] = {
         "command": _command(args),
-        "policy": args.policy, "checkpoint": checkpoint, "physics": physics,
+        "policy": args.policy, "provenance": source, "physics": physics,
         "training": setup, "label": ctx.agent_label,
-        "baseline": {"checkpoint": baseline_path, "training": baseline_setup,
+        "baseline": {"provenance": baseline_source, "training": baseline_setup,
                      "label": ctx.baseline_label} if baseline is not None else None,
         "vmax": params.vmax, "control_interval_tau": params.control_interval,
         "quick": args.quick, "seed": args.seed, "wanted_L_s": list(sizes.lengths),

@@ -39,10 +39,9 @@ def reference_policy(who: str, obstacle_map: Any) -> Policy:
     if who not in ("geodesic", "explorer"):
         raise ValueError(f"unknown reference {who!r}; choose from {', '.join(REFERENCES)}")
     from colloidnav.common.baselines.explorer import explorer_for
-    from colloidnav.common.baselines.teacher import GeodesicPolicy, make_cone
-    from colloidnav.common.config import ActorConfig
+    from colloidnav.common.baselines.teacher import FreeSpaceMDPCone, GeodesicPolicy
 
-    cone = make_cone(ActorConfig())
+    cone = FreeSpaceMDPCone()
     return explorer_for(obstacle_map, cone) if who == "explorer" else GeodesicPolicy(
         obstacle_map, cone)
 
@@ -66,8 +65,8 @@ def training_setup(config: Any) -> dict[str, Any]:
         "maps": list(maps) if isinstance(maps, list | tuple) else None,
         "map_weights": list(weights) if isinstance(weights, list | tuple) else None,
         "teacher": teacher,
-        # runs from before actor.teacher_cone had the fixed cone
-        "teacher_cone": str(actor.get("teacher_cone", "fixed")) if teacher != "none" else None,
+        # the cone a run's config recorded (runs before actor.teacher_cone record none)
+        "teacher_cone": actor.get("teacher_cone") if teacher != "none" else None,
         "teacher_angle": actor.get("teacher_angle") if teacher != "none" else None,
         "teacher_beta": actor.get("teacher_beta") if teacher != "none" else None,
         "margin_weight": margin_weight,

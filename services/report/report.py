@@ -7,6 +7,7 @@ import math
 from pathlib import Path
 from typing import Any
 
+from colloidnav.services.report.provenance import describe
 from colloidnav.services.report.references import REFERENCE_LABELS, REFERENCES, describe_maps
 
 PAPER = {
@@ -203,14 +204,15 @@ def _training_lines(summary: dict[str, Any]) -> list[str]:
     if not setup:
         lines += [f"None: `{summary['policy']}` is a reference policy, not a trained run.", ""]
     else:
-        lines += _setup_table(setup, "evaluated run")
+        lines += _setup_table(setup, "evaluated run", summary.get("provenance"))
     base = summary.get("baseline")
     if base and base.get("training"):
-        lines += _setup_table(base["training"], f"baseline (`{base['checkpoint']}`)")
+        lines += _setup_table(base["training"], "baseline", base.get("provenance"))
     return lines
 
 
-def _setup_table(setup: dict[str, Any], who: str) -> list[str]:
+def _setup_table(setup: dict[str, Any], who: str,
+                 source: dict[str, Any] | None = None) -> list[str]:
     note = "" if setup.get("recorded") else (" (the checkpoint's config names no teacher or "
                                              "margin: an older run, the paper's method)")
     teacher = setup["teacher"]
@@ -219,6 +221,8 @@ def _setup_table(setup: dict[str, Any], who: str) -> list[str]:
     elif teacher != "none" and setup.get("teacher_angle") is not None:
         teacher += f" (cone {_fmt(setup['teacher_angle'], 0)} degrees)"
     lines = [f"**{who}**: {setup['method']}{note}", ""]
+    if source:
+        lines += [f"From {describe(source)}.", ""]
     return lines + _table(["actor.maps (map_weights)", "teacher", "teacher_beta",
                            "margin_weight"],
                           [[describe_maps(setup), teacher,
@@ -249,9 +253,11 @@ def _success_beside(sc: dict[str, Any]) -> list[str]:
 
 def write_report(summary: dict[str, Any], out: Path) -> None:
     s = summary["sections"]
+    source = summary.get("provenance")
     lines = ["# colloidnav evaluation report", "",
              f"Policy: **{summary['policy']}**"
-             + (f" (checkpoint `{summary['checkpoint']}`)" if summary.get("checkpoint") else "")
+             + (f" (run `{source['run']}`, checkpoint `{source['checkpoint']}`, commit "
+                f"`{source['commit']}`)" if source else "")
              + f"; physics `{summary['physics']}`; seed {summary['seed']}; "
              f"{'quick sizes' if summary['quick'] else 'default sizes'}; "
              f"{summary['runtime_s']:.0f} s on one core.", "",

@@ -1,43 +1,24 @@
-"""The learner's losses: the TD loss per transition (`learner.loss`) and DQfD's large-margin
-loss on teacher-labelled transitions (`learner.margin_weight`).
-
-A TD loss maps the online net's `Prediction` on (s, a) and the TD target y
-(`services.learner.targets`) to one loss per transition; the update weights it by the
-importance weights and averages. Huber and HL-Gauss: `services.learner.experimental`.
-"""
+"""DQfD's large-margin loss on teacher-labelled transitions (`learner.margin_weight`), added
+to the squared TD error of the update (`common.learning.dqn`)."""
 
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any, Protocol
+from typing import Any
 
 import torch
 
+from colloidnav.common.learning.targets import Transitions
 from colloidnav.common.wire.protocol import NO_LABEL
-from colloidnav.services.learner.targets import Transitions
 
 
 @dataclass(frozen=True)
 class Prediction:
     """The online net on the batch's states s."""
 
-    out_BO: torch.Tensor  # the head's raw output (`QNetwork.head_output`)
     q_BA: torch.Tensor  # Q(s, a) of both actions
     q_B: torch.Tensor  # Q(s, a) of the taken actions
     actions_B: torch.Tensor  # the taken actions
-
-
-class TDLoss(Protocol):
-    def __call__(self, pred: Prediction, y_B: torch.Tensor) -> torch.Tensor:
-        """The loss of each transition (B,)."""
-        ...
-
-
-class SquaredError:
-    """(Q(s, a) - y)^2, as the paper's code."""
-
-    def __call__(self, pred: Prediction, y_B: torch.Tensor) -> torch.Tensor:
-        return (pred.q_B - y_B) ** 2
 
 
 class LargeMarginLoss:

@@ -1,44 +1,36 @@
 """The learner's update: Double DQN (the paper's rule) with DQfD's large-margin loss, one
 `update(batch)` at a time.
 
-    y       = the TD target (`learner.td_target`; `services.learner.targets`)
-    loss    = mean_i  w_i * l(Q_online(s_i, a_i), y_i)     (`learner.loss`; `losses`)
-            + the large-margin loss on teacher-labelled transitions (`learner.margin_weight`)
+    y       = R + gamma^n (1 - terminated) Q_target(s_n, argmax_a Q_online(s_n, a))
+                                                        (`common.learning.targets`)
+    loss    = mean_i  w_i * (Q_online(s_i, a_i) - y_i)^2
+            + lambda * the large-margin loss on teacher-labelled transitions
+                                                        (`common.learning.losses`)
 
-`w` are the importance weights of prioritised replay (1 for uniform); the priorities sent
-back are |Q_online(s, a) - y|, plus the margin loss where a teacher labelled s. The variants
-are small objects chosen by the config at construction (`make_td_target`, `make_td_loss`,
-`make_margin_loss`), so `update` has none of their branches; the options that never
-helped live in `services.learner.experimental`.
+R, n, terminated and s_n come with the batch: the replay built them at sample time
+(`common.learning.returns`). `w` are the importance weights of prioritised replay (1 for
+uniform); the priorities sent back are |Q_online(s, a) - y|, plus the margin loss where a
+teacher labelled s.
 """
 
 from __future__ import annotations
 
 import copy
 import dataclasses
-from collections.abc import Callable, Mapping
+from collections.abc import Mapping
 from typing import Any
 
 import numpy as np
 import torch
 from torch import nn
 
-from colloidnav.common.agent.experimental import ValueHistogramHead
-from colloidnav.common.agent.network import NETWORKS, QNetwork, build_network, evaluating
+from colloidnav.common.agent.network import NETWORKS, build_network, evaluating
 from colloidnav.common.agent.qnetwork import N_ACTIONS
-from colloidnav.common.choices import LOSSES, TD_TARGETS
 from colloidnav.common.config import LearnerConfig, ReplayConfig
+from colloidnav.common.learning.losses import LargeMarginLoss, NoMarginLoss, Prediction
+from colloidnav.common.learning.targets import DoubleDQNTarget, Transitions
 from colloidnav.common.params import SENSOR_WIDTH
 from colloidnav.common.wire.protocol import NO_LABEL
-from colloidnav.services.learner.experimental import AdvantageLearningTarget, HLGaussLoss, HuberLoss
-from colloidnav.services.learner.losses import (
-    LargeMarginLoss,
-    NoMarginLoss,
-    Prediction,
-    SquaredError,
-    TDLoss,
-)
-from colloidnav.services.learner.targets import DoubleDQNTarget, TDTarget, Transitions
 
 BATCH_FIELDS = (
     "image", "goal_offset", "action", "reward", "next_image", "next_goal_offset", "terminated",
@@ -48,42 +40,18 @@ BATCH_FIELDS = (
 MAX_N_STEPS = ReplayConfig().n_step
 """Default largest `n_steps` of a batch (replay.n_step's default)."""
 
-TARGETS: dict[str, Callable[[LearnerConfig], TDTarget]] = {
-    "double-dqn": lambda cfg: DoubleDQNTarget(cfg.gamma),
-    "advantage-learning": lambda cfg: AdvantageLearningTarget(cfg.gamma, cfg.advantage_alpha),
-}
-TD_LOSSES: dict[str, Callable[[], TDLoss]] = {"mse": SquaredError, "huber": HuberLoss}
-
 
 def check_config(cfg: LearnerConfig) -> None:
     """ValueError unless the learner settings are usable."""
-    for name, value, known in (("network", cfg.network, NETWORKS), ("loss", cfg.loss, LOSSES),
-                               ("td_target", cfg.td_target, TD_TARGETS)):
-        if value not in known:
-            raise ValueError(f"unknown {name} {value!r}; choose one of {sorted(known)}")
+    if cfg.network not in NETWORKS:
+        raise ValueError(f"unknown network {cfg.network!r}; choose one of {sorted(NETWORKS)}")
     for name in ("target_tau", "acting_tau"):
         if not 0.0 <= getattr(cfg, name) <= 1.0:
             raise ValueError(f"{name} must be in [0, 1] (0 = off), not {getattr(cfg, name)}")
     if cfg.target_update_period < 1:
         raise ValueError("target_update_period must be >= 1")
-    alpha_ok = (0.0 < cfg.advantage_alpha < 1.0 if cfg.td_target == "advantage-learning"
-                else cfg.advantage_alpha == 0.0)
-    if not alpha_ok:
-        raise ValueError(f"advantage_alpha={cfg.advantage_alpha} needs target "
-                         "'advantage-learning' and a value in (0, 1)")
     if cfg.margin < 0.0 or cfg.margin_weight < 0.0:
         raise ValueError("margin and margin_weight must be >= 0")
-
-
-def make_td_target(cfg: LearnerConfig) -> TDTarget:
-    return TARGETS[cfg.td_target](cfg)
-
-
-def make_td_loss(cfg: LearnerConfig, net: QNetwork) -> TDLoss:
-    """`learner.loss`; a network with value histograms (`fast-ray-hl`) learns by HL-Gauss."""
-    if isinstance(net.head, ValueHistogramHead):
-        return HLGaussLoss(net.head)
-    return TD_LOSSES[cfg.loss]()
 
 
 def make_margin_loss(cfg: LearnerConfig) -> LargeMarginLoss | NoMarginLoss:
@@ -166,8 +134,7 @@ class DoubleDQN:
         )
         fused = self.device.type in ("cpu", "cuda")  # one kernel for all parameters
         self.optimizer = torch.optim.Adam(self.online.parameters(), lr=config.lr, fused=fused)
-        self.td_target = make_td_target(config)
-        self.td_loss = make_td_loss(config, self.online)
+        self.td_target = DoubleDQNTarget(config.gamma)
         self.margin_loss = make_margin_loss(config)
         self.updates = 0
 
@@ -183,10 +150,9 @@ class DoubleDQN:
             return self._skipped(t)
         with torch.no_grad(), evaluating(self.online):
             y_B = self.td_target(self.online, self.target_net, t)
-        out_BO = self.online.head_output(t.image, t.goal_offset)
-        q_BA = self.online.head.q_values(out_BO)
-        pred = Prediction(out_BO, q_BA, q_BA.gather(1, t.action[:, None]).squeeze(1), t.action)
-        loss = (t.weights * self.td_loss(pred, y_B)).mean()
+        q_BA = self.online(t.image, t.goal_offset)
+        pred = Prediction(q_BA, q_BA.gather(1, t.action[:, None]).squeeze(1), t.action)
+        loss = (t.weights * (pred.q_B - y_B) ** 2).mean()
         priority_B = (pred.q_B.detach() - y_B).abs().float()
         loss, priority_B, stats = self.margin_loss.add_to(loss, priority_B, pred, t)
 

@@ -1,23 +1,22 @@
-"""The TD target y of the Bellman update, one class per rule (`learner.td_target`).
+"""The TD target y of the Bellman update.
 
-The replay server builds the return side of y and the learner's target class the bootstrap:
-`services.replay.buffer.ReplayBuffer._n_step_return` gives each sampled transition its
-n-step return R (the sparse reward gamma^(k-1) on arrival at step k, 0 otherwise, plus
-any shaping), its step count n, whether it `terminated` (reached its goal) and the state
-s_n it ends in (`next_image`, `next_goal_offset`); a class here completes
+The replay builds the return side of y and the learner the bootstrap:
+`common.learning.returns.n_step_return` gives each sampled transition its n-step return R
+(the sparse reward gamma^(k-1) on arrival at step k, 0 otherwise), its step count n,
+whether it `terminated` (reached its goal) and the state s_n it ends in (`next_image`,
+`next_goal_offset`); `DoubleDQNTarget` completes
 
     y = R + gamma^n * (1 - terminated) * bootstrap(s_n)
 
 Truncation is not termination: a transition cut off by the time limit still bootstraps.
 A target is called under `torch.no_grad()` with the online net in eval mode (BatchNorm on
 running statistics, like acting; the paper's code left it in train mode everywhere, which
-makes y depend on the batch). Advantage learning: `services.learner.experimental`.
+makes y depend on the batch).
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Protocol
 
 import torch
 from torch import nn
@@ -39,19 +38,13 @@ class Transitions:
     teacher_action: torch.Tensor  # int64 (B,): the teacher's action in s, or NO_LABEL
 
 
-class TDTarget(Protocol):
-    def __call__(self, online: nn.Module, target_net: nn.Module, t: Transitions) -> torch.Tensor:
-        """y (B,) for the batch: `online` and `target_net` are the two Q-networks."""
-        ...
-
-
 class DoubleDQNTarget:
     """Double DQN (van Hasselt et al. 2016), the paper's rule: the online net picks the next
     action, the target net evaluates it,
 
         y = R + gamma^n * (1 - terminated) * Q_target(s_n, argmax_a Q_online(s_n, a)),
 
-    R, n, terminated and s_n as `services.replay.buffer.ReplayBuffer._n_step_return` built
+    R, n, terminated and s_n as `common.learning.returns.n_step_return` built
     them (the batch's reward, n_steps, terminated, next_image and next_goal_offset).
     """
 

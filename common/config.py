@@ -14,6 +14,13 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from colloidnav.common.params import SENSOR_WIDTH
+
+REPLAY_ADDRESS = "tcp://127.0.0.1:5555"
+"""The replay server's default endpoint (its bind, and where actors and the learner go)."""
+WEIGHTS_ADDRESS = "tcp://127.0.0.1:5556"
+"""The learner's default weight broadcast endpoint (its bind, and where actors listen)."""
+
 
 def opt(default: Any, doc: str) -> Any:
     """A config field whose one-line documentation travels with it."""
@@ -26,7 +33,7 @@ def opt(default: Any, doc: str) -> Any:
 class EnvConfig:
     physics: str = opt("default", "physics preset: 'default' (Dt = 4/3) or 'low-noise' (0.133)")
     max_episode_steps: int = opt(500, "control steps before an episode is truncated (50 tau)")
-    sensor_width: int = opt(30, "W: body-frame image size in a")
+    sensor_width: int = opt(SENSOR_WIDTH, "W: body-frame image size in a")
     proxy: str = opt(
         "seen",
         "proxy target the network observes: 'seen' (towards the farthest point it can see of "
@@ -75,8 +82,9 @@ class ActorConfig:
 class ReplayConfig:
     capacity: int = opt(500_000, "transitions kept (FIFO eviction)")
     prioritized: bool = opt(True, "proportional prioritised sampling (else uniform)")
-    alpha: float = opt(0.6, "priority exponent")
-    beta: float = opt(0.4, "importance-weight exponent")
+    priority_exponent: float = opt(0.6, "alpha of prioritised replay: P(i) ~ p_i^alpha")
+    importance_exponent: float = opt(
+        0.4, "beta of prioritised replay: importance weights w_i = (N P(i))^-beta / max w")
     her_k: float = opt(
         1.0, "hindsight 'future' ratio: k relabelled per original (relabelled goals carry no "
         "teacher label; the paper's method ran 4)"
@@ -86,7 +94,9 @@ class ReplayConfig:
     )
     min_size: int = opt(2_000, "transitions stored before any sample is served")
     samples_per_insert: float = opt(4.0, "target ratio of sampled to inserted transitions")
-    error_buffer: float = opt(200_000.0, "tolerance of the ratio, in transitions")
+    ratio_tolerance: float = opt(
+        200_000.0, "how far, in sampled transitions, the replay lets samples run ahead of or "
+        "behind samples_per_insert before it holds inserts or samples back")
     snapshot_interval_s: float = opt(120.0, "seconds between snapshots to disk")
     wal: bool = opt(
         True,
@@ -205,6 +215,13 @@ RETIRED: dict[tuple[str, str], tuple[Any, str]] = {
 """Keys that are gone -> (the one value still accepted and ignored, None: any; why), so the
 config files that earlier runs saved still load, and any other value gets one line."""
 
+RENAMED: dict[tuple[str, str], str] = {
+    ("replay", "alpha"): "priority_exponent",
+    ("replay", "beta"): "importance_exponent",
+    ("replay", "error_buffer"): "ratio_tolerance",
+}
+"""Keys under an earlier name -> their name now; config files with the old name still load."""
+
 RETIRED_NETWORKS = ("fast-ray-wide", "fast-ray-dueling", "fast-ray-dau", "fast-ray-hl",
                     "fast-ray-memory", "fast-ray-trail")
 """learner.network values that are gone (`retired_network_message`)."""
@@ -233,6 +250,7 @@ def apply(config: Config, overrides: dict[str, dict[str, Any]]) -> Config:
             raise ConfigError(f"unknown config section [{section}]")
         target = getattr(config, section)
         for key, value in values.items():
+            key = RENAMED.get((section, key), key)
             if _retired(section, key, value):
                 continue
             if not hasattr(target, key):

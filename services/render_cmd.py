@@ -17,6 +17,7 @@ from typing import Any
 import numpy as np
 
 from colloidnav.common.cliutil import UsageError
+from colloidnav.common.config import EnvConfig
 from colloidnav.common.params import PRESETS
 from colloidnav.common.sim.tasks import DEFAULT_DISTANCE_RANGE
 
@@ -34,7 +35,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="the k-th episode (from 0) draws its task and noise from S + k")
     parser.add_argument("--distance", type=float, nargs=2, default=list(DEFAULT_DISTANCE_RANGE),
                         metavar=("MIN", "MAX"), help="start-target distance range (a)")
-    parser.add_argument("--max-steps", type=int, default=500, metavar="N",
+    parser.add_argument("--max-steps", type=int, default=EnvConfig().max_episode_steps,
+                        metavar="N",
                         help="control steps before an episode is cut off")
     parser.add_argument("--physics", default=None, choices=sorted(PRESETS),
                         help="physics preset (default: the run's, else 'default')")

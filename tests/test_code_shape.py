@@ -1,5 +1,6 @@
-"""The shape of the code: small files, roles that import only `common`, no import cycles, and
-one import name (`colloidnav`) for everything the project installs."""
+"""The shape of the code: small files that each say their one job, roles that import only
+`common`, no import cycles, and one import name (`colloidnav`) for everything the project
+installs."""
 
 from __future__ import annotations
 
@@ -9,6 +10,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 ROLES = ("actor", "learner", "replay", "evaluator", "report")
 MAX_LINES = 500
+MAX_JOB = 420
 
 
 def modules() -> dict[str, Path]:
@@ -51,6 +53,16 @@ def test_every_module_is_under_500_lines() -> None:
     long = {name: n for name, path in modules().items()
             if (n := len(path.read_text().splitlines())) >= MAX_LINES}
     assert not long, f"modules of {MAX_LINES} lines or more: {long}"
+
+
+def test_every_module_opens_with_the_one_job_it_does() -> None:
+    """A module's opening docstring says what it is for in one short paragraph (at most
+    MAX_JOB characters): a module whose job takes longer to say does more than one."""
+    for name, path in modules().items():
+        doc = ast.get_docstring(ast.parse(path.read_text()))
+        assert doc, f"{name} has no opening docstring saying what it is for"
+        job = doc.split("\n\n")[0]
+        assert len(job) <= MAX_JOB, f"{name}: its job takes {len(job)} characters to say"
 
 
 def test_each_role_imports_only_common_and_itself() -> None:

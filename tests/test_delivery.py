@@ -161,7 +161,7 @@ def test_queue_full_refusals_are_retried_with_backoff_until_stored():
     """The server holds one insert back and refuses more (queue_full): the client resends
     them after a backoff instead of failing, and all arrive once a learner samples."""
     config = ServerConfig(bind="tcp://127.0.0.1:*", capacity=10_000, max_pending_inserts=1,
-                          samples_per_insert=1.0, min_size=1, error_buffer=0.0, seed=0)
+                          samples_per_insert=1.0, min_size=1, ratio_tolerance=0.0, seed=0)
     with serve_in_thread(config) as server:
         client = ReplayClient(server.endpoint, timeout_s=5, max_in_flight=4)
         learner = ReplayClient(server.endpoint, timeout_s=5, prefetch=1)

@@ -288,7 +288,7 @@ def test_held_back_sample_requests_are_capped_and_the_evicted_one_is_answered() 
 
 def test_held_back_inserts_are_capped_in_number() -> None:
     server = _server(max_pending_inserts=1, min_size=1, samples_per_insert=1.0,
-                     error_buffer=0.0)
+                     ratio_tolerance=0.0)
     try:
         rng = np.random.default_rng(0)
         for rid in (1, 2, 3):  # 1 is stored, then the limiter holds inserts back

@@ -203,7 +203,7 @@ def test_the_replay_client_raises_a_rate_limited_call_and_goes_on() -> None:
 
 
 def test_the_buffer_clamps_priorities_it_is_sent() -> None:
-    buffer = ReplayBuffer(64, sampling=SamplingConfig(alpha=1.0, her_k=0), seed=0)
+    buffer = ReplayBuffer(64, sampling=SamplingConfig(priority_exponent=1.0, her_k=0), seed=0)
     chunk = synthetic_chunk(np.random.default_rng(3), 32)
     buffer.insert(chunk)
     ids = chunk.id[:4]

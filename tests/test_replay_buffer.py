@@ -61,16 +61,16 @@ def test_default_capacity_fits_in_300_mb():
 
 def test_importance_weights_match_the_formula():
     rng = np.random.default_rng(1)
-    cfg = SamplingConfig(prioritized=True, alpha=0.7, beta=0.5, her_k=0)
+    cfg = SamplingConfig(prioritized=True, priority_exponent=0.7, importance_exponent=0.5, her_k=0)
     buffer = ReplayBuffer(64, sampling=cfg, seed=1)
     buffer.insert(episode_chunk(0, np.arange(40), 0, rng))
     td = rng.uniform(0, 3, 40)
     assert buffer.update_priorities(np.arange(40, dtype=np.uint64), td) == 40
     batch = buffer.sample(256)
-    p = (td + PRIORITY_EPS) ** cfg.alpha
+    p = (td + PRIORITY_EPS) ** cfg.priority_exponent
     prob = p / p.sum()
     n = 40
-    w = (n * prob) ** -cfg.beta
+    w = (n * prob) ** -cfg.importance_exponent
     expected = (w / w.max())[batch["ids"].astype(int)]
     np.testing.assert_allclose(batch["weights"], expected, rtol=1e-5)
     # Frequent (high-priority) transitions are drawn more often.
@@ -87,7 +87,7 @@ def test_uniform_sampling_has_unit_weights():
 
 def test_priority_updates_for_evicted_ids_are_ignored():
     rng = np.random.default_rng(3)
-    buffer = ReplayBuffer(50, sampling=SamplingConfig(alpha=1.0, her_k=0), seed=3)
+    buffer = ReplayBuffer(50, sampling=SamplingConfig(priority_exponent=1.0, her_k=0), seed=3)
     buffer.insert(episode_chunk(0, np.arange(50), 0, rng))
     buffer.insert(episode_chunk(1, np.arange(20), 1000, rng))  # evicts ids 0..19
     before = buffer.tree.leaf_values()
@@ -200,7 +200,7 @@ def test_hindsight_survives_eviction_of_an_episode_start():
 
 def test_snapshot_round_trip_restores_order_priorities_and_counters(tmp_path):
     rng = np.random.default_rng(7)
-    cfg = SamplingConfig(alpha=1.0, her_k=4)
+    cfg = SamplingConfig(priority_exponent=1.0, her_k=4)
     buffer, limiter = ReplayBuffer(80, sampling=cfg), SampleToInsertRatio(2.0, 10, 50.0)
     for e in range(4):
         buffer.insert(episode_chunk(e, np.arange(30), 100 * e, rng))

@@ -39,7 +39,7 @@ def chunks(n, size=50):
 
 
 def test_ratio_bounds_like_reverb():
-    limiter = SampleToInsertRatio(samples_per_insert=2.0, min_size=10, error_buffer=5)
+    limiter = SampleToInsertRatio(samples_per_insert=2.0, min_size=10, tolerance=5)
     assert limiter.can_insert(0) and not limiter.can_sample(9)
     limiter.inserted(10)  # diff 20 = 2 * 10: exactly on target
     assert limiter.can_insert(10) and limiter.can_sample(10)
@@ -47,14 +47,14 @@ def test_ratio_bounds_like_reverb():
     assert not limiter.can_insert(13) and limiter.can_sample(13)
     limiter.sampled(12)  # diff 14 < 15: the actors lag
     assert limiter.can_insert(13) and not limiter.can_sample(13)
-    off = SampleToInsertRatio(samples_per_insert=0, min_size=1, error_buffer=0.0)
+    off = SampleToInsertRatio(samples_per_insert=0, min_size=1, tolerance=0.0)
     off.inserted(1)
     off.sampled(10**6)
     assert off.can_insert(1) and off.can_sample(1)
 
 
 def test_inserts_wait_while_samples_lag():
-    with running_server(samples_per_insert=1.0, min_size=100, error_buffer=100) as ep:
+    with running_server(samples_per_insert=1.0, min_size=100, ratio_tolerance=100) as ep:
         client = ReplayClient(ep, timeout_s=5, max_in_flight=10, prefetch=1)
         for chunk in chunks(6):
             client.insert(chunk)
@@ -70,7 +70,7 @@ def test_inserts_wait_while_samples_lag():
 
 
 def test_samples_wait_while_inserts_lag():
-    with running_server(samples_per_insert=1.0, min_size=100, error_buffer=100) as ep:
+    with running_server(samples_per_insert=1.0, min_size=100, ratio_tolerance=100) as ep:
         client = ReplayClient(ep, timeout_s=5, max_in_flight=10, prefetch=1)
         feed = chunks(10)
         client.insert(next(feed))
@@ -134,7 +134,7 @@ def test_heartbeats_list_actors_and_prefetching_sampler_serves_batches():
 def test_client_notices_a_restarted_server_and_carries_on():
     """A new server process on the same address answers pings, but never the requests the
     old one held: the client must notice (instance id), drop them and reconnect."""
-    held = dict(samples_per_insert=1.0, min_size=100, error_buffer=10)
+    held = dict(samples_per_insert=1.0, min_size=100, ratio_tolerance=10)
     source = chunks(20)
     with running_server(**held) as endpoint:
         client = ReplayClient(endpoint, timeout_s=2, max_in_flight=4, prefetch=1)

@@ -13,6 +13,7 @@ from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
+from colloidnav.common.config import EnvConfig
 from colloidnav.common.params import SENSOR_WIDTH, PhysicsParams
 from colloidnav.common.sim import rollout
 from colloidnav.common.sim.physics import GridMap
@@ -167,7 +168,7 @@ def run_episodes(
     goals: np.ndarray,
     params: PhysicsParams,
     rng: np.random.Generator,
-    max_steps: int = 500,
+    max_steps: int = EnvConfig().max_episode_steps,
     record: bool = False,
 ) -> dict[str, np.ndarray]:
     """Run N episodes side by side until each particle reaches its goal or max_steps pass.

@@ -21,9 +21,9 @@ class SamplingConfig:
 
     prioritized: bool = _REPLAY.prioritized
     """Proportional prioritised sampling; False samples uniformly."""
-    alpha: float = _REPLAY.alpha
-    """Priority exponent: P(i) ~ p_i^alpha."""
-    beta: float = _REPLAY.beta
+    priority_exponent: float = _REPLAY.priority_exponent
+    """alpha: P(i) ~ p_i^alpha."""
+    importance_exponent: float = _REPLAY.importance_exponent
     """Importance-weight exponent: w_i = (N P(i))^-beta / max_j w_j."""
     her_k: float = _REPLAY.her_k
     """HER "future" ratio: a transition is relabelled with probability k / (k + 1)."""
@@ -43,5 +43,6 @@ class SamplingConfig:
     def from_config(cls, config: Config) -> SamplingConfig:
         """The one mapping from a run's config to the replay's sampling."""
         r = config.replay
-        return cls(prioritized=r.prioritized, alpha=r.alpha, beta=r.beta, her_k=r.her_k,
+        return cls(prioritized=r.prioritized, priority_exponent=r.priority_exponent,
+                   importance_exponent=r.importance_exponent, her_k=r.her_k,
                    n_step=r.n_step, gamma=config.learner.gamma)

@@ -17,6 +17,7 @@ from gymnasium import spaces
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
+from colloidnav.common.config import ActorConfig, EnvConfig
 from colloidnav.common.params import SENSOR_WIDTH, PhysicsParams, physics_preset
 from colloidnav.common.sim.mapgen import MAP_FAMILIES, get_map
 from colloidnav.common.sim.maps import ObstacleMap, load_map
@@ -29,6 +30,7 @@ from colloidnav.common.sim.tasks import DEFAULT_DISTANCE_RANGE, FreshMaps, sampl
 __all__ = ["ColloidNavEnv", "ColloidNavVectorEnv", "compute_reward", "render_frame"]
 
 RENDER_MODES = ("rgb_array",)
+_ENV, _ACTOR = EnvConfig(), ActorConfig()  # the defaults of the settings the envs take
 
 
 def resolve_map(
@@ -94,7 +96,7 @@ class ColloidNavEnv(gym.Env):
         *,
         map_path: str | None = None,
         physics: PhysicsParams | str = "default",
-        max_episode_steps: int = 500,
+        max_episode_steps: int = _ENV.max_episode_steps,
         distance_range: tuple[float, float] = DEFAULT_DISTANCE_RANGE,
         sensor_width: int = SENSOR_WIDTH,
         channel_first: bool = False,
@@ -223,12 +225,12 @@ class ColloidNavVectorEnv(VectorEnv):
         obstacle_map: ObstacleMap | str | None = None,
         map_weights: Sequence[float] | None = None,
         physics: PhysicsParams | str = "default",
-        max_episode_steps: int = 500,
+        max_episode_steps: int = _ENV.max_episode_steps,
         distance_range: tuple[float, float] = DEFAULT_DISTANCE_RANGE,
         sensor_width: int = SENSOR_WIDTH,
         channel_first: bool = False,
-        fresh_map_slots: int = 4,
-        episodes_per_map: int = 8,
+        fresh_map_slots: int = _ACTOR.fresh_map_slots,
+        episodes_per_map: int = _ACTOR.episodes_per_map,
         proxy: str = DEFAULT_PROXY,
     ) -> None:
         if obstacle_map is not None:  # the keyword gymnasium.make_vec passes from the registry

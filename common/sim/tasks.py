@@ -7,11 +7,13 @@ from collections.abc import Callable
 
 import numpy as np
 
+from colloidnav.common.config import EvaluatorConfig
 from colloidnav.common.sim.maps import ObstacleMap
 
 __all__ = ["DEFAULT_DISTANCE_RANGE", "FreshMaps", "sample_tasks"]
 
-DEFAULT_DISTANCE_RANGE = (20.0, 40.0)
+_LO, _HI = EvaluatorConfig().distance_range
+DEFAULT_DISTANCE_RANGE: tuple[float, float] = (float(_LO), float(_HI))
 """Start-goal distance of random tasks, in a (the evaluation range)."""
 
 def sample_tasks(

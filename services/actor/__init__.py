@@ -1,0 +1,2 @@
+"""The actor role: particles simulated with epsilon-greedy policies, their transitions
+streamed to the replay."""

@@ -38,7 +38,7 @@ from colloidnav.common.agent.network import build_network
 from colloidnav.common.agent.policy import QNetworkPolicy, load_policy
 from colloidnav.common.baselines.mdp import MDPPolicy, MDPResult, solve_map
 from colloidnav.common.baselines.policies import Policy, run_episodes
-from colloidnav.common.config import EnvConfig, EvaluatorConfig
+from colloidnav.common.config import EnvConfig, EvaluatorConfig, LearnerConfig
 from colloidnav.common.params import PhysicsParams
 from colloidnav.common.sim.mapgen import get_map
 from colloidnav.common.sim.maps import ObstacleMap
@@ -57,7 +57,7 @@ class Settings:
     rounds: int = 4
     updates: int = 4000
     batch: int = 256
-    lr: float = 3e-4
+    lr: float = LearnerConfig().lr
     explore: float = 0.1
     """Share of random actions while collecting (states off the expert's path)."""
     collect_steps: int = 300
@@ -232,17 +232,17 @@ def save_policy(policy: QNetworkPolicy, path: Path, updates: int) -> None:
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    a = parser.add_argument
-    a("--maps", default="TrainA,TrainB", help="known maps the MDP plans on (comma-separated)")
-    a("--targets", type=int, default=Settings.targets, help="planned targets per map")
-    a("--starts", type=int, default=Settings.starts, help="starts per target per round")
-    a("--rounds", type=int, default=Settings.rounds, help="DAgger rounds (the first: expert)")
-    a("--updates", type=int, default=Settings.updates, help="gradient steps per round")
-    a("--eval-maps", default="FreeSpace,Rectangles,Reentrant,Moon",
+    add = parser.add_argument
+    add("--maps", default="TrainA,TrainB", help="known maps the MDP plans on (comma-separated)")
+    add("--targets", type=int, default=Settings.targets, help="planned targets per map")
+    add("--starts", type=int, default=Settings.starts, help="starts per target per round")
+    add("--rounds", type=int, default=Settings.rounds, help="DAgger rounds (the first: expert)")
+    add("--updates", type=int, default=Settings.updates, help="gradient steps per round")
+    add("--eval-maps", default="FreeSpace,Rectangles,Reentrant,Moon",
       help="maps to score the imitation on (the training maps are added)")
-    a("--checkpoint", default=None, help="a DQN run or checkpoint to score on the same tasks")
-    a("--out", default="runs/bench-imitation", help="folder for results.json and checkpoint")
-    a("--seed", type=int, default=0, help="seed of targets, starts and the network")
+    add("--checkpoint", default=None, help="a DQN run or checkpoint to score on the same tasks")
+    add("--out", default="runs/bench-imitation", help="folder for results.json and checkpoint")
+    add("--seed", type=int, default=0, help="seed of targets, starts and the network")
 
 
 def run(args: argparse.Namespace) -> int:

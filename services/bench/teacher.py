@@ -44,12 +44,12 @@ MDP_MAX_CELLS = 100 * 100
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    a = parser.add_argument
-    a("--maps", default="FreeSpace,TrainA,TrainB,Procedural," + ",".join(TEST_MAPS),
+    add = parser.add_argument
+    add("--maps", default="FreeSpace,TrainA,TrainB,Procedural," + ",".join(TEST_MAPS),
       help="maps to score, comma-separated")
-    a("--episodes", type=int, default=300, help="tasks per map (the evaluator's, seed --seed)")
-    a("--seed", type=int, default=5, help="seed of the tasks")
-    a("--mdp-targets", type=int, default=4, help="targets planned per map for the MDP (0: none)")
+    add("--episodes", type=int, default=300, help="tasks per map (the evaluator's, seed --seed)")
+    add("--seed", type=int, default=5, help="seed of the tasks")
+    add("--mdp-targets", type=int, default=4, help="targets planned per map for the MDP (0: none)")
 
 
 def _score(policy: Policy, m: ObstacleMap, starts: np.ndarray, goals: np.ndarray,

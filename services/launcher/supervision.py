@@ -6,15 +6,18 @@ budget, children that die with the launcher, and the run folder's lock.
   default, `train --stable-after`) counts as stable: its next exit starts a new streak at 1 s.
 - **Crash budget.** `budget` (`train --max-restarts`, 10 by default) restarts are allowed in
   one streak; the next exit of that child stops the run (`train` exits 1, naming the child
-  and its last exit status). A stable run gives the whole budget back, so a long training
-  survives occasional crashes while a child that cannot start stops it within minutes.
+  and its last exit status). A stable run gives the streak's budget back, so a long training
+  survives occasional crashes while a child that cannot start stops it within minutes. Over
+  the whole run a child gets at most `LIFETIME_FACTOR` times that many restarts in all
+  (`lifetime_budget`): one that crashes just after each stable spell stops the run too.
 - **Dying with the launcher.** Each child asks the kernel (Linux prctl PR_SET_PDEATHSIG) for
   a signal when the launcher dies, even by kill -9: SIGTERM for the replay server and the
   learner (they write their final snapshot and checkpoint, as on a normal stop), SIGKILL
   for actors and the evaluator (they hold nothing worth saving).
 - **The run folder's lock.** `RUN/train.lock` is held (flock) by the launcher and inherited
   by its children, so a second `train` or `train --resume` on the folder exits 2 naming the
-  holder's pid, also while the children of a launcher that died are still stopping.
+  holder's pid, also while the children of a launcher that died are still stopping. On a
+  file system without locks `train` exits 2 too: it does not run unguarded.
 """
 
 from __future__ import annotations
@@ -42,6 +45,8 @@ BACKOFF_MAX_S = 30.0
 """Longest delay between restarts."""
 STABLE_AFTER_S = 60.0
 """Seconds a child must stay up for its next exit to start a new streak."""
+LIFETIME_FACTOR = 10
+"""A child's restarts over the whole run are capped at this many times its streak budget."""
 LOCK_NAME = "train.lock"
 PR_SET_PDEATHSIG = 1
 DEATH_SIGNALS = {"replay": signal.SIGTERM, "learner": signal.SIGTERM}
@@ -70,15 +75,23 @@ class Backoff:
     max_s: float = BACKOFF_MAX_S
     streak: int = 0
     """Restarts since the child's last stable run."""
+    total: int = 0
+    """Restarts over the whole run."""
+
+    @property
+    def lifetime_budget(self) -> int:
+        return LIFETIME_FACTOR * self.budget
 
     def after_exit(self, uptime_s: float) -> float | None:
-        """Seconds to wait before the next start, or None when the budget is spent."""
+        """Seconds to wait before the next start, or None when a budget is spent (the
+        streak's, or the run's `lifetime_budget`)."""
         if uptime_s >= self.stable_s:
             self.streak = 0
-        if self.streak >= self.budget:
+        if self.streak >= self.budget or self.total >= self.lifetime_budget:
             return None
         delay = min(self.max_s, self.base_s * 2.0 ** self.streak)
         self.streak += 1
+        self.total += 1
         return delay
 
 
@@ -160,9 +173,10 @@ class RunLock:
         except OSError as e:
             if e.errno not in (errno.EAGAIN, errno.EACCES):  # a file system without locks
                 os.close(fd)
-                log.warning("cannot lock %s (%s): a second train on this folder is not "
-                            "kept off", self.path, e.strerror)
-                return
+                raise UsageError(f"cannot lock {self.path} ({e.strerror}): this file system "
+                                 "has no working locks, so a second train on the folder "
+                                 "could not be kept off; choose a --run-dir on a local "
+                                 "disk") from None
             holder = os.pread(fd, 32, 0).decode(errors="replace").strip()
             os.close(fd)
             raise UsageError(self._in_use(holder)) from None

@@ -285,9 +285,12 @@ class Launcher:
                 if delay is None:  # the crash budget is spent
                     b = child.backoff
                     tries = f"{b.streak} restart{'' if b.streak == 1 else 's'}"
+                    why = (f"after {tries} in a row, none up for {b.stable_s:g} s "
+                           f"(--max-restarts {b.budget})" if b.streak >= b.budget else
+                           f"after {b.total} restarts in this run (at most "
+                           f"{b.lifetime_budget}: 10 x --max-restarts)")
                     self.failed = (f"{child.name} keeps failing: {exit_description(code)} "
-                                   f"after {tries} in a row, none up for {b.stable_s:g} s "
-                                   f"(--max-restarts {b.budget}); log: {child.log_path}")
+                                   f"{why}; log: {child.log_path}")
                     self.log(self.failed, logging.ERROR)
                     self.stop_requested = True
                     child.next_start = math.inf

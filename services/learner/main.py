@@ -36,7 +36,13 @@ from prometheus_client import CollectorRegistry, Counter, Gauge
 
 from colloidnav.common.agent.network import state_dict_to_numpy
 from colloidnav.common.cliutil import apply_env_defaults
-from colloidnav.common.config import Config, add_config_arguments, load_config
+from colloidnav.common.config import (
+    REPLAY_ADDRESS,
+    WEIGHTS_ADDRESS,
+    Config,
+    add_config_arguments,
+    load_config,
+)
 from colloidnav.common.learning import build_learner
 from colloidnav.common.logsetup import add_logging_arguments, setup_logging
 from colloidnav.common.metrics import register_service_metrics, serve_metrics
@@ -80,18 +86,19 @@ SKIP_REASONS = {
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_config_arguments(parser)
-    a = parser.add_argument
-    a("--replay", default="tcp://127.0.0.1:5555", help="replay server address")
-    a("--bind", default="tcp://127.0.0.1:5556",
+    add = parser.add_argument
+    add("--replay", default=REPLAY_ADDRESS, help="replay server address")
+    add("--bind", default=WEIGHTS_ADDRESS,
       help="PUB endpoint the weights are published on (tcp://0.0.0.0:PORT: every interface)")
-    a("--checkpoint-dir", type=Path, default=None, help="checkpoint folder (none: no checkpoints)")
-    a("--resume", action="store_true", help="continue from the newest checkpoint, if any")
-    a("--device", default=None, help="override learner.device: cpu, cuda, cuda:N, auto")
-    a("--metrics-port", type=int, default=0, help="Prometheus port (0 = any free; -1 = off)")
-    a("--max-updates", type=int, default=None, help="stop after this many updates in total")
+    add("--checkpoint-dir", type=Path, default=None,
+        help="checkpoint folder (none: no checkpoints)")
+    add("--resume", action="store_true", help="continue from the newest checkpoint, if any")
+    add("--device", default=None, help="override learner.device: cpu, cuda, cuda:N, auto")
+    add("--metrics-port", type=int, default=0, help="Prometheus port (0 = any free; -1 = off)")
+    add("--max-updates", type=int, default=None, help="stop after this many updates in total")
     add_key_arguments(parser)
     add_logging_arguments(parser)
-    a("--torch-threads", type=int, default=1,
+    add("--torch-threads", type=int, default=1,
       help="torch intra-op CPU threads (1: the actors keep the other cores)")
     apply_env_defaults(parser)
 

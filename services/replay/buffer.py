@@ -108,7 +108,7 @@ class ReplayBuffer:
     # ------------------------------------------------------------ priorities
 
     def _leaf_priority(self, priority: np.ndarray | float) -> np.ndarray | float:
-        return (np.asarray(priority) + PRIORITY_EPS) ** self.sampling.alpha
+        return (np.asarray(priority) + PRIORITY_EPS) ** self.sampling.priority_exponent
 
     def update_priorities(self, ids: np.ndarray, priorities: np.ndarray) -> int:
         """Set priorities (|TD error|) by id; return how many ids were still stored. Each
@@ -137,7 +137,7 @@ class ReplayBuffer:
         if self.sampling.prioritized:
             slots = self.rng.permutation(self.tree.sample(batch_size, self.rng))
             p = self.tree.get(slots)
-            weights = (self.tree.min / p) ** self.sampling.beta
+            weights = (self.tree.min / p) ** self.sampling.importance_exponent
         else:
             slots = self.rng.integers(0, self.size, batch_size)
             weights = np.ones(batch_size)

@@ -29,14 +29,18 @@ log = logging.getLogger("colloidnav.replay")
 
 
 CONFIG_FLAGS = {
-    "capacity": "replay.capacity", "width": "env.sensor_width", "alpha": "replay.alpha",
-    "beta": "replay.beta", "her_k": "replay.her_k", "n_step": "replay.n_step",
-    "gamma": "learner.gamma", "min_size": "replay.min_size",
-    "samples_per_insert": "replay.samples_per_insert", "error_buffer": "replay.error_buffer",
+    "capacity": "replay.capacity", "width": "env.sensor_width",
+    "priority_exponent": "replay.priority_exponent",
+    "importance_exponent": "replay.importance_exponent", "her_k": "replay.her_k",
+    "n_step": "replay.n_step", "gamma": "learner.gamma", "min_size": "replay.min_size",
+    "samples_per_insert": "replay.samples_per_insert", "ratio_tolerance": "replay.ratio_tolerance",
     "snapshot_interval": "replay.snapshot_interval_s", "wal_fsync_ms": "replay.wal_fsync_ms",
 }
 """Flags that are shorthands for one config key each (`--capacity N` = `--set
 replay.capacity=N`); their types, defaults and help are the config's."""
+FLAG_ALIASES = {"priority_exponent": "--alpha", "importance_exponent": "--beta",
+                "ratio_tolerance": "--error-buffer"}
+"""The names these flags had before their config keys were renamed."""
 SWITCH_FLAGS = {
     "sampling": ("replay.prioritized", {"prioritized": "true", "uniform": "false"}),
     "wal": ("replay.wal", {"on": "true", "off": "false"}),
@@ -57,8 +61,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         "needed unless --wal off")
     for flag, key in CONFIG_FLAGS.items():
         kind, doc = config_field(key)
-        parser.add_argument("--" + flag.replace("_", "-"), type=kind, default=None,
-                            help=f"{doc} (sets {key})")
+        names = ["--" + flag.replace("_", "-"), *([FLAG_ALIASES[flag]] if flag in FLAG_ALIASES
+                                                  else [])]
+        parser.add_argument(*names, dest=flag, type=kind, default=None, help=f"{doc} (sets {key})")
     for flag, (key, values) in SWITCH_FLAGS.items():
         parser.add_argument("--" + flag, choices=tuple(values), default=None,
                             help=f"{config_field(key)[1]} (sets {key})")

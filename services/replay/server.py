@@ -5,8 +5,9 @@ delayed insert acknowledgement is the actors' credit); the loop itself never blo
 How requests are taken in, refused and held back: `services.replay.dispatch`; the settings
 and their defaults: `services.replay.server_config`.
 
-Delivery is at least once, stored once: a chunk whose id (stream, seq) the chunk ledger holds
-is acknowledged but not stored again. With a snapshot folder and `wal` on, a stored chunk is
+Delivery is at least once, stored once: a chunk whose id (sender, stream, seq) the chunk
+ledger holds is acknowledged but not stored again (the sender: the name of the key that sent
+it, "" without keys; see `chunk_ledger`). With a snapshot folder and `wal` on, a stored chunk is
 logged first and acknowledged after the fsync that covers it (`wal.GroupCommit`); restoring
 reads the newest good snapshot, then the logs.
 
@@ -32,6 +33,7 @@ import threading
 import time
 from collections import deque
 from collections.abc import Iterator
+from typing import cast
 
 import zmq
 
@@ -72,7 +74,7 @@ class ReplayServer(RequestDispatch):
             config.capacity, width=config.width, sampling=config.sampling, seed=config.seed
         )
         self.limiter = SampleToInsertRatio(
-            config.samples_per_insert, config.min_size, config.error_buffer
+            config.samples_per_insert, config.min_size, config.ratio_tolerance
         )
         self.metrics.capacity.set(config.capacity)
         self.ledger = ChunkLedger()
@@ -81,12 +83,12 @@ class ReplayServer(RequestDispatch):
             if config.wal and config.snapshot_dir is not None else None
         )
         self._group = GroupCommit(self.wal, config.wal_fsync_ms)
-        self._unlogged: dict[tuple[int, int], list[int]] = {}
+        self._unlogged: dict[tuple[str, int, int], list[int]] = {}
         """Stored chunks whose log record no good fsync covers: id -> [inserted count before
         it, snapshots taken since]."""
         self._snapshot_retry = RetryBackoff()
         self.duplicates = 0
-        self._pending_inserts: deque[tuple[bytes, p.InsertRequest, float, bytes]] = deque()
+        self._pending_inserts: deque[tuple[bytes, p.InsertRequest, float, bytes, str]] = deque()
         self._pending_samples: deque[tuple[bytes, p.SampleRequest, float]] = deque()
         self._pending_bytes = 0
         self._actors: dict[bytes, float] = {}
@@ -96,6 +98,9 @@ class ReplayServer(RequestDispatch):
         self._rejected_logged: set[str] = set()
         self._forbidden_logged: set[tuple[str, str]] = set()
         self._refusals = k.RateLimitedLog()
+        self._admission: k.Admission | None = None
+        """Whether a sender's key is still admitted (None: a plain server)."""
+        self._revoked_logged: set[str] = set()
         self._stop = False
         self.last_snapshot_time = 0.0
         self.last_snapshot_inserted = 0
@@ -157,7 +162,7 @@ class ReplayServer(RequestDispatch):
         sock.setsockopt(zmq.MAXMSGSIZE, 4 * self.config.max_frame_bytes)
         sock.setsockopt(zmq.RCVHWM, 10_000)
         sock.setsockopt(zmq.SNDHWM, 10_000)
-        k.secure_server(sock, self.config.keys, self._refused)
+        self._admission = k.secure_server(sock, self.config.keys, self._refused)
         sock.bind(self.config.bind)
         self._sock = sock
         self.endpoint = sock.getsockopt_string(zmq.LAST_ENDPOINT)
@@ -206,26 +211,28 @@ class ReplayServer(RequestDispatch):
 
     # ------------------------------------------------------------ serving
 
-    def _store(self, chunk: p.TransitionChunk) -> bool:
+    def _store(self, chunk: p.TransitionChunk, sender: str = "") -> bool:
         """Into the buffer and the ledger, unless its id is held already (then False)."""
-        if self.ledger.holds(chunk.stream, chunk.seq):
+        if self.ledger.holds(chunk.stream, chunk.seq, sender):
             return False
         self.buffer.insert(chunk)
-        self.ledger.add(chunk.stream, chunk.seq, chunk.n, int(chunk.actor_id[0]))
+        self.ledger.add(chunk.stream, chunk.seq, chunk.n, int(chunk.actor_id[0]), sender)
         return True
 
-    def _insert(self, identity: bytes, req: p.InsertRequest, frame: bytes) -> None:
+    def _insert(
+        self, identity: bytes, req: p.InsertRequest, frame: bytes, sender: str = ""
+    ) -> None:
         t0 = time.perf_counter()
         chunk = req.chunk
-        if self.ledger.holds(chunk.stream, chunk.seq):  # a resend that waited behind its twin
-            self._duplicate(identity, req)
+        if self.ledger.holds(chunk.stream, chunk.seq, sender):  # waited behind its twin
+            self._duplicate(identity, req, sender)
             return
         inserted_before = self.buffer.inserted
         if self.wal is not None and not self._log(identity, req, frame, inserted_before):
             return
-        self._store(chunk)
+        self._store(chunk, sender)
         self.limiter.inserted(chunk.n)
-        self._ack(identity, req, inserted_before if self.wal is not None else None)
+        self._ack(identity, req, inserted_before if self.wal is not None else None, sender)
         self.metrics.insert_latency.observe(time.perf_counter() - t0)
         self.metrics.inserts.inc(chunk.n)
 
@@ -241,24 +248,29 @@ class ReplayServer(RequestDispatch):
             return False
         return True
 
-    def _duplicate(self, identity: bytes, req: p.InsertRequest) -> None:
+    def _duplicate(self, identity: bytes, req: p.InsertRequest, sender: str = "") -> None:
         """A chunk id held already: acknowledged (so the sender stops resending), not stored.
         One whose record no good fsync covers (`_unlogged`) is logged again first."""
         self.duplicates += 1
         self.metrics.duplicates.inc()
-        unlogged = self._unlogged.get((req.chunk.stream, req.chunk.seq))
+        unlogged = self._unlogged.get((sender, req.chunk.stream, req.chunk.seq))
         if unlogged is None:
             self._ack(identity, req, None)
         elif self._log(identity, req, p.encode(req), unlogged[0]):
-            self._ack(identity, req, unlogged[0])
+            self._ack(identity, req, unlogged[0], sender)
 
-    def _ack(self, identity: bytes, req: p.InsertRequest, logged: int | None) -> None:
+    def _ack(
+        self, identity: bytes, req: p.InsertRequest, logged: int | None, sender: str = ""
+    ) -> None:
         """Send now, or after the fsync that covers what came before it; `logged`: the
         inserted count of the record this insert appended, if it appended one."""
         payload = p.encode(p.Ack(req.rid, req.chunk.n, self.buffer.size, self.instance))
-        key = (req.chunk.stream, req.chunk.seq)
+        key = (sender, req.chunk.stream, req.chunk.seq)
+        # The log keeps the chunk id opaque (it hands it back to `_commit`); ours names the
+        # sender too.
         ack = HeldAck(identity, req.rid, payload,
-                      None if logged is None or key[1] == 0 else (key, logged))
+                      None if logged is None or key[2] == 0
+                      else (cast("tuple[int, int]", key), logged))
         if not self._group.hold(ack):
             self._send(identity, payload)
 
@@ -273,13 +285,14 @@ class ReplayServer(RequestDispatch):
         if error is None:
             for ack in held:
                 if ack.logged is not None:
-                    self._unlogged.pop(ack.logged[0], None)
+                    self._unlogged.pop(cast("tuple[str, int, int]", ack.logged[0]), None)
                 self._send(ack.identity, ack.payload)
             return
         self.metrics.snapshot_errors.labels(op="wal").inc()
         for ack in held:
             if ack.logged is not None:
-                self._unlogged.setdefault(ack.logged[0], [ack.logged[1], 0])
+                self._unlogged.setdefault(cast("tuple[str, int, int]", ack.logged[0]),
+                                          [ack.logged[1], 0])
             self._error(ack.identity, ack.rid, "queue_full", "not durable yet: resend it")
         log.error("write-ahead log fsync failed error=%s; %d acknowledgements refused as "
                   "queue_full", error, len(held))
@@ -314,10 +327,10 @@ class ReplayServer(RequestDispatch):
         while progress:
             progress = False
             while self._pending_inserts and self.limiter.can_insert(self.buffer.size):
-                identity, insert, since, frame = self._pending_inserts.popleft()
+                identity, insert, since, frame, sender = self._pending_inserts.popleft()
                 self._pending_bytes -= len(frame)
                 self.metrics.blocked.labels(op="insert").inc(time.monotonic() - since)
-                self._insert(identity, insert, frame)
+                self._insert(identity, insert, frame, sender)
                 progress = True
             while self._pending_samples and self.limiter.can_sample(self.buffer.size):
                 identity, sample, since = self._pending_samples.popleft()
@@ -384,9 +397,11 @@ class ReplayServer(RequestDispatch):
         self.metrics.snapshot_seconds.set(seconds)
         log.info("snapshot transitions=%d seconds=%.2f path=%s", self.buffer.size, seconds, path)
 
-    def info(self) -> dict:
+    def info(self, role: str | None = None) -> dict:
+        """The server's state; the streams (their ids, senders and marks) only for the
+        learner's role, or `role` None (a plain server, or a caller in this process)."""
         b, lim = self.buffer, self.limiter
-        return {
+        info = {
             "size": b.size,
             "capacity": b.capacity,
             "width": b.width,
@@ -399,8 +414,8 @@ class ReplayServer(RequestDispatch):
             "pending_samples": len(self._pending_samples),
             "episodes": len(b.episodes),
             "prioritized": b.sampling.prioritized,
-            "alpha": b.sampling.alpha,
-            "beta": b.sampling.beta,
+            "priority_exponent": b.sampling.priority_exponent,
+            "importance_exponent": b.sampling.importance_exponent,
             "her_k": b.sampling.her_k,
             "n_step": b.sampling.n_step,
             "snapshot_inserted": self.last_snapshot_inserted,
@@ -409,8 +424,10 @@ class ReplayServer(RequestDispatch):
             "wal_bytes": self.wal.bytes if self.wal is not None else 0,
             "duplicate_chunks": self.duplicates,
             "actors": self._heard_from("actor"),
-            "streams": self.ledger.rows(),
         }
+        if role is None or role == "learner":
+            info["streams"] = self.ledger.rows()
+        return info
 
     def _heard_from(self, role: str) -> list[dict]:
         """Senders of recent heartbeats of one role, with their last stats."""

@@ -7,13 +7,13 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from colloidnav.common.config import Config, ReplayConfig
+from colloidnav.common.config import REPLAY_ADDRESS, Config, ReplayConfig
 from colloidnav.common.learning import SamplingConfig
 from colloidnav.common.params import SENSOR_WIDTH
 from colloidnav.common.wire import keys as k
 
 _REPLAY = ReplayConfig()
-DEFAULT_BIND = "tcp://127.0.0.1:5555"
+DEFAULT_BIND = REPLAY_ADDRESS
 DEFAULT_MAX_FRAME_BYTES = 16 * 1024 * 1024
 
 
@@ -26,7 +26,7 @@ class ServerConfig:
     min_size: int = _REPLAY.min_size
     """Transitions stored before any sample is served."""
     samples_per_insert: float = _REPLAY.samples_per_insert
-    error_buffer: float = _REPLAY.error_buffer
+    ratio_tolerance: float = _REPLAY.ratio_tolerance
     snapshot_dir: Path | None = None
     snapshot_interval_s: float = _REPLAY.snapshot_interval_s
     """Seconds between snapshots; 0 snapshots only on SIGTERM and on request."""
@@ -61,7 +61,7 @@ class ServerConfig:
         return cls(
             capacity=r.capacity, width=config.env.sensor_width,
             sampling=SamplingConfig.from_config(config), min_size=r.min_size,
-            samples_per_insert=r.samples_per_insert, error_buffer=r.error_buffer,
+            samples_per_insert=r.samples_per_insert, ratio_tolerance=r.ratio_tolerance,
             snapshot_interval_s=r.snapshot_interval_s, wal=r.wal, wal_fsync_ms=r.wal_fsync_ms,
             wal_max_mb=r.wal_max_mb, **settings,  # type: ignore[arg-type]
         )

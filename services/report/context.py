@@ -16,6 +16,7 @@ from typing import Any
 import numpy as np
 
 from colloidnav.common.baselines.policies import Policy
+from colloidnav.common.config import EnvConfig
 from colloidnav.common.params import PhysicsParams
 
 ON_COLOUR = "#d62728"  # red: propulsion ON (the paper's colour code)
@@ -62,7 +63,7 @@ DEFAULT = Sizes(
     lengths=(10.0, 20.0, 30.0, 40.0, 50.0, 60.0, 70.0, 80.0, 90.0, 100.0), length_runs=100,
     length_max_steps=3000, obstacle_crop=100, mdp_bins=16, mdp_jump_samples=4000,
     mdp_resim_samples=64, msd_particles=20, msd_time=1000.0, tsne_points=2500, field_step=2,
-    rule_step=0.5, success_episodes=200, success_max_steps=500,
+    rule_step=0.5, success_episodes=200, success_max_steps=EnvConfig().max_episode_steps,
 )
 
 

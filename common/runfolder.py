@@ -1,7 +1,8 @@
 """The files of a run folder that `colloidnav train` writes and `status` and `plot` read.
 
-- run.json: the join addresses, the launcher's pid and the run's state (running, finished,
-  failed) with its exit code;
+- run.json: the join addresses, the launcher's pid, the run's state (running, finished,
+  failed) with its exit code, and the code it runs: colloidnav's version and, in a git
+  checkout, its commit (`code_commit`; "+dirty" with uncommitted changes);
 - processes.json: each child process, its pid (null when down) and its restarts;
 - progress.csv: one row per progress interval (Stable-Baselines3's convention), the columns
   of PROGRESS_FIELDS then `success_<map>`, the latest greedy success rate of each evaluation
@@ -26,6 +27,34 @@ import math
 import os
 from pathlib import Path
 from typing import Any
+
+
+def code_version() -> str:
+    """colloidnav's installed version ("unknown" where it is not installed)."""
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version("colloidnav")
+    except PackageNotFoundError:
+        return "unknown"
+
+
+def code_commit() -> str:
+    """The commit of the git checkout this code runs from ("+dirty" where tracked files
+    differ from it), or "unknown" (an installed wheel, or no git)."""
+    import subprocess
+
+    here = Path(__file__).resolve().parent
+    try:
+        commit = subprocess.run(["git", "-C", str(here), "rev-parse", "--short", "HEAD"],
+                                capture_output=True, text=True, timeout=10, check=True)
+        dirty = subprocess.run(["git", "-C", str(here), "status", "--porcelain",
+                                "--untracked-files=no"],
+                               capture_output=True, text=True, timeout=10, check=True)
+    except (OSError, subprocess.SubprocessError):
+        return "unknown"
+    return commit.stdout.strip() + ("+dirty" if dirty.stdout.strip() else "")
+
 
 PROGRESS_FIELDS = (
     "time_s",

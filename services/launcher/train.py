@@ -30,6 +30,8 @@ from colloidnav.common.logsetup import add_logging_arguments, setup_logging
 from colloidnav.common.runfolder import (
     ProgressWriter,
     TensorBoardWriter,
+    code_commit,
+    code_version,
     progress_columns,
     read_json,
     read_progress,
@@ -352,6 +354,7 @@ class Launcher:
         })
         if state == "running":
             info["started"] = time.strftime("%Y-%m-%dT%H:%M:%S%z")
+            info["version"], info["commit"] = code_version(), code_commit()
         else:
             info.update(exit_code=exit_code, error=self.failed,
                         finished=time.strftime("%Y-%m-%dT%H:%M:%S%z"))

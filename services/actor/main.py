@@ -34,8 +34,15 @@ from colloidnav.common.baselines.teacher import (
     proxy_cone_actions,
     teacher_actions,
 )
-from colloidnav.common.cliutil import apply_env_defaults
-from colloidnav.common.config import Config, ConfigError, add_config_arguments, load_config
+from colloidnav.common.cliutil import UsageError, apply_env_defaults
+from colloidnav.common.config import (
+    REPLAY_ADDRESS,
+    WEIGHTS_ADDRESS,
+    Config,
+    ConfigError,
+    add_config_arguments,
+    load_config,
+)
 from colloidnav.common.logsetup import add_logging_arguments, setup_logging
 from colloidnav.common.metrics import serve_metrics
 from colloidnav.common.sim.envs import ColloidNavVectorEnv
@@ -63,9 +70,9 @@ WAIT_SLICE_S = 0.2
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_config_arguments(parser)
-    parser.add_argument("--replay", default="tcp://127.0.0.1:5555", help="replay server address")
+    parser.add_argument("--replay", default=REPLAY_ADDRESS, help="replay server address")
     parser.add_argument(
-        "--learner", default="tcp://127.0.0.1:5556", help="learner's weight broadcast address"
+        "--learner", default=WEIGHTS_ADDRESS, help="learner's weight broadcast address"
     )
     parser.add_argument(
         "--actor-id",
@@ -79,6 +86,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--max-steps", type=int, default=None, help="stop after this many vector steps"
     )
     add_key_arguments(parser)
+    parser.add_argument(
+        "--key-name", default="", metavar="NAME",
+        help="use this actor's own key from --keys (actors/NAME.key_secret, from `colloidnav "
+             "keys --actors N` or `keys add-actor NAME`) instead of the shared actor key",
+    )
     add_logging_arguments(parser)
     apply_env_defaults(parser)
 
@@ -115,7 +127,8 @@ class ChunkBuffer:
             self.parts[k].append(arrays[k])
         self.size += len(arrays["action"])
 
-    def take(self) -> dict[str, np.ndarray]:
+    def pop_transitions(self) -> dict[str, np.ndarray]:
+        """Everything collected since the last call, one array per field; empties the buffer."""
         out = {k: np.concatenate(v) for k, v in self.parts.items()}
         self.clear()
         return out
@@ -293,7 +306,7 @@ class Actor:
         self.steps += 1
         self.metrics.env_steps.inc(env.num_envs)
         if self.buffer.size >= self.config.actor.chunk_size:
-            self.send(self.buffer.take())
+            self.send(self.buffer.pop_transitions())
 
     def _chunk(self, arrays: dict[str, np.ndarray]) -> TransitionChunk:
         n = len(arrays["action"])
@@ -350,7 +363,7 @@ class Actor:
         """Hand over what is left and wait up to actor.shutdown_flush_s for the replay to
         acknowledge it; what it has not acknowledged by then is lost (logged)."""
         if self.buffer.size:
-            self._unsent.append(self._chunk(self.buffer.take()))
+            self._unsent.append(self._chunk(self.buffer.pop_transitions()))
         deadline = time.monotonic() + self.config.actor.shutdown_flush_s
         try:
             while self._unsent:
@@ -403,9 +416,11 @@ def run(args: argparse.Namespace) -> int:
     check_bind(args.metrics_addr, keys=args.keys is not None, insecure=args.insecure,
                what="the metrics endpoint")
     replay_keys = weights_keys = None
+    if args.key_name and args.keys is None:
+        raise UsageError("--key-name needs --keys DIR (the key set holding actors/NAME)")
     if args.keys is not None:
-        replay_keys = load_client(args.keys, "actor", "replay")
-        weights_keys = load_client(args.keys, "actor", "weights")
+        replay_keys = load_client(args.keys, "actor", "replay", args.key_name)
+        weights_keys = load_client(args.keys, "actor", "weights", args.key_name)
     registry = CollectorRegistry()
     metrics = ActorMetrics(actor_id, registry)
     port = serve_metrics(args.metrics_port, registry, args.metrics_addr)

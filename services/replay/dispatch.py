@@ -11,6 +11,14 @@ capped queues: inserts beyond their count or bytes are refused (queue_full), a s
 request beyond its count evicts the oldest (answered queue_full). The per-client tables
 (heartbeat senders, clients heard from, request buckets) drop their oldest entry when full;
 every drop of the first two is counted in colloidnav_replay_evicted_entries_total.
+
+With keys, each message's sender is the key its connection was admitted with (the ZAP
+User-Id): its role decides what it may ask, its name is part of its chunks' ids in the
+ledger. A message from a connection whose key is no longer admitted (an actor key revoked
+since its handshake) is refused as `forbidden`, before anything else is looked at, and
+counted in colloidnav_replay_forbidden_requests_total with role="revoked". The info reply
+lists the streams (their ids, senders and marks) to the learner only (and to every client of
+a plain server, which knows no roles).
 """
 
 from __future__ import annotations
@@ -96,7 +104,7 @@ class RequestDispatch:
     limiter: SampleToInsertRatio
     ledger: ChunkLedger
     _sock: zmq.Socket | None
-    _pending_inserts: deque[tuple[bytes, p.InsertRequest, float, bytes]]
+    _pending_inserts: deque[tuple[bytes, p.InsertRequest, float, bytes, str]]
     _pending_samples: deque[tuple[bytes, p.SampleRequest, float]]
     _pending_bytes: int
     _actors: dict[bytes, float]
@@ -107,6 +115,8 @@ class RequestDispatch:
     _refusals: k.RateLimitedLog
     instance: int
     _request_buckets: RequestBuckets
+    _admission: k.Admission | None
+    _revoked_logged: set[str]
 
     def _receive_burst(self, limit: int = 256) -> bool:
         """Handle up to `limit` waiting messages; True if none is left waiting."""
@@ -121,9 +131,32 @@ class RequestDispatch:
                 parts = sock.recv_multipart(zmq.NOBLOCK, copy=False)
             except zmq.Again:
                 return True
-            # The ZAP handler named the sender's role when its key was admitted.
-            self._handle([f.bytes for f in parts], k.role_of(parts[-1]) or "unknown")
+            # The ZAP handler named the sender (its role, its key's name) when it admitted
+            # its key; a key revoked since is refused per message (ZAP runs at handshakes).
+            user = k.user_of(parts[-1])
+            frames = [f.bytes for f in parts]
+            if self._admission is not None and not self._admission.admits(user):
+                self._revoked(frames, user)
+                continue
+            self._handle(frames, user.partition(":")[0] or "unknown", k.sender_name(user))
         return False
+
+    def _revoked(self, frames: list[bytes], user: str) -> None:
+        """A message from a connection whose key is no longer admitted: counted, answered
+        `forbidden` when it carries a valid request id."""
+        head = peek_fields(frames[-1], ("type", "rid")) if len(frames) == 2 else {}
+        name = head.get("type")
+        cls = p.MESSAGE_TYPES.get(name) if isinstance(name, str) else None
+        self.metrics.forbidden.labels(
+            role="revoked", request=cls.__name__ if cls is not None else "unknown").inc()
+        if user not in self._revoked_logged:
+            self._revoked_logged.add(user)
+            log.warning("refused a message from revoked key %s (further ones only counted)",
+                        user or "-")
+        rid = head.get("rid")
+        if len(frames) == 2 and type(rid) is int and 0 <= rid < 2**63:
+            self._error(frames[0], rid, "forbidden",
+                        f"the key {k.sender_name(user)} is revoked")
 
     def _refused(self, reason: str) -> None:
         """A connection refused at the CURVE handshake (called from the monitor thread)."""
@@ -186,7 +219,9 @@ class RequestDispatch:
         error.rid = rid
         self._reject(identity, error)
 
-    def _handle(self, frames: list[bytes], role: str | None = None) -> None:
+    def _handle(self, frames: list[bytes], role: str | None = None, sender: str = "") -> None:
+        """One message; `role` and `sender` (its key's name) as the ZAP handler named them,
+        None and "" on a plain server."""
         if len(frames) != 2:
             self._reject(None, p.ProtocolError("bad_frames", f"{len(frames)} frames"))
             return
@@ -208,7 +243,7 @@ class RequestDispatch:
         now = time.monotonic()
         if isinstance(msg, p.InsertRequest):
             self._seen(self._actors, identity, now, "actors")
-            self._take_insert(identity, msg, frame, now)
+            self._take_insert(identity, msg, frame, now, sender)
         elif isinstance(msg, p.SampleRequest):
             self._seen(self._learners, identity, now, "learners")
             self._take_sample(identity, msg, now)
@@ -226,7 +261,7 @@ class RequestDispatch:
                 )
             self._seen(self._heartbeats, msg.sender, (now, msg), "heartbeats")
         elif isinstance(msg, p.InfoRequest):
-            self._send(identity, p.encode(p.InfoReply(msg.rid, self.info())))
+            self._send(identity, p.encode(p.InfoReply(msg.rid, self.info(role))))
         elif isinstance(msg, p.Ping):
             self._send(identity, p.encode(p.Pong(msg.rid, self.instance)))
         elif isinstance(msg, p.SnapshotRequest):
@@ -235,25 +270,26 @@ class RequestDispatch:
             else:
                 self._commit()
                 self.snapshot()
-                self._send(identity, p.encode(p.InfoReply(msg.rid, self.info())))
+                self._send(identity, p.encode(p.InfoReply(msg.rid, self.info(role))))
         else:  # a reply or broadcast type sent to the server
             self._reject(identity, p.ProtocolError("unknown_type", type(msg).__name__))
 
     def _take_insert(
-        self, identity: bytes, msg: p.InsertRequest, frame: bytes, now: float
+        self, identity: bytes, msg: p.InsertRequest, frame: bytes, now: float, sender: str = ""
     ) -> None:
-        """Acknowledge a duplicate, refuse what does not fit, store or hold back the rest."""
-        if self.ledger.holds(msg.chunk.stream, msg.chunk.seq):
-            self._duplicate(identity, msg)
+        """Acknowledge a duplicate (of the same sender's), refuse what does not fit, store or
+        hold back the rest."""
+        if self.ledger.holds(msg.chunk.stream, msg.chunk.seq, sender):
+            self._duplicate(identity, msg, sender)
         elif (
             self._pending_bytes + len(frame) > self.config.max_pending_bytes
             or len(self._pending_inserts) >= self.config.max_pending_inserts
         ):
             self._refuse(identity, msg.rid, "queue_full", "too many held-back inserts")
         elif not self._pending_inserts and self.limiter.can_insert(self.buffer.size):
-            self._insert(identity, msg, frame)
+            self._insert(identity, msg, frame, sender)
         else:
-            self._pending_inserts.append((identity, msg, now, frame))
+            self._pending_inserts.append((identity, msg, now, frame, sender))
             self._pending_bytes += len(frame)
 
     def _take_sample(self, identity: bytes, msg: p.SampleRequest, now: float) -> None:
@@ -288,10 +324,12 @@ class RequestDispatch:
 
     # ------------------------------------------------------------ provided by the server
 
-    def _insert(self, identity: bytes, req: p.InsertRequest, frame: bytes) -> None:
+    def _insert(
+        self, identity: bytes, req: p.InsertRequest, frame: bytes, sender: str = ""
+    ) -> None:
         raise NotImplementedError
 
-    def _duplicate(self, identity: bytes, req: p.InsertRequest) -> None:
+    def _duplicate(self, identity: bytes, req: p.InsertRequest, sender: str = "") -> None:
         raise NotImplementedError
 
     def _sample(self, identity: bytes, req: p.SampleRequest) -> None:
@@ -303,5 +341,5 @@ class RequestDispatch:
     def snapshot(self) -> None:
         raise NotImplementedError
 
-    def info(self) -> dict:
+    def info(self, role: str | None = None) -> dict:
         raise NotImplementedError

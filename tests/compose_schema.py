@@ -248,9 +248,15 @@ def _render(name: str, env: tuple, validator: str) -> dict:
     return VALIDATORS[validator]([ROOT / f for f in FILES[name]], dict(env))
 
 
+def render_exactly(name: str, env: dict[str, str], validator: str | None = None) -> dict:
+    """File set `name` (a key of FILES) with only `env` set: no .env file, no shell variables."""
+    validator = validator or ("docker" if DOCKER else "schema")
+    return _render(name, tuple(sorted(env.items())), validator)
+
+
 def render(name: str, validator: str | None = None, **env: str) -> dict:
-    return _render(name, tuple(sorted({**ENV, **env}.items())),
-                   validator or ("docker" if DOCKER else "schema"))
+    """File set `name` with Grafana's password (which has no default) and `env` set."""
+    return render_exactly(name, {**ENV, **env}, validator)
 
 
 # --- one model of every platform ------------------------------------------------------------
@@ -290,18 +296,21 @@ class Platform:
 
 
 def image_default(instruction: str) -> list[str]:
+    """The Dockerfile's ENTRYPOINT or CMD (exec form)."""
     return json.loads(re.findall(rf"^{instruction} (\[.*\])$",
                                  (ROOT / "Dockerfile").read_text(), re.M)[-1])
 
 
 @functools.cache
 def built_images() -> frozenset[str]:
+    """The tags compose builds from this repository's Dockerfile (CPU and GPU)."""
     return frozenset(s["image"] for name in ("compose", "compose+gpu")
                      for s in render(name)["services"].values()
                      if (s.get("build") or {}).get("context") == str(ROOT))
 
 
 def colloidnav_argv(image: str, entrypoint: list | None, command: list | None) -> list | None:
+    """The arguments of `colloidnav` that a container of `image` runs (None: it runs none)."""
     if image not in built_images():
         return None
     full = (entrypoint or []) + (command or []) if entrypoint is not None else (
@@ -315,6 +324,7 @@ def colloidnav_argv(image: str, entrypoint: list | None, command: list | None) -
 
 
 def add_host_path(svc: Service, target: str, source: str, read_only: bool) -> None:
+    """A host file or folder, mounted at `target`, as the container sees it."""
     path = Path(source)
     if path.is_file():
         svc.files[target] = path.read_text()
@@ -326,11 +336,13 @@ def add_host_path(svc: Service, target: str, source: str, read_only: bool) -> No
 
 
 def seconds(duration: str | int) -> float:
+    """A compose duration ("2m0s", "30s") or a number of seconds."""
     units = {"h": 3600, "m": 60, "s": 1, "ms": 1e-3}
     return sum(int(n) * units[u] for n, u in re.findall(r"(\d+)(ms|h|m|s)", str(duration)))
 
 
 def compose_platform(cfg: dict, swarm: bool) -> Platform:
+    """The model of a rendered compose or stack file (docker_render or schema_render)."""
     services = {}
     for name, s in cfg["services"].items():
         build = s.get("build") and {"context": s["build"]["context"], "args": s["build"].get(
@@ -370,9 +382,11 @@ def compose_platform(cfg: dict, swarm: bool) -> Platform:
         return (host, port) if host in services else None
 
     def discover(host: str) -> str | None:  # compose: every replica; swarm: tasks.X or dnsrr
-        mode = (cfg["services"].get(host, {}).get("deploy") or {}).get("endpoint_mode")
-        return host.removeprefix("tasks.") if host.startswith("tasks.") or not swarm or (
-            mode == "dnsrr") else None
+        name = host.removeprefix("tasks.") if swarm else host
+        if name not in services:
+            return None
+        mode = (cfg["services"][name].get("deploy") or {}).get("endpoint_mode")
+        return name if not swarm or host.startswith("tasks.") or mode == "dnsrr" else None
 
     return Platform(services, resolve, discover,
                     [(n, t) for n, s in services.items() for _, _, t in s.published],
@@ -411,6 +425,7 @@ def by_kind(docs: list[dict]) -> dict[str, dict[str, dict]]:
 
 
 def k8s_platform() -> Platform:
+    """The model of deploy/k8s: Deployments, resolved through their Services."""
     kinds = by_kind(k8s_sources())
     cms, services, pods = kinds["ConfigMap"], {}, {}
     for name, d in kinds["Deployment"].items():
@@ -470,12 +485,14 @@ def k8s_platform() -> Platform:
 
 @functools.cache
 def platform(name: str, **env: str) -> Platform:
+    """A key of FILES or "kubernetes", with the compose variables `env` set."""
     return k8s_platform() if name == "kubernetes" else compose_platform(
         render(name, **env), swarm=name == "swarm")
 
 
 @contextlib.contextmanager
 def container_env(svc: Service) -> Iterator[None]:
+    """os.environ with the container's COLLOIDNAV_* variables, and no others."""
     with pytest.MonkeyPatch.context() as mp:
         for var in [v for v in os.environ if v.startswith("COLLOIDNAV_")]:
             mp.delenv(var)
@@ -486,6 +503,7 @@ def container_env(svc: Service) -> Iterator[None]:
 
 
 def parse(svc: Service) -> argparse.Namespace:
+    """`svc`'s command line as the real `colloidnav` CLI parses it, in the container's env."""
     from colloidnav.services.cli import build_parser
 
     with container_env(svc):
@@ -503,6 +521,7 @@ def endpoint(address: str) -> tuple[str, int]:
 
 
 def listening(name: str, svc_name: str) -> set[int]:
+    """The ports a service of platform `name` listens on (its --bind and its metrics)."""
     if svc_name in MONITORING_PORTS:
         return {MONITORING_PORTS[svc_name]}
     a = parsed(name)[svc_name]
@@ -531,27 +550,33 @@ def connections(name: str) -> set[tuple[str, str, int]]:
                 found = p.discover(dns)
                 assert found, f"{dns} does not list every replica"
                 out.add(("prometheus", found, sd["port"]))
-    for ds in grafana_files(name, "/etc/grafana/provisioning/datasources/", "datasources"):
+    for ds in grafana_files(name, "datasources/", "datasources"):
         host, port = re.fullmatch(r"https?://([\w.-]+):(\d+)/?", ds["url"]).groups()
-        out.add(("grafana", *p.resolve(host, int(port))))
+        server = p.resolve(host, int(port))
+        assert server, f"Grafana's datasource {ds['url']}: no such service"
+        out.add(("grafana", *server))
     return out
 
 
 def scrape_config(name: str) -> dict:
+    """The file Prometheus loads: the one mounted where its --config.file points."""
     prometheus = platform(name).services["prometheus"]
     (path,) = [a.split("=", 1)[1] for a in prometheus.command if a.startswith("--config.file=")]
     return yaml.safe_load(prometheus.files[path])
 
 
 def grafana_files(name: str, folder: str, key: str) -> list[dict]:
+    """The entries under `key` of Grafana's provisioning files in `folder` (datasources/...)."""
     files = platform(name).services["grafana"].files
-    return [entry for path, text in files.items() if path.startswith(folder)
+    return [entry for path, text in files.items()
+            if path.startswith(f"/etc/grafana/provisioning/{folder}")
             for entry in yaml.safe_load(text)[key]]
 
 
 # --- NetworkPolicy semantics ----------------------------------------------------------------
 
 def label_selects(selector: dict, labels: dict[str, str]) -> bool:
+    """Does a Kubernetes label selector pick a pod with `labels`?"""
     if not selector.get("matchLabels", {}).items() <= labels.items():
         return False
     ops = {"In": lambda v, e: v in e["values"], "NotIn": lambda v, e: v not in e["values"],

@@ -14,6 +14,8 @@ tests/test_compose_files.py checks the model; this module only reads the files:
 * `platform(name)`: compose (with its overrides), the Swarm stack or deploy/k8s as a
   `Platform`: what each container runs, its environment, the files it sees, its volumes,
   ports and probes, and how a host name it dials resolves.
+* `policy_allows`: Kubernetes NetworkPolicy semantics, ingress and egress, for a pod (or an
+  address outside the cluster) connecting to another.
 """
 
 from __future__ import annotations
@@ -275,7 +277,9 @@ class Service:
     healthcheck: bool = False
     waits_for: set[str] = field(default_factory=set)
     replicas: int = 1
-    limits: set[str] = field(default_factory=set)
+    limits: dict[str, float] = field(default_factory=dict)    # "cpu": cores, "memory": bytes
+    reserved: dict[str, float] = field(default_factory=dict)  # the same, set aside (requests)
+    read_only: set[str] = field(default_factory=set)  # mount targets mounted read-only
     stop_grace_s: float = 10
     gpu: bool = False
     build: dict | None = None
@@ -335,6 +339,43 @@ def add_host_path(svc: Service, target: str, source: str, read_only: bool) -> No
         svc.missing.append(source)
 
 
+def cpus(value: str | float) -> float:
+    """A CPU count: compose's "0.5" or 1, or a Kubernetes quantity ("500m", "2")."""
+    text = str(value).strip()
+    return int(text[:-1]) / 1000 if text.endswith("m") else float(text)
+
+
+DOCKER_UNITS = {"b": 1, "k": 2**10, "m": 2**20, "g": 2**30, "t": 2**40}
+K8S_UNITS = {"Ki": 2**10, "Mi": 2**20, "Gi": 2**30, "Ti": 2**40,
+             "k": 10**3, "M": 10**6, "G": 10**9, "T": 10**12}
+
+
+def memory_bytes(value: str | int, kubernetes: bool = False) -> int:
+    """Bytes of a memory size: docker's "6g", "512m", "6442450944"; Kubernetes's "4Gi"."""
+    number, unit = re.fullmatch(r"([\d.]+)\s*([A-Za-z]*)", str(value).strip()).groups()
+    if kubernetes:
+        return int(float(number) * (K8S_UNITS[unit] if unit else 1))
+    return int(float(number) * DOCKER_UNITS[(unit.lower() or "b").removesuffix("b") or "b"])
+
+
+def quantities(resources: dict, kubernetes: bool = False) -> dict[str, float]:
+    """{"cpu": cores, "memory": bytes} of a limits/reservations (requests) block; unset or 0
+    (no limit) left out."""
+    out = {}
+    for key, value in (resources or {}).items():
+        key = key.removesuffix("s")  # compose's "cpus"
+        if key in ("cpu", "memory") and str(value).strip():
+            out[key] = cpus(value) if key == "cpu" else memory_bytes(value, kubernetes)
+    return {k: v for k, v in out.items() if v}
+
+
+def image_env() -> dict[str, str]:
+    """The variables the Dockerfile's ENV instructions set in the colloidnav image."""
+    text = re.sub(r"\\\n", " ", (ROOT / "Dockerfile").read_text())
+    return dict(pair.split("=", 1) for line in re.findall(r"^ENV (.*)$", text, re.M)
+                for pair in shlex.split(line) if "=" in pair)
+
+
 def seconds(duration: str | int) -> float:
     """A compose duration ("2m0s", "30s") or a number of seconds."""
     units = {"h": 3600, "m": 60, "s": 1, "ms": 1e-3}
@@ -353,6 +394,8 @@ def compose_platform(cfg: dict, swarm: bool) -> Platform:
         svc.env = {k: str(v) for k, v in (s.get("environment") or {}).items() if v is not None}
         for v in s.get("volumes") or []:
             svc.mounts[v["target"]] = (v["type"], v.get("source", ""))
+            if v.get("read_only"):
+                svc.read_only.add(v["target"])
             if v["type"] == "bind":
                 add_host_path(svc, v["target"], v["source"], bool(v.get("read_only")))
         svc.files.update({sec.get("target") or f"/run/secrets/{sec['source']}": None
@@ -372,7 +415,8 @@ def compose_platform(cfg: dict, swarm: bool) -> Platform:
         deploy = s.get("deploy") or {}
         svc.replicas = int(deploy.get("replicas", 1))
         resources = deploy.get("resources") or {}
-        svc.limits = {k.rstrip("s") for k, v in (resources.get("limits") or {}).items() if v}
+        svc.limits = quantities(resources.get("limits"))
+        svc.reserved = quantities(resources.get("reservations"))
         svc.gpu = any("gpu" in d.get("capabilities", [])
                       for d in (resources.get("reservations") or {}).get("devices") or [])
         svc.stop_grace_s = seconds(s.get("stop_grace_period", "10s"))
@@ -447,13 +491,18 @@ def k8s_platform() -> Platform:
                 svc.files.update({f"{path}/{i['path']}": None for i in items})
             elif "persistentVolumeClaim" in v:
                 svc.mounts[path] = ("claim", v["persistentVolumeClaim"]["claimName"])
+            elif "emptyDir" in v:
+                svc.mounts[path] = ("emptyDir", m["name"])
+            if m.get("readOnly") and ("persistentVolumeClaim" in v or "emptyDir" in v):
+                svc.read_only.add(path)
         ports = {p.get("name"): p["containerPort"] for p in c.get("ports", [])}
         probes = [c[k]["httpGet"]["port"] for k in ("readinessProbe", "livenessProbe")
                   if "httpGet" in c.get(k, {})]
         svc.probes = {ports.get(p, p) for p in probes}
         svc.healthcheck = "readinessProbe" in c
         svc.replicas = d["spec"].get("replicas", 1)
-        svc.limits = set(c.get("resources", {}).get("limits", {}))
+        svc.limits = quantities(c.get("resources", {}).get("limits"), kubernetes=True)
+        svc.reserved = quantities(c.get("resources", {}).get("requests"), kubernetes=True)
         svc.stop_grace_s = pod.get("terminationGracePeriodSeconds", 30)
         pods[name] = (d["spec"]["template"]["metadata"]["labels"], ports)
 
@@ -585,12 +634,61 @@ def label_selects(selector: dict, labels: dict[str, str]) -> bool:
                for e in selector.get("matchExpressions", []))
 
 
-def ingress_allowed(policies: list[dict], dst: dict, src: dict, port: int) -> bool:
-    """NetworkPolicy semantics for two pods of one namespace: may `src` reach `dst`:port?"""
-    applying = [p["spec"] for p in policies if label_selects(p["spec"]["podSelector"], dst)
-                and "Ingress" in p["spec"].get("policyTypes", ["Ingress"])]
+def pod(labels: dict[str, str], namespace: str = "colloidnav",
+        namespace_labels: dict[str, str] | None = None) -> dict:
+    """A pod as NetworkPolicy sees it (its namespace carries kubernetes.io/metadata.name)."""
+    return {"labels": labels, "namespace": namespace,
+            "namespace_labels": {"kubernetes.io/metadata.name": namespace,
+                                 **(namespace_labels or {})}}
+
+
+def peer_matches(peer: dict, other: dict, namespace: str) -> bool:
+    """Does a policy's peer (`from` / `to` entry) of a policy in `namespace` pick `other`, a
+    pod() or {"ip": address} outside the cluster?"""
+    if "ipBlock" in peer:
+        block = peer["ipBlock"]
+        ip = other.get("ip") and ipaddress.ip_address(other["ip"])
+        return bool(ip) and ip in ipaddress.ip_network(block["cidr"]) and not any(
+            ip in ipaddress.ip_network(e) for e in block.get("except", []))
+    if "labels" not in other:
+        return False
+    in_namespace = (label_selects(peer["namespaceSelector"], other["namespace_labels"])
+                    if "namespaceSelector" in peer else other["namespace"] == namespace)
+    return in_namespace and label_selects(peer.get("podSelector", {}), other["labels"])
+
+
+def port_matches(rule_ports: list[dict] | None, port: int, protocol: str) -> bool:
+    return not rule_ports or any(
+        p.get("protocol", "TCP") == protocol and (
+            p.get("port") is None or p["port"] == port
+            or (p.get("endPort") is not None and p["port"] <= port <= p["endPort"]))
+        for p in rule_ports)
+
+
+def policy_allows(policies: list[dict], direction: str, src: dict, dst: dict, port: int,
+                  protocol: str = "TCP") -> bool:
+    """NetworkPolicy semantics, one side of a connection from `src` to `dst`:port: "Ingress",
+    do `dst`'s policies admit it; "Egress", do `src`'s let it out. A pod no policy of that
+    direction selects is open that way; traffic is allowed if any applying rule admits it."""
+    own, other, rules, peers = ((dst, src, "ingress", "from") if direction == "Ingress"
+                                else (src, dst, "egress", "to"))
+    if "labels" not in own:  # outside the cluster: no policy of this namespace applies
+        return True
+
+    def types(spec: dict) -> list[str]:
+        return spec.get("policyTypes") or ["Ingress", *(["Egress"] if "egress" in spec else [])]
+
+    applying = [p["spec"] for p in policies
+                if p["metadata"].get("namespace", "colloidnav") == own["namespace"]
+                and direction in types(p["spec"]) and label_selects(p["spec"]["podSelector"],
+                                                                     own["labels"])]
     return not applying or any(
-        (rule.get("from") is None or any(set(peer) == {"podSelector"} and label_selects(
-            peer["podSelector"], src) for peer in rule["from"]))
-        and (rule.get("ports") is None or any(p.get("port") == port for p in rule["ports"]))
-        for spec in applying for rule in spec.get("ingress", []))
+        (not rule.get(peers) or any(peer_matches(peer, other, own["namespace"])
+                                    for peer in rule[peers]))
+        and port_matches(rule.get("ports"), port, protocol)
+        for spec in applying for rule in spec.get(rules, []))
+
+
+def ingress_allowed(policies: list[dict], dst: dict, src: dict, port: int) -> bool:
+    """May a pod labelled `src` reach one labelled `dst`:port (TCP), both in the namespace?"""
+    return policy_allows(policies, "Ingress", pod(src), pod(dst), port)

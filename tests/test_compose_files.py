@@ -247,11 +247,31 @@ def test_ports_are_published_on_loopback_unless_opened() -> None:
     assert open_to_all(MONITOR_ADDR="0.0.0.0") == published - servers
 
 
-@pytest.mark.parametrize("name", [*COMPOSE, "kubernetes"])
+@pytest.mark.parametrize("name", PLATFORMS)
 def test_every_service_has_cpu_and_memory_limits(name: str) -> None:
-    """A service without limits can starve the others on the host."""
+    """A service without limits can starve the others on the host; a reservation (request)
+    above its limit: the task or pod never starts."""
     for svc_name, svc in platform(name).services.items():
-        assert {"cpu", "memory"} <= svc.limits, svc_name
+        assert {"cpu", "memory"} <= set(svc.limits), svc_name
+        for key, reserved in svc.reserved.items():
+            assert reserved <= svc.limits[key], (svc_name, key)
+
+
+def test_swarm_sizes_services_as_compose_limits_and_reserves_only_when_asked() -> None:
+    """Swarm's limits drifting from compose's (or their variables), or a default reservation
+    that leaves the tasks of a one-node swarm on a small machine pending."""
+    swarm, compose = (platform(n).services for n in ("swarm", "compose"))
+    for svc_name, svc in swarm.items():
+        assert svc.limits == compose[svc_name].limits, svc_name
+        assert not any(svc.reserved.values()), svc_name
+    for svc_name in swarm:  # the same knobs as compose: REPLAY_CPUS, REPLAY_MEMORY, ...
+        var = svc_name.upper()
+        env = {f"{var}_CPUS": "0.75", f"{var}_MEMORY": "3g", f"{var}_RESERVED_CPUS": "0.5",
+               f"{var}_RESERVED_MEMORY": "1g"}
+        sized = platform("swarm", **env).services[svc_name]
+        assert sized.limits == {"cpu": 0.75, "memory": 3 * 2**30}, svc_name
+        assert sized.reserved == {"cpu": 0.5, "memory": 2**30}, svc_name
+        assert platform("compose", **env).services[svc_name].limits == sized.limits, svc_name
 
 
 def test_env_example_lists_every_variable_with_its_real_default() -> None:
@@ -350,22 +370,43 @@ def test_kustomize_renders_and_validates_offline() -> None:
 
 
 def test_kubernetes_network_policy_admits_exactly_the_connections_the_services_make() -> None:
-    """A policy blocking a real connection stalls training; one too wide admits strangers."""
+    """A policy blocking a real connection (or its DNS lookup) stalls training; one too wide
+    admits strangers, or lets a compromised pod reach anything it likes."""
     k8s = deploy.by_kind(deploy.k8s_sources())
     policies = list(k8s["NetworkPolicy"].values())
-    pods = {n: d["spec"]["template"]["metadata"]["labels"] for n, d in k8s["Deployment"].items()}
-    strangers = {"other app": {"app": "other"},
-                 "fake component": {"app.kubernetes.io/component": "actor"}}
+    pods = {n: deploy.pod(d["spec"]["template"]["metadata"]["labels"])
+            for n, d in k8s["Deployment"].items()}
+    actor = pods["actor"]["labels"]
+    strangers = {"other app": deploy.pod({"app": "other"}),
+                 "fake component": deploy.pod({"app.kubernetes.io/component": "actor"}),
+                 "actor elsewhere": deploy.pod(actor, "elsewhere"),
+                 "DNS elsewhere": deploy.pod({"k8s-app": "kube-dns"}, "elsewhere"),
+                 "kube-system other": deploy.pod({"k8s-app": "metrics-server"}, "kube-system"),
+                 "the internet": {"ip": "203.0.113.7"}}
+    dns = {"cluster DNS": deploy.pod({"k8s-app": "kube-dns"}, "kube-system")}
+    everyone = {**pods, **strangers, **dns}
     links = connections("kubernetes")
-    ports = {p for s in pods for p in deploy.listening("kubernetes", s)} | {22}
-    for dst in pods:
-        for port in ports:
-            allowed = {s for s, labels in {**pods, **strangers}.items()
-                       if s != dst and deploy.ingress_allowed(policies, pods[dst], labels, port)}
-            want = {c for c, s, p in links if (s, p) == (dst, port)}
-            if (dst, port) == ("grafana", deploy.MONITORING_PORTS["grafana"]):  # the UI: open
-                want = set(pods) - {dst} | set(strangers)
-            assert allowed == want, (dst, port)
+    dialers = {c for c, _, _ in links}  # every client dials its server by name
+    ports = {(p, "TCP") for s in pods for p in deploy.listening("kubernetes", s)}
+    ports |= {(22, "TCP"), (443, "TCP"), (53, "TCP"), (53, "UDP")}
+    for dst in pods:  # ingress: who reaches each pod's port
+        for port, protocol in ports:
+            allowed = {s for s, src in everyone.items() if s != dst and deploy.policy_allows(
+                policies, "Ingress", src, pods[dst], port, protocol)}
+            want = {c for c, s, p in links if (s, p, "TCP") == (dst, port, protocol)}
+            if (dst, port, protocol) == ("grafana", deploy.MONITORING_PORTS["grafana"], "TCP"):
+                want = set(everyone) - {dst}  # the UI: open
+            assert allowed == want, ("ingress", dst, port, protocol)
+    in_namespace = {n: p for n, p in {**pods, **strangers}.items()
+                    if p.get("namespace") == "colloidnav"}
+    for src, pod in in_namespace.items():  # egress: what each pod reaches (strangers: nothing)
+        for port, protocol in ports:
+            allowed = {d for d, dst in everyone.items() if d != src and deploy.policy_allows(
+                policies, "Egress", pod, dst, port, protocol)}
+            want = {s for c, s, p in links if (c, p, "TCP") == (src, port, protocol)}
+            if port == 53 and src in dialers:
+                want |= set(dns)
+            assert allowed == want, ("egress", src, port, protocol)
 
 
 def test_kubernetes_claims_exist_and_single_node_claims_roll_out_by_recreate() -> None:
@@ -389,8 +430,43 @@ def test_kubernetes_pods_run_unprivileged() -> None:
         assert ctx["runAsNonRoot"] is True and ctx["runAsUser"] > 0, name
         assert ctx["seccompProfile"]["type"] == "RuntimeDefault", name
         assert not pod.get("hostNetwork") and not pod.get("hostPID"), name
+        assert pod.get("automountServiceAccountToken") is False, name  # no API credentials
         for c in pod["containers"] + pod.get("initContainers", []):
             sc = c["securityContext"]
             assert sc["allowPrivilegeEscalation"] is False and not sc.get("privileged"), name
+            assert sc.get("readOnlyRootFilesystem") is True, name
             assert sc["capabilities"]["drop"] == ["ALL"] and sc.get("runAsUser", 1) != 0, name
             assert {"cpu", "memory"} <= set(c["resources"]["requests"]), name
+
+
+# Variables naming a folder that a process writes to (caches, temporary files).
+CACHE_VARS = ("NUMBA_CACHE_DIR", "MPLCONFIGDIR", "XDG_CACHE_HOME", "COLLOIDNAV_CACHE", "TMPDIR")
+
+
+def test_kubernetes_pods_write_only_to_their_volumes() -> None:
+    """On a read-only root file system a data folder, /tmp or a cache off the pod's writable
+    volumes fails the service (numba would cache next to the package, matplotlib in $HOME)."""
+    services, args = platform("kubernetes").services, parsed("kubernetes")
+    for name, svc in services.items():
+        writes = {"/tmp"}
+        if svc.role:
+            env = {**deploy.image_env(), **svc.env}
+            assert {"NUMBA_CACHE_DIR", "MPLCONFIGDIR", "XDG_CACHE_HOME"} <= set(env), name
+            writes |= {env[v] for v in CACHE_VARS if env.get(v)}
+            if svc.role in STATE:
+                writes.add(str(getattr(args[name], STATE[svc.role])))
+        elif name == "prometheus":
+            (data,) = [a.split("=", 1)[1] for a in svc.command
+                       if a.startswith("--storage.tsdb.path=")]
+            writes.add(data)
+        elif name == "grafana":  # the official image's defaults (its grafana.ini)
+            writes.add(svc.env.get("GF_PATHS_DATA") or "/var/lib/grafana")
+            if "file" in (svc.env.get("GF_LOG_MODE") or "console file").split():
+                writes.add(svc.env.get("GF_PATHS_LOGS") or "/var/log/grafana")
+        else:
+            pytest.fail(f"{name}: what does it write?")
+        writable = [Path(t) for t, (kind, _) in svc.mounts.items()
+                    if kind in ("claim", "emptyDir") and t not in svc.read_only]
+        for path in map(Path, writes):
+            assert path.is_absolute() and any(t == path or t in path.parents
+                                              for t in writable), (name, path)

@@ -16,6 +16,8 @@ spec:
       labels: {app.kubernetes.io/name: colloidnav, app.kubernetes.io/component: actor}
     spec:
       enableServiceLinks: false
+      # No pod talks to the Kubernetes API: no service-account token in it.
+      automountServiceAccountToken: false
       securityContext:
         runAsNonRoot: true
         runAsUser: 1000
@@ -42,9 +44,11 @@ spec:
             limits: {cpu: "1", memory: 2Gi}
           securityContext:
             allowPrivilegeEscalation: false
+            readOnlyRootFilesystem: true
             capabilities: {drop: [ALL]}
           volumeMounts:
             - {name: keys, mountPath: /etc/colloidnav/keys, readOnly: true}
+            - {name: tmp, mountPath: /tmp}
       volumes:
         - name: keys
           # Only this service's files of the key set (deploy/README.md: Keys).
@@ -55,6 +59,10 @@ spec:
               - {key: actor.key_secret, path: actor.key_secret}
               - {key: replay-server.key, path: replay-server.key}
               - {key: weights-server.key, path: weights-server.key}
+        # The root file system is read-only: temporary files, and the caches colloidnav.env
+        # points here (numba's kernels, matplotlib's, colloidnav's MDP plans).
+        - name: tmp
+          emptyDir: {sizeLimit: 1Gi}
 ---
 apiVersion: v1
 kind: Service

@@ -15,6 +15,8 @@ spec:
       labels: {app.kubernetes.io/name: colloidnav, app.kubernetes.io/component: evaluator}
     spec:
       enableServiceLinks: false
+      # No pod talks to the Kubernetes API: no service-account token in it.
+      automountServiceAccountToken: false
       securityContext:
         runAsNonRoot: true
         runAsUser: 1000
@@ -37,10 +39,12 @@ spec:
             limits: {cpu: "1", memory: 2Gi}
           securityContext:
             allowPrivilegeEscalation: false
+            readOnlyRootFilesystem: true
             capabilities: {drop: [ALL]}
           volumeMounts:
             - {name: keys, mountPath: /etc/colloidnav/keys, readOnly: true}
             - {name: run, mountPath: /data/run}
+            - {name: tmp, mountPath: /tmp}
       volumes:
         - name: keys
           # Only this service's files of the key set (deploy/README.md: Keys).
@@ -52,6 +56,10 @@ spec:
               - {key: weights-server.key, path: weights-server.key}
         - name: run
           persistentVolumeClaim: {claimName: run}
+        # The root file system is read-only: temporary files, and the caches colloidnav.env
+        # points here (numba's kernels, matplotlib's, colloidnav's MDP plans).
+        - name: tmp
+          emptyDir: {sizeLimit: 1Gi}
 ---
 apiVersion: v1
 kind: Service

@@ -4,7 +4,8 @@
 #   kubectl -n colloidnav create secret generic grafana-admin \
 #       --from-literal=password="$(openssl rand -base64 24)"
 #   kubectl -n colloidnav port-forward svc/grafana 3000
-# Its own state (users, preferences) is in an emptyDir: everything else is provisioned.
+# Its own state (users, preferences) is in an emptyDir at /var/lib/grafana (GF_PATHS_DATA's
+# default): everything else is provisioned. The root file system is read-only.
 apiVersion: apps/v1
 kind: Deployment
 metadata:
@@ -20,6 +21,8 @@ spec:
       labels: {app.kubernetes.io/name: colloidnav, app.kubernetes.io/component: grafana}
     spec:
       enableServiceLinks: false
+      # No pod talks to the Kubernetes API: no service-account token in it.
+      automountServiceAccountToken: false
       securityContext:
         # The official image's user.
         runAsNonRoot: true
@@ -39,6 +42,12 @@ spec:
             - {name: GF_USERS_ALLOW_SIGN_UP, value: "false"}
             - name: GF_DASHBOARDS_DEFAULT_HOME_DASHBOARD_PATH
               value: /var/lib/grafana/dashboards/colloidnav.json
+            # Logs to stdout only (`kubectl logs`): no log files on the read-only root.
+            - {name: GF_LOG_MODE, value: console}
+            # Egress is denied but to Prometheus (networkpolicy.yaml): no calls to grafana.com.
+            - {name: GF_ANALYTICS_REPORTING_ENABLED, value: "false"}
+            - {name: GF_ANALYTICS_CHECK_FOR_UPDATES, value: "false"}
+            - {name: GF_ANALYTICS_CHECK_FOR_PLUGIN_UPDATES, value: "false"}
           ports:
             - {name: http, containerPort: 3000}
           readinessProbe:
@@ -52,12 +61,14 @@ spec:
             limits: {cpu: 500m, memory: 512Mi}
           securityContext:
             allowPrivilegeEscalation: false
+            readOnlyRootFilesystem: true
             capabilities: {drop: [ALL]}
           volumeMounts:
             - {name: data, mountPath: /var/lib/grafana}
             - {name: datasources, mountPath: /etc/grafana/provisioning/datasources}
             - {name: dashboard-provider, mountPath: /etc/grafana/provisioning/dashboards}
             - {name: dashboards, mountPath: /var/lib/grafana/dashboards}
+            - {name: tmp, mountPath: /tmp}
       volumes:
         - name: data
           emptyDir: {}
@@ -67,6 +78,9 @@ spec:
           configMap: {name: grafana-dashboard-provider}
         - name: dashboards
           configMap: {name: grafana-dashboards}
+        # The root file system is read-only: its state is in `data`, temporary files here.
+        - name: tmp
+          emptyDir: {sizeLimit: 1Gi}
 ---
 apiVersion: v1
 kind: Service

@@ -17,6 +17,8 @@ spec:
       labels: {app.kubernetes.io/name: colloidnav, app.kubernetes.io/component: learner}
     spec:
       enableServiceLinks: false
+      # No pod talks to the Kubernetes API: no service-account token in it.
+      automountServiceAccountToken: false
       # On SIGTERM the service writes its last checkpoint/snapshot: give it the time.
       terminationGracePeriodSeconds: 120
       securityContext:
@@ -50,10 +52,12 @@ spec:
             limits: {cpu: "2", memory: 4Gi}
           securityContext:
             allowPrivilegeEscalation: false
+            readOnlyRootFilesystem: true
             capabilities: {drop: [ALL]}
           volumeMounts:
             - {name: keys, mountPath: /etc/colloidnav/keys, readOnly: true}
             - {name: checkpoints, mountPath: /data/checkpoints}
+            - {name: tmp, mountPath: /tmp}
       volumes:
         - name: keys
           # Only this service's files of the key set (deploy/README.md: Keys).
@@ -68,6 +72,10 @@ spec:
               - {key: evaluator.key, path: evaluator.key}
         - name: checkpoints
           persistentVolumeClaim: {claimName: checkpoints}
+        # The root file system is read-only: temporary files, and the caches colloidnav.env
+        # points here (numba's kernels, matplotlib's, colloidnav's MDP plans).
+        - name: tmp
+          emptyDir: {sizeLimit: 1Gi}
 ---
 apiVersion: v1
 kind: Service

@@ -17,6 +17,8 @@ spec:
       labels: {app.kubernetes.io/name: colloidnav, app.kubernetes.io/component: prometheus}
     spec:
       enableServiceLinks: false
+      # No pod talks to the Kubernetes API: no service-account token in it.
+      automountServiceAccountToken: false
       securityContext:
         # The official image's user (nobody).
         runAsNonRoot: true
@@ -47,11 +49,15 @@ spec:
           volumeMounts:
             - {name: config, mountPath: /etc/prometheus}
             - {name: data, mountPath: /prometheus}
+            - {name: tmp, mountPath: /tmp}
       volumes:
         - name: config
           configMap: {name: prometheus-config}
         - name: data
           persistentVolumeClaim: {claimName: prometheus-data}
+        # The root file system is read-only: its data is on the claim, anything else here.
+        - name: tmp
+          emptyDir: {sizeLimit: 1Gi}
 ---
 apiVersion: v1
 kind: Service

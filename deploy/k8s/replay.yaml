@@ -16,6 +16,8 @@ spec:
       labels: {app.kubernetes.io/name: colloidnav, app.kubernetes.io/component: replay}
     spec:
       enableServiceLinks: false
+      # No pod talks to the Kubernetes API: no service-account token in it.
+      automountServiceAccountToken: false
       # On SIGTERM the service writes its last checkpoint/snapshot: give it the time.
       terminationGracePeriodSeconds: 120
       securityContext:
@@ -46,10 +48,12 @@ spec:
             limits: {cpu: "2", memory: 6Gi}
           securityContext:
             allowPrivilegeEscalation: false
+            readOnlyRootFilesystem: true
             capabilities: {drop: [ALL]}
           volumeMounts:
             - {name: keys, mountPath: /etc/colloidnav/keys, readOnly: true}
             - {name: snapshots, mountPath: /data/replay}
+            - {name: tmp, mountPath: /tmp}
       volumes:
         - name: keys
           # Only this service's files of the key set (deploy/README.md: Keys).
@@ -63,6 +67,10 @@ spec:
               - {key: evaluator.key, path: evaluator.key}
         - name: snapshots
           persistentVolumeClaim: {claimName: replay-snapshots}
+        # The root file system is read-only: temporary files, and the caches colloidnav.env
+        # points here (numba's kernels, matplotlib's, colloidnav's MDP plans).
+        - name: tmp
+          emptyDir: {sizeLimit: 1Gi}
 ---
 apiVersion: v1
 kind: Service

@@ -14,6 +14,12 @@
 # kernel lacks IPVS. Ports are therefore published in host mode, on the node of the task.
 # The services talk CURVE-encrypted: the key set's files (COLLOIDNAV_KEYS_DIR, default ./keys
 # beside docker-compose.yml) become swarm secrets, each service given only its own.
+# Every service has CPU and memory limits, with docker-compose.yml's variables and defaults
+# (REPLAY_CPUS, REPLAY_MEMORY, ...). Reservations, the share the scheduler sets aside on a
+# node, are off by default (0), so that a one-node swarm on a small machine schedules every
+# task; set *_RESERVED_CPUS / *_RESERVED_MEMORY (Kubernetes requests, deploy/k8s, are a
+# guide) on a shared swarm. A task whose reservations no node has left stays pending, and a
+# reservation above its limit fails to start.
 version: "3.8"
 
 x-env: &env
@@ -69,6 +75,11 @@ services:
       replicas: 1
       placement:
         constraints: [node.role == manager]
+      resources:
+        # The buffer is in memory: raise REPLAY_MEMORY with replay.capacity.
+        limits: {cpus: "${REPLAY_CPUS:-1}", memory: "${REPLAY_MEMORY:-6g}"}
+        reservations: {cpus: "${REPLAY_RESERVED_CPUS:-0}",
+                       memory: "${REPLAY_RESERVED_MEMORY:-0}"}
       restart_policy: *restart
 
   learner:
@@ -98,6 +109,10 @@ services:
       replicas: 1
       placement:
         constraints: [node.role == manager]
+      resources:
+        limits: {cpus: "${LEARNER_CPUS:-2}", memory: "${LEARNER_MEMORY:-4g}"}
+        reservations: {cpus: "${LEARNER_RESERVED_CPUS:-0}",
+                       memory: "${LEARNER_RESERVED_MEMORY:-0}"}
       restart_policy: *restart
 
   actor:
@@ -113,6 +128,10 @@ services:
     deploy:
       endpoint_mode: dnsrr
       replicas: ${ACTORS:-4}
+      resources:
+        limits: {cpus: "${ACTOR_CPUS:-1}", memory: "${ACTOR_MEMORY:-2g}"}
+        reservations: {cpus: "${ACTOR_RESERVED_CPUS:-0}",
+                       memory: "${ACTOR_RESERVED_MEMORY:-0}"}
       restart_policy: *restart
 
   evaluator:
@@ -129,6 +148,10 @@ services:
     deploy:
       endpoint_mode: dnsrr
       replicas: 1
+      resources:
+        limits: {cpus: "${EVALUATOR_CPUS:-1}", memory: "${EVALUATOR_MEMORY:-2g}"}
+        reservations: {cpus: "${EVALUATOR_RESERVED_CPUS:-0}",
+                       memory: "${EVALUATOR_RESERVED_MEMORY:-0}"}
       restart_policy: *restart
 
   prometheus:
@@ -149,6 +172,10 @@ services:
       replicas: 1
       placement:
         constraints: [node.role == manager]
+      resources:
+        limits: {cpus: "${PROMETHEUS_CPUS:-1}", memory: "${PROMETHEUS_MEMORY:-1g}"}
+        reservations: {cpus: "${PROMETHEUS_RESERVED_CPUS:-0}",
+                       memory: "${PROMETHEUS_RESERVED_MEMORY:-0}"}
       restart_policy: *restart
 
   grafana:
@@ -174,6 +201,10 @@ services:
     deploy:
       endpoint_mode: dnsrr
       replicas: ${GRAFANA_REPLICAS:-1}
+      resources:
+        limits: {cpus: "${GRAFANA_CPUS:-0.5}", memory: "${GRAFANA_MEMORY:-512m}"}
+        reservations: {cpus: "${GRAFANA_RESERVED_CPUS:-0}",
+                       memory: "${GRAFANA_RESERVED_MEMORY:-0}"}
       restart_policy: *restart
 
 networks:

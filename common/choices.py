@@ -10,10 +10,18 @@ import re
 
 NETWORK_NAMES = (
     "paper",
-    "fast",
-    "fast-ray",
+    "strided",
+    "goal-overlay",
 )
 """learner.network: the keys of common.agent.network.NETWORKS."""
+
+NETWORK_ALIASES = {"fast": "strided", "fast-ray": "goal-overlay"}
+"""Earlier names of the networks, still read (config files, checkpoints, weights)."""
+
+
+def canonical_network(name: str) -> str:
+    """A network's name as this version spells it (earlier names mapped to today's)."""
+    return NETWORK_ALIASES.get(name, name)
 
 DEVICE_PATTERN = re.compile(r"cpu|auto|cuda(:\d+)?|mps")
 """learner.device: cpu, cuda, cuda:N, auto (cuda when available), mps."""

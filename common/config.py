@@ -114,8 +114,10 @@ class ReplayConfig:
 @dataclass
 class LearnerConfig:
     network: str = opt(
-        "fast-ray", "Q-network: 'fast-ray' (CPU-optimised, goal drawn in), 'fast' (the same "
-        "encoder, goal as two inputs) or 'paper' (the authors' network)"
+        "goal-overlay", "Q-network: 'goal-overlay' (strided convolutions over the image with "
+        "the way to the goal drawn in as two more channels), 'strided' (the same convolutions, "
+        "the goal as two inputs beside them) or 'paper' (the authors' network); the earlier "
+        "names 'fast-ray' and 'fast' still work"
     )
     batch_size: int = opt(128, "transitions per update")
     lr: float = opt(3e-4, "Adam learning rate (the authors' code: 2.5e-4)")
@@ -276,7 +278,13 @@ def parse_assignments(items: list[str]) -> dict[str, dict[str, Any]]:
 
 def validate_choices(config: Config) -> None:
     """Settings that name one of a fixed set of choices must name a known one."""
-    from colloidnav.common.choices import DEVICE_PATTERN, NETWORK_NAMES, PROXY_MODES, TEACHERS
+    from colloidnav.common.choices import (
+        DEVICE_PATTERN,
+        NETWORK_NAMES,
+        PROXY_MODES,
+        TEACHERS,
+        canonical_network,
+    )
     from colloidnav.common.params import PRESETS
     from colloidnav.common.sim.mapgen import MAP_FAMILIES, MAP_NAMES, check_training_maps
 
@@ -287,6 +295,7 @@ def validate_choices(config: Config) -> None:
     retired = retired_network_message(config.learner.network)
     if retired:
         raise ConfigError(retired)
+    config.learner.network = canonical_network(config.learner.network)
     check("learner.network", config.learner.network, NETWORK_NAMES)
     check("env.physics", config.env.physics, sorted(PRESETS))
     check("env.proxy", config.env.proxy, PROXY_MODES)

@@ -18,7 +18,7 @@ def test_every_example_of_the_api_page_runs(tmp_path: Path) -> None:
     blocks = re.findall(r"```python\n(.*?)```", (ROOT / "docs" / "api.md").read_text(),
                         flags=re.S)
     assert len(blocks) >= 4
-    save_policy(QNetworkPolicy.untrained("fast-ray", seed=0, proxy="seen"),
+    save_policy(QNetworkPolicy.untrained("goal-overlay", seed=0, proxy="seen"),
                 tmp_path / "runs" / "my-run" / "checkpoints" / "ckpt-0000000001.pt", 1)
     script = tmp_path / "examples.py"
     script.write_text("\n".join(blocks))

@@ -16,7 +16,7 @@ def test_a_linear_layer_counts_two_flops_per_multiply_add() -> None:
 
 
 def test_an_update_counts_its_backward_pass_and_the_target_network() -> None:
-    learner = make_learner("fast-ray")
+    learner = make_learner("goal-overlay")
     batch = synthetic_batch(np.random.default_rng(0), 32)
     online = learner.online
     forward = count_flops(lambda: online(torch.from_numpy(batch["image"]),

@@ -18,7 +18,7 @@ def test_bench_learner_names_the_networks_when_asked_for_an_unknown_one():
         capture_output=True, text=True,
     )
     assert done.returncode == 2
-    assert "unknown network(s) nope" in done.stderr and "fast-ray" in done.stderr
+    assert "unknown network(s) nope" in done.stderr and "goal-overlay" in done.stderr
 
 
 # --- help, version, flags shared by every service ----------------------------------------------

@@ -98,3 +98,9 @@ def test_colloidnav_config_lists_no_retired_key():
     text = to_toml(Config())
     for section, key in RETIRED:
         assert f"\n{key} = " not in text.split(f"[{section}]")[1].split("\n[")[0]
+
+
+def test_the_networks_earlier_names_still_load_as_todays() -> None:
+    """Config files and checkpoints of runs before the networks were renamed."""
+    assert load_config(sets=["learner.network=fast-ray"]).learner.network == "goal-overlay"
+    assert load_config(sets=["learner.network=fast"]).learner.network == "strided"

@@ -46,7 +46,7 @@ def observations() -> dict[str, np.ndarray]:
     return recorded_observations()
 
 
-@pytest.mark.parametrize("arch", ["fast-ray", "paper"])
+@pytest.mark.parametrize("arch", ["goal-overlay", "paper"])
 def test_both_formats_act_as_the_checkpoint(tmp_path: Path, arch: str,
                                             observations: dict[str, np.ndarray]) -> None:
     save_policy(QNetworkPolicy.untrained(arch, seed=3, proxy="seen"),
@@ -73,9 +73,19 @@ def test_both_formats_act_as_the_checkpoint(tmp_path: Path, arch: str,
         assert spec["source"]["updates"] == 7 and spec["source"]["network"] == arch
 
 
+def test_a_checkpoint_under_the_networks_earlier_name_loads(tmp_path: Path) -> None:
+    path = tmp_path / "ckpt-0000000001.pt"
+    save_policy(QNetworkPolicy.untrained("goal-overlay", seed=0), path, 1)
+    payload = torch.load(path, weights_only=True)
+    payload["learner"]["config"]["network"] = "fast-ray"  # a run from before 0.4.0
+    torch.save(payload, path)
+    policy = load_policy(path)
+    assert policy.arch == "goal-overlay"
+
+
 def test_a_retired_network_and_a_bad_provenance_are_refused_in_one_line(tmp_path: Path) -> None:
     path = tmp_path / "ckpt-0000000001.pt"
-    save_policy(QNetworkPolicy.untrained("fast-ray", seed=0), path, 1)
+    save_policy(QNetworkPolicy.untrained("goal-overlay", seed=0), path, 1)
     payload = torch.load(path, weights_only=True)
     payload["learner"]["config"]["network"] = "fast-ray-memory"  # a run from before 0.4.0
     torch.save(payload, path)

@@ -227,7 +227,7 @@ def test_legitimate_large_messages_still_pass() -> None:
     chunk = synthetic_chunk(np.random.default_rng(2), p.MAX_CHUNK_LEN)
     assert p.decode_message(p.encode(p.InsertRequest(1, chunk)), width=W).chunk.n == p.MAX_CHUNK_LEN
     tensors = {f"layer{i}.weight": np.zeros((2, 3), np.float32) for i in range(p.MAX_TENSORS)}
-    weights = p.decode_weights(p.encode(p.Weights(5, "fast", tensors, {"updates": 1})))
+    weights = p.decode_weights(p.encode(p.Weights(5, "strided", tensors, {"updates": 1})))
     assert len(weights.tensors) == p.MAX_TENSORS
     actors = [{"sender": f"actor-{i}" * 8, "age_s": 1.0, "metrics_address": "10.0.0.1:9000",
                **{f"stat_{k}": float(k) for k in range(32)}} for i in range(1000)]

@@ -37,7 +37,7 @@ torch.set_num_threads(1)
 
 
 def fp32(**changes) -> DoubleDQN:
-    return DoubleDQN(config=LearnerConfig(network="fast", bf16=False, **changes))
+    return DoubleDQN(config=LearnerConfig(network="strided", bf16=False, **changes))
 
 
 def online_state(dqn: DoubleDQN) -> dict[str, torch.Tensor]:
@@ -83,7 +83,7 @@ def test_values_at_the_ends_of_the_ranges_pass() -> None:
     batch.teacher_action = np.array([0, 1] + [NO_LABEL] * (len(batch) - 2), np.int64)
     batch.n_steps[:2] = [1, dqn.max_n_steps]
     assert "skipped" not in dqn.update(batch)
-    assert DoubleDQN(config=LearnerConfig(network="fast"), max_n_steps=5).max_n_steps == 5
+    assert DoubleDQN(config=LearnerConfig(network="strided"), max_n_steps=5).max_n_steps == 5
 
 
 def test_the_learner_takes_its_step_cap_from_the_replay_config() -> None:
@@ -101,7 +101,7 @@ REGISTRIES: dict[int, CollectorRegistry] = {}
 def _learner(checkpoint_dir: Path | None, replay_n_step: int | None = None,
              **learner_changes) -> Learner:
     config = Config()
-    config.learner.network = "fast"
+    config.learner.network = "strided"
     config.learner.bf16 = False
     if replay_n_step is not None:
         config.replay.n_step = replay_n_step
@@ -221,7 +221,7 @@ def test_a_checkpoint_with_a_non_finite_optimizer_state_is_damaged(tmp_path) -> 
         load_checkpoint(paths[-1])
 
     config = Config()
-    config.learner.network, config.learner.bf16 = "fast", False
+    config.learner.network, config.learner.bf16 = "strided", False
     registry = CollectorRegistry()
     learner = Learner(config=config, replay=f"tcp://127.0.0.1:{free_port()}",
                       bind=f"tcp://127.0.0.1:{free_port()}", metrics=LearnerMetrics(registry),

@@ -99,7 +99,7 @@ def test_a_weight_publisher_without_its_zap_handler_reaches_no_subscriber(key_di
     def heard(subscriber: WeightsSubscriber, seconds: float) -> bool:
         deadline = time.monotonic() + seconds
         while time.monotonic() < deadline:
-            publisher.publish(1, "fast-ray", {"w": np.zeros(3, np.float32)})
+            publisher.publish(1, "goal-overlay", {"w": np.zeros(3, np.float32)})
             if subscriber.poll(timeout_ms=20) is not None:
                 return True
         return False

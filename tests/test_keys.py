@@ -203,7 +203,7 @@ def test_a_subscriber_hears_only_the_learners_key(key_dir):
         quiet_until = None
         while time.monotonic() < deadline:
             for name, pub in publishers.items():  # the rogue's versions are higher
-                pub.publish({"learner": 1, "rogue": 99, "plain": 98}[name], "fast-ray",
+                pub.publish({"learner": 1, "rogue": 99, "plain": 98}[name], "goal-overlay",
                             {"w": np.zeros(3, np.float32)})
             for name, sub in subscribers.items():
                 weights = sub.poll(timeout_ms=20)

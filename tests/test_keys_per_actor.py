@@ -146,7 +146,7 @@ def heard(address: str, keys: k.ClientKeys, pub: WeightsPublisher, seconds: floa
     try:
         deadline = time.monotonic() + seconds
         while time.monotonic() < deadline:
-            pub.publish(1, "fast-ray", {"w": np.zeros(3, np.float32)})
+            pub.publish(1, "goal-overlay", {"w": np.zeros(3, np.float32)})
             if sub.poll(timeout_ms=50) is not None:
                 return True
         return False

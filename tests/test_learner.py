@@ -133,7 +133,7 @@ def test_batch_may_be_a_dict_without_optional_fields() -> None:
     assert fp32_learner().update(as_dict)["loss"] == fp32_learner().update(batch)["loss"]
 
 
-@pytest.mark.parametrize("network", ["paper", "fast"])
+@pytest.mark.parametrize("network", ["paper", "strided"])
 def test_same_seed_and_batches_give_bit_identical_losses(network: str) -> None:
     runs = []
     for _ in range(2):
@@ -145,7 +145,7 @@ def test_same_seed_and_batches_give_bit_identical_losses(network: str) -> None:
 
 
 def test_hard_target_update_every_n_updates() -> None:
-    learner = fp32_learner("fast", target_update_period=3)
+    learner = fp32_learner("strided", target_update_period=3)
     image, goal = make_batch(4).image, make_batch(4).goal_offset
     initial = q_values(learner.target_net, image, goal)
     for _ in range(2):
@@ -158,7 +158,7 @@ def test_hard_target_update_every_n_updates() -> None:
 
 
 def test_polyak_target_moves_part_of_the_way() -> None:
-    learner = fp32_learner("fast", target_tau=0.5)
+    learner = fp32_learner("strided", target_tau=0.5)
     before = learner.target_net.head[-1].bias.clone()
     learner.update(make_batch(16))
     after, online = learner.target_net.head[-1].bias, learner.online.head[-1].bias
@@ -166,7 +166,7 @@ def test_polyak_target_moves_part_of_the_way() -> None:
 
 
 def test_acting_weights_are_a_moving_average_of_the_online_net(tmp_path) -> None:
-    learner = fp32_learner("fast", acting_tau=0.25)
+    learner = fp32_learner("strided", acting_tau=0.25)
     before = learner.acting.head[-1].bias.clone()
     learner.update(make_batch(16))
     after, online = learner.acting.head[-1].bias, learner.online.head[-1].bias
@@ -174,7 +174,7 @@ def test_acting_weights_are_a_moving_average_of_the_online_net(tmp_path) -> None
     assert not torch.equal(after, online)
     # A checkpoint keeps the average, and the policy loaded from it acts on the average.
     path = save_checkpoint(tmp_path, learner=learner, counters={}, config={})
-    resumed = fp32_learner("fast", acting_tau=0.25, seed=7)
+    resumed = fp32_learner("strided", acting_tau=0.25, seed=7)
     load_checkpoint(path, learner=resumed)
     torch.testing.assert_close(resumed.acting.head[-1].bias, after)
     batch = make_batch(8, seed=3)
@@ -187,14 +187,14 @@ def test_acting_weights_are_a_moving_average_of_the_online_net(tmp_path) -> None
 
 
 def test_without_acting_tau_the_online_net_is_published() -> None:
-    learner = fp32_learner("fast", acting_tau=0.0)
+    learner = fp32_learner("strided", acting_tau=0.0)
     assert learner.acting is learner.online
 
 
 @pytest.mark.parametrize("bf16", [False, True])
 def test_fast_network_learns_a_target_dependent_bandit(bf16: bool) -> None:
     """Reward 1 for ON when the goal is ahead, for OFF when behind: Q must use the goal."""
-    learner = fp32_learner("fast", bf16=bf16, lr=1e-3)
+    learner = fp32_learner("strided", bf16=bf16, lr=1e-3)
     rng = np.random.default_rng(0)
     losses = []
     for step in range(250):
@@ -240,7 +240,7 @@ def test_checkpoint_round_trip_resumes_exactly(tmp_path) -> None:
 
 
 def test_checkpoints_keep_the_newest_k_and_leave_no_temp_files(tmp_path) -> None:
-    learner = fp32_learner("fast")
+    learner = fp32_learner("strided")
     assert latest_checkpoint(tmp_path) is None
     for s in range(5):
         learner.update(make_batch(8, seed=s))
@@ -252,7 +252,7 @@ def test_checkpoints_keep_the_newest_k_and_leave_no_temp_files(tmp_path) -> None
 
 
 def test_loading_a_checkpoint_of_another_network_fails(tmp_path) -> None:
-    path = save_checkpoint(tmp_path, learner=fp32_learner("fast"))
+    path = save_checkpoint(tmp_path, learner=fp32_learner("strided"))
     with pytest.raises(ValueError, match="network"):
         load_checkpoint(path, learner=fp32_learner("paper"))
 

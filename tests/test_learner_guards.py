@@ -70,7 +70,7 @@ def _assert_unchanged(before: dict, dqn: DoubleDQN) -> None:
         assert torch.equal(before[name], value), name
 
 
-@pytest.mark.parametrize("network", ["fast", "paper"])
+@pytest.mark.parametrize("network", ["strided", "paper"])
 @pytest.mark.parametrize("field", ["reward", "goal_offset", "next_goal_offset", "weights"])
 def test_an_update_on_a_non_finite_batch_is_skipped_and_changes_nothing(network, field) -> None:
     dqn = fp32(network=network)
@@ -86,7 +86,7 @@ def test_an_update_on_a_non_finite_batch_is_skipped_and_changes_nothing(network,
 
 
 def test_an_update_with_an_infinite_loss_is_skipped() -> None:
-    dqn = fp32(network="fast")
+    dqn = fp32(network="strided")
     before = _state(dqn)
     batch = make_batch()
     batch.reward[:] = 3e38  # finite, but its squared error overflows
@@ -96,7 +96,7 @@ def test_an_update_with_an_infinite_loss_is_skipped() -> None:
 
 
 def test_an_update_with_a_non_finite_gradient_is_skipped() -> None:
-    dqn = fp32(network="fast")
+    dqn = fp32(network="strided")
     param = next(dqn.online.parameters())
     handle = param.register_hook(lambda g: g * float("nan"))
     before = _state(dqn)
@@ -110,7 +110,7 @@ def test_an_update_with_a_non_finite_gradient_is_skipped() -> None:
 
 def _learner(tmp_path: Path, resume: bool = False, **learner_changes) -> Learner:
     config = Config()
-    config.learner.network = "fast"
+    config.learner.network = "strided"
     config.learner.bf16 = False
     for k, v in learner_changes.items():
         setattr(config.learner, k, v)
@@ -226,7 +226,7 @@ def test_a_full_disk_does_not_stop_publishing(tmp_path, monkeypatch) -> None:
 
 
 def _three_checkpoints(tmp_path: Path) -> list[Path]:
-    dqn = fp32(network="fast")
+    dqn = fp32(network="strided")
     paths = []
     for s in range(3):
         dqn.update(make_batch(seed=s))
@@ -245,7 +245,7 @@ def test_resume_falls_back_past_a_damaged_newest_checkpoint(tmp_path, damage) ->
     elif damage == "garbage":
         newest.write_bytes(b"not a checkpoint" * 100)
     else:  # a learner gone NaN that checkpointed (before these guards)
-        dqn = fp32(network="fast")
+        dqn = fp32(network="strided")
         dqn.load_state_dict(load_checkpoint(newest).learner)
         _poison(dqn)
         save_checkpoint(tmp_path, learner=dqn, counters={"weights_version": 3})
@@ -267,7 +267,7 @@ def test_resume_with_every_checkpoint_damaged_starts_fresh(tmp_path) -> None:
 
 
 def test_a_checkpoint_of_another_network_is_still_a_clear_error(tmp_path) -> None:
-    _three_checkpoints(tmp_path)  # "fast"
+    _three_checkpoints(tmp_path)  # "strided"
     config = Config()
     config.learner.network = "paper"
     with pytest.raises(ValueError, match="network"):

@@ -83,7 +83,7 @@ def test_numpy_state_dict_round_trip_restores_outputs(name: str) -> None:
 
 def test_loading_weights_of_another_architecture_fails() -> None:
     with pytest.raises(RuntimeError):
-        load_numpy_state_dict(build_network("fast"), state_dict_to_numpy(build_network("paper")))
+        load_numpy_state_dict(build_network("strided"), state_dict_to_numpy(build_network("paper")))
 
 
 def test_unknown_network_name_is_a_clear_error() -> None:
@@ -94,7 +94,7 @@ def test_unknown_network_name_is_a_clear_error() -> None:
 def test_fast_ray_draws_the_goal_into_the_image() -> None:
     """The overlay channels: the segment towards the goal and its disc, the same on the
     numba (CPU) and torch (GPU) paths."""
-    overlay = build_network("fast-ray").inputs
+    overlay = build_network("goal-overlay").inputs
     rng = np.random.default_rng(0)
     image = torch.as_tensor((rng.random((200, W, W)) < 0.2).astype(np.uint8))
     goal = torch.as_tensor(rng.uniform(-2 * W, 2 * W, (200, 2)), dtype=torch.float32)
@@ -119,10 +119,10 @@ def test_fast_ray_draws_the_goal_into_the_image() -> None:
 
 
 def test_the_goal_branch_reads_checkpoints_that_named_it_target_net() -> None:
-    source = trained_a_little("fast-ray")
+    source = trained_a_little("goal-overlay")
     old = {k.replace("goal_net.", "target_net."): v for k, v in source.state_dict().items()}
     assert any(k.startswith("target_net.") for k in old)
-    copy = build_network("fast-ray")
+    copy = build_network("goal-overlay")
     copy.load_state_dict(old)
     image, goal = observations(4, seed=6)
     np.testing.assert_array_equal(q_values(copy, image, goal), q_values(source, image, goal))
@@ -133,7 +133,7 @@ def test_bf16_is_float32_where_the_cpu_lacks_fast_bf16_kernels(
 ) -> None:
     import colloidnav.common.agent.qnetwork as qnetwork
 
-    net = trained_a_little("fast-ray").eval()
+    net = trained_a_little("goal-overlay").eval()
     image, goal = (torch.as_tensor(a) for a in observations(8, seed=2))
     with torch.no_grad():
         net.bf16 = False

@@ -154,7 +154,7 @@ def test_every_message_type_round_trips_frame_for_frame(chunk):
         p.Ping(4), p.SnapshotRequest(5), p.Ack(6, 40, 1000, 9),
         p.BatchReply(7, p.PackedBatch(arrays, 30), 9), p.InfoReply(8, {"size": 1}),
         p.Pong(9, 9), p.ErrorReply(10, "bad_value", "why"),
-        p.Weights(11, "fast", {"w": np.ones(2, np.float32)}, {"updates": 1.0}),
+        p.Weights(11, "strided", {"w": np.ones(2, np.float32)}, {"updates": 1.0}),
         p.Heartbeat("actor", "a", 1.5, {"steps": 2}, "h:1"), p.Stats("learner", "l", 2.5, {}),
     ]
     assert sorted(type(m).TYPE for m in examples) == sorted(p.MESSAGE_TYPES)

@@ -166,7 +166,7 @@ def test_env_proxy_is_a_setting() -> None:
 
 
 def test_a_loaded_policy_in_a_users_own_loop_acts_as_the_evaluators(tmp_path: Path) -> None:
-    save_policy(QNetworkPolicy.untrained("fast-ray", seed=3, proxy="seen"),
+    save_policy(QNetworkPolicy.untrained("goal-overlay", seed=3, proxy="seen"),
                 tmp_path / "ckpt-00000001.pt", 1)
     policy = load_policy(tmp_path)
     assert policy.proxy == "seen"
@@ -193,7 +193,7 @@ def test_a_loaded_policy_in_a_users_own_loop_acts_as_the_evaluators(tmp_path: Pa
 
 
 def test_an_old_checkpoint_acts_on_the_straight_proxy(tmp_path: Path) -> None:
-    policy = QNetworkPolicy.untrained("fast-ray", proxy="straight")
+    policy = QNetworkPolicy.untrained("goal-overlay", proxy="straight")
     save_policy(policy, tmp_path / "ckpt-00000001.pt", 1)
     import torch
 

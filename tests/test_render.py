@@ -118,11 +118,11 @@ def test_render_mode_none_draws_nothing_and_an_unknown_mode_is_refused() -> None
 
 @pytest.fixture
 def untrained_run(tmp_path: Path) -> Path:
-    """A run folder holding one untrained fast-ray checkpoint."""
+    """A run folder holding one untrained goal-overlay checkpoint."""
     from colloidnav.services.bench.imitation import save_policy
 
     run = tmp_path / "run"
-    save_policy(QNetworkPolicy.untrained("fast-ray", seed=0, proxy="seen"),
+    save_policy(QNetworkPolicy.untrained("goal-overlay", seed=0, proxy="seen"),
                 run / "checkpoints" / "ckpt-00000001.pt", 1)
     return run
 

@@ -85,9 +85,9 @@ def test_the_committed_report_names_no_machine_path():
 
 def _write_checkpoint(folder: Path, config: dict, seed: int) -> Path:
     """A run folder holding one untrained checkpoint trained (nominally) under `config`."""
-    net = QNetworkPolicy.untrained("fast", seed=seed).net
+    net = QNetworkPolicy.untrained("strided", seed=seed).net
     (folder / "checkpoints").mkdir(parents=True)
-    torch.save({"learner": {"online": net.state_dict(), "config": {"network": "fast"}},
+    torch.save({"learner": {"online": net.state_dict(), "config": {"network": "strided"}},
                 "counters": {"weights_version": 3}, "config": config},
                folder / "checkpoints" / "ckpt-00000003.pt")
     return folder
@@ -96,9 +96,9 @@ def _write_checkpoint(folder: Path, config: dict, seed: int) -> Path:
 def _write_run(root: Path) -> Path:
     """A run folder as training leaves it: an (untrained) checkpoint and an eval log."""
     torch.manual_seed(0)
-    net = QNetworkPolicy.untrained("fast").net
+    net = QNetworkPolicy.untrained("strided").net
     (root / "checkpoints").mkdir(parents=True)
-    torch.save({"learner": {"online": net.state_dict(), "config": {"network": "fast"}},
+    torch.save({"learner": {"online": net.state_dict(), "config": {"network": "strided"}},
                 "counters": {"weights_version": 7}, "config": {"env": {"physics": "default"}}},
                root / "checkpoints" / "ckpt-00000010.pt")
     with (root / "eval.jsonl").open("w") as f:

@@ -237,7 +237,7 @@ def test_the_evaluated_network_reads_only_the_observation() -> None:
     from colloidnav.common.agent.policy import QNetworkPolicy
 
     torch.manual_seed(0)
-    policy = QNetworkPolicy(build_network("fast-ray").eval(), "fast-ray")
+    policy = QNetworkPolicy(build_network("goal-overlay").eval(), "goal-overlay")
     rng = np.random.default_rng(1)
     obs = {"image": (rng.random((8, 30, 30)) < 0.2).astype(np.uint8),
            "goal_offset": rng.normal(0, 8, (8, 2)).astype(np.float32)}

@@ -25,7 +25,7 @@ from colloidnav.common.cliutil import free_port
 from colloidnav.common.metrics import scrape, total
 from colloidnav.common.wire.weights import WeightsPublisher, WeightsSubscriber
 
-ARCH = "fast-ray"
+ARCH = "goal-overlay"
 
 
 def tensors(width: int = 30, seed: int = 0) -> dict[str, np.ndarray]:

@@ -7,7 +7,7 @@ The exported graph takes
 - "goal": float32 (B, 2), the body-frame offset (forward, left) in a of the proxy target,
 and returns "q": float32 (B, 2), Q(OFF) and Q(ON); the greedy action is its argmax.
 It is the checkpoint's network in float32 with only torch operations (the goal overlay of
-`fast-ray` drawn by torch, not numba), so its Q-values match the checkpoint's to float
+`goal-overlay` drawn by torch, not numba), so its Q-values match the checkpoint's to float
 rounding.
 """
 

@@ -3,9 +3,10 @@
 Networks (`NETWORKS`; the parts they are built from: `common.agent.qnetwork`):
 - `paper`: the authors' architecture (their Supplemental Material: two conv(k2) ->
   BatchNorm -> ReLU -> MaxPool blocks, an MLP head), fp32.
-- `fast`: non-overlapping strided convolutions, no BatchNorm (train and eval behave the
-  same), bf16 autocast on the CPU and channels_last; many times faster.
-- `fast-ray` (the default): `fast` whose convolutions also see the goal drawn into the
+- `strided` (formerly `fast`): non-overlapping strided convolutions, no BatchNorm (train and
+  eval behave the same), bf16 autocast on the CPU and channels_last; many times faster.
+- `goal-overlay` (the default; formerly `fast-ray`): `strided` whose convolutions also see
+  the goal drawn into the
   image (the straight segment towards it and its disc), so that "the way to the goal is
   blocked by this wall" is a local image feature rather than something the MLP head must
   compose from two separate branches. Same observation, a different input encoding.
@@ -25,17 +26,20 @@ import torch
 from torch import nn
 
 from colloidnav.common.agent.qnetwork import QNetwork, fast_network, fast_ray_network, paper_network
+from colloidnav.common.choices import canonical_network
 from colloidnav.common.config import retired_network_message
 from colloidnav.common.params import SENSOR_WIDTH
 
 NETWORKS: dict[str, Callable[[int], QNetwork]] = {
-    "paper": paper_network, "fast": fast_network, "fast-ray": fast_ray_network,
+    "paper": paper_network, "strided": fast_network, "goal-overlay": fast_ray_network,
 }
-DEFAULT_NETWORK = "fast-ray"
+DEFAULT_NETWORK = "goal-overlay"
 
 
 def build_network(name: str = DEFAULT_NETWORK, width: int = SENSOR_WIDTH) -> QNetwork:
-    """Network `name` for images of `width` x `width` pixels (env.sensor_width)."""
+    """Network `name` (or an earlier name of it) for images of `width` x `width` pixels
+    (env.sensor_width)."""
+    name = canonical_network(name)
     try:
         builder = NETWORKS[name]
     except KeyError:

@@ -23,6 +23,7 @@ from colloidnav.common.agent.network import (
     q_values,
 )
 from colloidnav.common.agent.qnetwork import QNetwork
+from colloidnav.common.choices import canonical_network
 from colloidnav.common.params import SENSOR_WIDTH
 from colloidnav.common.sim.proxy import DEFAULT_PROXY, PROXY_MODES
 
@@ -46,7 +47,7 @@ class QNetworkPolicy:
             raise ValueError(f"unknown proxy mode {proxy!r}; choose one of "
                              f"{', '.join(PROXY_MODES)}")
         self.net = net.eval()
-        self.arch = arch
+        self.arch = canonical_network(arch)
         self.version = version
         self.proxy = proxy
 
@@ -64,6 +65,7 @@ class QNetworkPolicy:
     def load_weights(self, version: int, arch: str, tensors: dict[str, np.ndarray]) -> None:
         """Act on these weights; WeightsMismatch (the policy unchanged) if they do not fit."""
         net = self.net
+        arch = canonical_network(arch)
         if arch != self.arch:
             try:
                 net = build_network(arch, self.sensor_width)

@@ -1,4 +1,5 @@
-"""The Q-network's parts and the architectures built from them: `paper`, `fast`, `fast-ray`.
+"""The Q-network's parts and the architectures built from them: `paper`, `strided`,
+`goal-overlay` (`common.agent.network` names them).
 
 A `QNetwork` reads an observation (image, goal offset) through four parts:
 - `inputs`: how the image reaches the convolutions: `ImageOnly` (the obstacle pixels) or

@@ -26,6 +26,7 @@ from torch import nn
 
 from colloidnav.common.agent.network import NETWORKS, build_network, evaluating
 from colloidnav.common.agent.qnetwork import N_ACTIONS
+from colloidnav.common.choices import canonical_network
 from colloidnav.common.config import LearnerConfig, ReplayConfig
 from colloidnav.common.learning.losses import LargeMarginLoss, NoMarginLoss, Prediction
 from colloidnav.common.learning.targets import DoubleDQNTarget, Transitions
@@ -109,7 +110,9 @@ class DoubleDQN:
         self, *, config: LearnerConfig | None = None, sensor_width: int = SENSOR_WIDTH,
         max_n_steps: int = MAX_N_STEPS,
     ) -> None:
-        self.config = config = dataclasses.replace(config or LearnerConfig())
+        config = config or LearnerConfig()
+        self.config = config = dataclasses.replace(config,
+                                                   network=canonical_network(config.network))
         check_config(config)
         self.sensor_width = sensor_width
         if max_n_steps < 1:
@@ -266,7 +269,7 @@ class DoubleDQN:
         }
 
     def load_state_dict(self, state: Mapping[str, Any]) -> None:
-        if state["config"]["network"] != self.config.network:
+        if canonical_network(state["config"]["network"]) != self.config.network:
             raise ValueError(
                 f"checkpoint holds network {state['config']['network']!r}, "
                 f"this learner builds {self.config.network!r}"

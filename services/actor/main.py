@@ -34,6 +34,7 @@ from colloidnav.common.baselines.teacher import (
     proxy_cone_actions,
     teacher_actions,
 )
+from colloidnav.common.choices import canonical_network
 from colloidnav.common.cliutil import UsageError, apply_env_defaults
 from colloidnav.common.config import (
     REPLAY_ADDRESS,
@@ -241,7 +242,7 @@ class Actor:
     def _load(self, weights: Weights) -> None:
         """Act on `weights`; WeightsMismatch (nothing changed) if they do not fit."""
         net = self.net
-        if weights.arch != self.arch:
+        if canonical_network(weights.arch) != self.arch:
             try:
                 net = build_network(weights.arch, self.config.env.sensor_width).eval()
             except ValueError as e:  # a network this version does not know
@@ -249,7 +250,7 @@ class Actor:
         load_numpy_state_dict(net, weights.tensors)
         if net is not self.net:
             log.info("learner switched network to %s", weights.arch)
-            self.arch, self.net = weights.arch, net.eval()
+            self.arch, self.net = canonical_network(weights.arch), net.eval()
         self.version = weights.version
         self.metrics.weights_version.set(self.version)
 

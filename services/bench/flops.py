@@ -4,7 +4,7 @@ same core's peak from a dense matmul, in float32 and, where the CPU's bf16 kerne
 in bf16 (`colloidnav bench learner` reports both and their ratio).
 
 The counter sees torch's operators (convolutions, matmuls, their backward passes); the goal
-overlay of `fast-ray`, drawn by numba on the CPU, and elementwise work count as zero, so the
+overlay of `goal-overlay`, drawn by numba on the CPU, and elementwise work count as zero, so the
 achieved GFLOP/s is that of the network's dense arithmetic.
 """
 

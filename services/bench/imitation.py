@@ -2,7 +2,7 @@
 do what the MDP planner does?
 
 DAgger (Ross, Gordon & Bagnell 2011) with the MDP as the expert. On known training maps the
-MDP is solved for a few targets; the agent's network (the default `fast-ray`, 30 a view, no
+MDP is solved for a few targets; the agent's network (the default `goal-overlay`, 30 a view, no
 memory) is trained by cross-entropy to choose the MDP's action from the image and the body-
 frame target alone. Round 0 follows the expert; each later round follows the network
 (mixed with the expert, weight 0.5^round); every round takes 10% random actions, and the
@@ -34,7 +34,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from colloidnav.common.agent.network import build_network
+from colloidnav.common.agent.network import DEFAULT_NETWORK, build_network
 from colloidnav.common.agent.policy import QNetworkPolicy, load_policy
 from colloidnav.common.baselines.mdp import MDPPolicy, MDPResult, solve_map
 from colloidnav.common.baselines.policies import Policy, run_episodes
@@ -67,7 +67,7 @@ class Settings:
     mdp_bins: int = 16
     mdp_jump_samples: int = 4000
     mdp_resim_samples: int = 64
-    network: str = "fast-ray"
+    network: str = DEFAULT_NETWORK
     seed: int = 0
 
 

@@ -28,6 +28,7 @@ import torch
 
 from colloidnav.common.agent.network import DEFAULT_NETWORK, NETWORKS, greedy_actions
 from colloidnav.common.agent.qnetwork import FAST_BF16
+from colloidnav.common.choices import canonical_network
 from colloidnav.common.config import LearnerConfig
 from colloidnav.common.learning.dqn import DoubleDQN
 from colloidnav.common.params import SENSOR_WIDTH
@@ -153,8 +154,8 @@ def measure_all(variants: tuple[str, ...], seconds: float, rounds: int = 3) -> d
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--also", default="", metavar="NET[,NET...]",
-        help="more networks to measure beside paper, paper_bf16, fast and the default "
-        f"(e.g. fast-ray-wide,fast-ray-hl; any of {', '.join(sorted(NETWORKS))})",
+        help="more networks to measure beside paper, paper_bf16, strided and the default "
+        f"(any of {', '.join(sorted(NETWORKS))})",
     )
 
 
@@ -162,14 +163,15 @@ def run(args: argparse.Namespace) -> int:
     torch.set_num_threads(1)
     seconds = float(getattr(args, "seconds", 5.0))
     also = tuple(n for n in str(getattr(args, "also", "")).split(",") if n)
+    also = tuple(canonical_network(n) for n in also)
     unknown = [n for n in also if n not in NETWORKS]
     if unknown:
         print(f"unknown network(s) {', '.join(unknown)}; choose from {', '.join(NETWORKS)}",
               file=sys.stderr)
         return 2
-    # the default network, and plain `fast` beside it (what the target overlay costs)
+    # the default network, and plain `strided` beside it (what the goal overlay costs)
     nets = measure_all(
-        ("paper", "paper_bf16", *dict.fromkeys(("fast", DEFAULT_NETWORK, *also))), seconds
+        ("paper", "paper_bf16", *dict.fromkeys(("strided", DEFAULT_NETWORK, *also))), seconds
     )
     for variant, figures in nets.items():
         print(

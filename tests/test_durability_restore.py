@@ -290,3 +290,23 @@ def test_a_failing_snapshot_is_retried_ever_less_often(tmp_path, monkeypatch):
         assert server._snapshot_retry.wait_s == 0  # and the backoff starts over
     finally:
         server.close()
+
+
+def test_a_logged_chunk_comes_back_under_the_key_that_sent_it(tmp_path):
+    """After a crash, a chunk restored from the log is held under its sender: another
+    actor's chunk with the same (stream, seq) is still stored, not taken for a duplicate."""
+    wal = WriteAheadLog(tmp_path)
+    wal.open()
+    wal.append(p.encode(p.InsertRequest(1, stamped(5, 1))), 0, sender="actor-2")
+    wal.append(p.encode(p.InsertRequest(2, stamped(5, 2))), 100)  # no key of its own
+    wal.sync()
+    wal.close()
+    assert [i for i, _ in read_log(tmp_path / WAL_NAME, LogReading())] == [0, 100]
+    server = restored(tmp_path)
+    try:
+        assert server.buffer.size == 200
+        assert server.ledger.holds(5, 1, "actor-2") and server.ledger.holds(5, 2)
+        assert server._store(stamped(5, 1), "actor-1")  # the victim's own chunk is stored
+        assert server.buffer.size == 300
+    finally:
+        server.close()

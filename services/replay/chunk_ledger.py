@@ -3,9 +3,9 @@
 A chunk's id is (sender, stream, seq): the sender is the name of the CURVE key that sent it
 (`common.wire.keys.sender_of`: an actor's own key, or a role's shared key), "" without keys,
 so that an actor cannot pre-empt another's (stream, seq) by inserting under its stream ids
-first. Chunks restored from the write-ahead log come back under sender "" (a log record is
-the insert frame alone), and a named sender's chunk counts as held when it is held under ""
-too: a chunk logged before a crash is not stored twice when its sender resends it after.
+first. Chunks restored from the write-ahead log come back under their sender (a log record
+names it), so a chunk logged before a crash is not stored twice when its sender resends it
+after, and another sender's chunk of the same (stream, seq) is still stored.
 
 Per (sender, stream) it keeps `low`, below or at which every seq is held, and the seqs held above it
 (a sender resends in order, so these are few: the chunks accepted while an earlier one was
@@ -50,15 +50,12 @@ class ChunkLedger:
         return len(self._streams)
 
     def holds(self, stream: int, seq: int, sender: str = "") -> bool:
-        """True if chunk (sender, stream, seq) was stored (or (stream, seq) under sender "",
-        as the write-ahead log restores it); seq 0 (no identity) never is."""
+        """True if chunk (sender, stream, seq) was stored (the write-ahead log restores each
+        chunk under its sender); seq 0 (no identity) never is."""
         if seq <= 0:
             return False
-        for key in ((sender, stream), ("", stream)) if sender else (("", stream),):
-            s = self._streams.get(key)
-            if s is not None and (seq <= s.low or seq in s.ahead):
-                return True
-        return False
+        s = self._streams.get((sender, stream))
+        return s is not None and (seq <= s.low or seq in s.ahead)
 
     def add(self, stream: int, seq: int, n: int, actor_id: int = 0, sender: str = "") -> None:
         """Record a stored chunk of n transitions (call only when `holds` was False)."""

@@ -228,7 +228,7 @@ class ReplayServer(RequestDispatch):
             self._duplicate(identity, req, sender)
             return
         inserted_before = self.buffer.inserted
-        if self.wal is not None and not self._log(identity, req, frame, inserted_before):
+        if self.wal is not None and not self._log(identity, req, frame, inserted_before, sender):
             return
         self._store(chunk, sender)
         self.limiter.inserted(chunk.n)
@@ -236,11 +236,12 @@ class ReplayServer(RequestDispatch):
         self.metrics.insert_latency.observe(time.perf_counter() - t0)
         self.metrics.inserts.inc(chunk.n)
 
-    def _log(self, identity: bytes, req: p.InsertRequest, frame: bytes, before: int) -> bool:
+    def _log(self, identity: bytes, req: p.InsertRequest, frame: bytes, before: int,
+             sender: str = "") -> bool:
         """Append the insert's record; False (answered queue_full) if the disk refuses."""
         assert self.wal is not None
         try:
-            self.wal.append(frame, before)
+            self.wal.append(frame, before, sender)
         except OSError as exc:  # a full disk: not stored, the sender retries later
             self.metrics.snapshot_errors.labels(op="wal").inc()
             log.error("write-ahead log append failed error=%s", exc)
@@ -256,7 +257,7 @@ class ReplayServer(RequestDispatch):
         unlogged = self._unlogged.get((sender, req.chunk.stream, req.chunk.seq))
         if unlogged is None:
             self._ack(identity, req, None)
-        elif self._log(identity, req, p.encode(req), unlogged[0]):
+        elif self._log(identity, req, p.encode(req), unlogged[0], sender):
             self._ack(identity, req, unlogged[0], sender)
 
     def _ack(

@@ -1,7 +1,10 @@
 """The replay's write-ahead log: every stored insert frame, appended before it is acknowledged.
 
-A record is a header (magic, frame length, the buffer's `inserted` count before the chunk,
-CRC-32 of the frame) and the insert frame as it arrived. Appends go to the file at once;
+A record is a header (magic, payload length, the buffer's `inserted` count before the chunk,
+CRC-32 of the payload) and the payload: the insert frame as it arrived (magic `CNW1`), or,
+for a chunk from a sender with a key of its own (`common.wire.keys`), one byte of the
+sender's name length, the name, then the frame (`CNW2`), so that a restored chunk's
+ledger entry is its sender's, as it was before the crash. Appends go to the file at once;
 `sync()` fsyncs them, and the server acknowledges the chunks a sync covers only after it
 (group commit: the chunks of one receive burst, or of `fsync_ms`, share one fsync). A
 snapshot holds everything logged before it, so after each one the server rotates the log:
@@ -61,7 +64,9 @@ PREVIOUS_WAL_NAME = "replay-wal.prev.log"
 _SEGMENT = re.compile(r"replay-wal\.(prev\.)?s(\d+)-(\d+)\.log")
 """A log set aside after a failed fsync: (prev.)s<number>-<bytes made durable>."""
 _MAGIC = b"CNW1"
-_HEADER = struct.Struct("<4sIQI")  # magic, frame bytes, inserted before, crc32
+_MAGIC_SENDER = b"CNW2"
+_MAGICS = (_MAGIC, _MAGIC_SENDER)
+_HEADER = struct.Struct("<4sIQI")  # magic, payload bytes, inserted before, crc32
 MAX_RECORD_BYTES = 256 * 1024 * 1024
 """A header announcing more is damage, not a record."""
 _SHORT, _LAST = "short", "last"  # a record running past the end; the last one, CRC wrong
@@ -97,12 +102,12 @@ class LogReading:
         return f"skipped {self.skipped_bytes} bytes, {records}; the first: {self.damaged}"
 
 
-def _record_at(data: memoryview, pos: int, end: int) -> tuple[int, memoryview] | str:
-    """(inserted before, frame) of the whole record at `pos`, else why not."""
+def _record_at(data: memoryview, pos: int, end: int) -> tuple[int, memoryview, bytes] | str:
+    """(inserted before, payload, magic) of the whole record at `pos`, else why not."""
     if end - pos < _HEADER.size:
         return _SHORT
     magic, length, inserted, crc = _HEADER.unpack_from(data, pos)
-    if magic != _MAGIC or length > MAX_RECORD_BYTES:
+    if magic not in _MAGICS or length > MAX_RECORD_BYTES:
         return f"a bad record header at byte {pos}"
     body = pos + _HEADER.size
     if body + length > end:
@@ -110,21 +115,29 @@ def _record_at(data: memoryview, pos: int, end: int) -> tuple[int, memoryview] |
     frame = data[body : body + length]
     if zlib.crc32(frame) != crc:
         return _LAST if body + length == end else f"a record at byte {pos} that fails its CRC"
-    return inserted, frame
+    if magic == _MAGIC_SENDER and (length < 1 or 1 + frame[0] > length):
+        return f"a record at byte {pos} whose sender runs past its end"
+    return inserted, frame, magic
+
+
+def _find(data: bytes, start: int, end: int) -> int:
+    """Offset of the first record magic in data[start:end], -1 if none."""
+    found = [p for p in (data.find(m, start, end) for m in _MAGICS) if p != -1]
+    return min(found) if found else -1
 
 
 def _resync(data: bytes, start: int, end: int) -> tuple[int | None, int | None]:
     """(offset of the first whole record at or after `start`, or None; offset of the first
     record header there whose record runs past the end, or None)."""
     view, torn_at = memoryview(data), None
-    pos = data.find(_MAGIC, start, end)
+    pos = _find(data, start, end)
     while pos != -1:
         found = _record_at(view, pos, end)
         if not isinstance(found, str):
             return pos, torn_at
         if found in (_SHORT, _LAST) and torn_at is None:
             torn_at = pos
-        pos = data.find(_MAGIC, pos + 1, end)
+        pos = _find(data, pos + 1, end)
     return None, torn_at
 
 
@@ -133,7 +146,7 @@ def _records_in(data: memoryview, start: int, stop: int) -> tuple[int, bool]:
     n, pos = 0, start
     while stop - pos >= _HEADER.size:
         magic, length, _, _ = _HEADER.unpack_from(data, pos)
-        if magic != _MAGIC or pos + _HEADER.size + length > stop:
+        if magic not in _MAGICS or pos + _HEADER.size + length > stop:
             break
         n, pos = n + 1, pos + _HEADER.size + length
     return (n, True) if n and pos == stop else (max(n, 1), False)
@@ -142,19 +155,31 @@ def _records_in(data: memoryview, start: int, stop: int) -> tuple[int, bool]:
 def read_log(
     path: Path, reading: LogReading, limit: int | None = None
 ) -> Iterator[tuple[int, bytes]]:
-    """(inserted before, insert frame) of each whole record in order, damaged ones skipped;
-    `limit`: read only the first bytes (a segment's durable length). `reading` tells what
-    was skipped and how the log ended."""
+    """(inserted before, insert frame) of each whole record in order (`read_records`)."""
+    for inserted, _sender, frame in read_records(path, reading, limit):
+        yield inserted, frame
+
+
+def read_records(
+    path: Path, reading: LogReading, limit: int | None = None
+) -> Iterator[tuple[int, str, bytes]]:
+    """(inserted before, sender, insert frame) of each whole record in order, damaged ones
+    skipped; the sender is "" for a record without one. `limit`: read only the first bytes
+    (a segment's durable length). `reading` tells what was skipped and how the log ended."""
     with open(path, "rb") as f:
         data = f.read() if limit is None else f.read(limit)
     view, pos, end = memoryview(data), 0, len(data)
     while pos < end:
         found = _record_at(view, pos, end)
         if not isinstance(found, str):
-            inserted, frame = found
-            pos += _HEADER.size + len(frame)
+            inserted, payload, magic = found
+            pos += _HEADER.size + len(payload)
             reading.good_bytes = pos
-            yield inserted, bytes(frame)
+            if magic == _MAGIC_SENDER:
+                name = bytes(payload[1 : 1 + payload[0]]).decode(errors="replace")
+                yield inserted, name, bytes(payload[1 + payload[0] :])
+            else:
+                yield inserted, "", bytes(payload)
             continue
         resume, torn_at = _resync(data, pos + 1, end)
         if resume is None:  # nothing whole follows: the log ends here
@@ -208,14 +233,18 @@ class WriteAheadLog:
         self.unsynced = 0
         return fd
 
-    def append(self, frame: bytes, inserted_before: int) -> None:
-        """Write one record (not yet durable: see `sync`); OSError if the disk refuses."""
+    def append(self, frame: bytes, inserted_before: int, sender: str = "") -> None:
+        """Write one record (not yet durable: see `sync`) of `frame` from `sender` (the name
+        of its key, "" for none); OSError if the disk refuses."""
         if self.failed is not None:
             self.replace_failed()
         fd = self.open() if self._fd is None else self._fd
-        header = _HEADER.pack(_MAGIC, len(frame), inserted_before, zlib.crc32(frame))
-        written = os.writev(fd, [header, frame])
-        if written != len(header) + len(frame):  # a short write: cut it off again
+        name = sender.encode()[:255]
+        magic, payload = (_MAGIC_SENDER, bytes([len(name)]) + name + frame) if name else (
+            _MAGIC, frame)
+        header = _HEADER.pack(magic, len(payload), inserted_before, zlib.crc32(payload))
+        written = os.writev(fd, [header, payload])
+        if written != len(header) + len(payload):  # a short write: cut it off again
             os.ftruncate(fd, self.bytes)
             raise OSError(f"short write to {self.path.name} ({written} bytes)")
         self.bytes += written
@@ -296,8 +325,8 @@ class WriteAheadLog:
 
 
 def replay_log(
-    path: Path, reading: LogReading, skip_below: int, store: Callable[[TransitionChunk], bool],
-    width: int, limit: int | None = None,
+    path: Path, reading: LogReading, skip_below: int,
+    store: Callable[[TransitionChunk, str], bool], width: int, limit: int | None = None,
 ) -> tuple[int, int]:
     """Store each logged chunk whose record's `inserted` count is at least `skip_below` (the
     snapshot's: what came before is in it); (chunks, transitions) stored. A record that does
@@ -305,18 +334,19 @@ def replay_log(
     chunks = transitions = 0
     if not path.exists():
         return 0, 0
-    for inserted, frame in read_log(path, reading, limit):
+    for inserted, sender, frame in read_records(path, reading, limit):
         if inserted < skip_below:
             continue
+        size = _HEADER.size + len(frame) + (1 + len(sender.encode()) if sender else 0)
         try:
             msg = decode_record(frame, width)
         except ProtocolError as exc:
-            reading.skip(f"a record that does not decode ({exc})", _HEADER.size + len(frame))
+            reading.skip(f"a record that does not decode ({exc})", size)
             continue
         if not isinstance(msg, InsertRequest):
-            reading.skip("a record that is not an insert", _HEADER.size + len(frame))
+            reading.skip("a record that is not an insert", size)
             continue
-        if store(msg.chunk):
+        if store(msg.chunk, sender):
             chunks, transitions = chunks + 1, transitions + msg.chunk.n
     return chunks, transitions
 

@@ -8,14 +8,18 @@ loads this module once, as the conftest it also is).
 from __future__ import annotations
 
 import argparse
+import contextlib
 import os
+import signal
 import subprocess
 import sys
-from collections.abc import Iterable, Iterator
+import time
+from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 from colloidnav.common.params import SENSOR_WIDTH
 from colloidnav.common.sim.maps import ObstacleMap
@@ -23,6 +27,43 @@ from colloidnav.common.wire.protocol import TransitionChunk
 from colloidnav.services.bench.replay import synthetic_chunk
 
 W = SENSOR_WIDTH
+
+
+# --- scheduling under pytest-xdist (addopts: -n 4 --dist loadgroup --no-loadscope-reorder) -
+
+LONGEST_FIRST = ("test_wheel.py", "test_readme.py", "test_prometheus.py", "test_system.py",
+                 "test_bench_chaos.py")
+"""The files of the longest `slow` tests, longest first (the other `slow` ones follow)."""
+
+
+def _start_rank(item: pytest.Item) -> int:
+    if item.get_closest_marker("slow") is None:
+        return len(LONGEST_FIRST) + 1
+    name = item.path.name
+    return LONGEST_FIRST.index(name) if name in LONGEST_FIRST else len(LONGEST_FIRST)
+
+
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    """Long tests first, and tests that share a module-scoped fixture on one worker.
+
+    xdist hands tests out in collection order, so the `slow` ones (live training runs, the
+    wheel build) start at once, side by side, and the many short ones fill the workers
+    around them. A module- or session-scoped fixture of a test file (a built wheel, a quick
+    report) would be built once per worker that runs one of its tests: its tests form one
+    xdist group, so it is built once, as in a serial run (and two workers never build the
+    wheel in the source tree at the same time). Without xdist only the order changes."""
+    if config.pluginmanager.hasplugin("xdist"):
+        for item in items:
+            info = getattr(item, "_fixtureinfo", None)
+            shared = sorted(
+                f"{Path(str(defs[-1].baseid)).name}::{name}"
+                for name, defs in (info.name2fixturedefs.items() if info else ())
+                if defs and defs[-1].scope in ("module", "session")
+                and Path(str(defs[-1].baseid)).name.startswith("test_")
+            )
+            if shared:
+                item.add_marker(pytest.mark.xdist_group(shared[0]))
+    items.sort(key=_start_rank)  # stable: collection order within each rank
 
 
 # --- learner input -----------------------------------------------------------------------
@@ -122,6 +163,31 @@ def cli(
     return subprocess.run([sys.executable, "-m", "colloidnav", *args], capture_output=True,
                           text=True, timeout=timeout,
                           env=None if env is None else {**os.environ, **env})
+
+
+def run_until(cmd: list[str], ready: Callable[[], bool], log: Path, timeout: float = 300.0,
+              env: dict[str, str] | None = None, cwd: Path | None = None) -> tuple[int, str]:
+    """Run `cmd` (a `colloidnav train` with a --duration longer than it needs) until `ready()`
+    holds, then end it as its --duration would, with SIGTERM; (its exit status, its output).
+    A run that ends or fails by itself first is returned as it ended. Polled every 0.5 s, so
+    a run lasts as long as what the test checks needs, on an idle machine or a busy one."""
+    with open(log, "wb") as out:
+        proc = subprocess.Popen(cmd, stdout=out, stderr=subprocess.STDOUT, env=env, cwd=cwd)
+    try:
+        deadline = time.monotonic() + timeout
+        while proc.poll() is None and time.monotonic() < deadline:
+            with contextlib.suppress(OSError, LookupError, TypeError, ValueError):  # not yet
+                if ready():
+                    break
+            time.sleep(0.5)
+        if proc.poll() is None:
+            proc.send_signal(signal.SIGTERM)
+        code = proc.wait(120)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    return code, log.read_text(errors="replace")[-4000:]
 
 
 def train_args(run_dir: Path | str, *extra: str) -> argparse.Namespace:

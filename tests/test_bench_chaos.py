@@ -15,7 +15,7 @@ from colloidnav.services.bench.loopfs import loop_mounts_work
 FAST = ["--set", "replay.min_size=500"]
 
 
-def bench(*args: str, timeout: float = 150.0) -> tuple[int, dict | None, str]:
+def bench(*args: str, timeout: float = 400.0) -> tuple[int, dict | None, str]:
     proc = subprocess.run([sys.executable, "-m", "colloidnav", "bench", *args],
                           capture_output=True, text=True, timeout=timeout)
     lines = proc.stdout.strip().splitlines()
@@ -23,6 +23,7 @@ def bench(*args: str, timeout: float = 150.0) -> tuple[int, dict | None, str]:
     return proc.returncode, result, proc.stdout + proc.stderr
 
 
+@pytest.mark.slow
 def test_soak_reports_memory_and_descriptors_per_service() -> None:
     code, result, out = bench("soak", "--duration", "12", "--actors", "1", "--interval", "2",
                               "--json", *FAST)
@@ -37,6 +38,7 @@ def test_soak_reports_memory_and_descriptors_per_service() -> None:
     assert result["rss_growth_ratio_is"] == "rss_mb_end / rss_mb_start - 1"
 
 
+@pytest.mark.slow
 def test_chaos_faults_are_survived_and_reported() -> None:
     code, result, out = bench("chaos", "--faults", "3", "--duration", "12", "--actors", "1",
                               "--kinds", "kill_actor,bad_chunks,sigstop_learner", "--no-loop",
@@ -60,9 +62,13 @@ def test_chaos_faults_are_survived_and_reported() -> None:
     assert result["acknowledged_lost"] >= 0 and result["acknowledged"] > 0
 
 
-@pytest.mark.skipif(not loop_mounts_work(Path(tempfile.gettempdir())),
-                    reason="cannot mount a loop filesystem here (needs root and loop devices)")
+@pytest.mark.slow
 def test_chaos_full_disk_is_survived_and_cleaned_up() -> None:
+    # Probed here, in a folder of its own, not at import: every xdist worker imports this
+    # file at the same time, and their probes would share /tmp/probe.img and /tmp/probe.
+    with tempfile.TemporaryDirectory() as probe:
+        if not loop_mounts_work(Path(probe)):
+            pytest.skip("cannot mount a loop filesystem here (needs root and loop devices)")
     code, result, out = bench("chaos", "--faults", "1", "--duration", "1", "--actors", "1",
                               "--kinds", "disk_full", "--disk-full-s", "12", "--loop-mb", "160",
                               "--json", *FAST, "--set", "replay.capacity=40000")

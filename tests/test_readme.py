@@ -28,6 +28,7 @@ def test_the_walkthrough_names_the_four_steps() -> None:
     assert [shlex.split(c)[1] for c in commands] == ["train", "status", "plot", "evaluator"]
 
 
+@pytest.mark.slow
 @pytest.mark.timeout(400)
 def test_the_readme_walkthrough_works_word_for_word(tmp_path: Path) -> None:
     env = {**os.environ, "COLLOIDNAV_SET": ""}

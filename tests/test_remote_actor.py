@@ -111,7 +111,16 @@ def test_an_actor_in_another_namespace_joins_with_the_printed_command(
         keyless = [a for a in actor_cmd if a not in ("--keys", info["keys"])]
         thief = in_ns(actor_ns, keyless, tmp_path / "keyless.log")
         procs.append(thief)
-        time.sleep(15)
+        # Until the replay has refused its handshake (a WARNING line in its log, the first at
+        # once), rather than a fixed 15 s: then it must still be trying, having stored nothing.
+        replay_log = run / "logs" / "replay.log"
+        deadline = time.monotonic() + 90
+        while "refused a connection" not in (
+                replay_log.read_text() if replay_log.exists() else ""):
+            assert time.monotonic() < deadline, "the replay never refused the keyless actor"
+            assert thief.poll() is None, (tmp_path / "keyless.log").read_text()[-2000:]
+            time.sleep(0.5)
+        time.sleep(2)  # a few more refused attempts, and a progress row (interval 1 s) after
         assert thief.poll() is None  # it keeps trying: the handshake never completes
         assert replay_size(run) == 0, "an actor without keys stored transitions"
         stop(thief)

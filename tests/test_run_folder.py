@@ -14,6 +14,8 @@ from colloidnav.common.runfolder import ProgressWriter, progress_columns, read_p
 from colloidnav.services.plot import plot_run, success_curves
 from colloidnav.services.status import format_status, run_status
 
+from conftest import run_until
+
 MAPS = ["FreeSpace", "Moon"]
 
 
@@ -108,12 +110,18 @@ def test_a_short_training_run_writes_progress_status_and_plots(tmp_path):
     sets = ["actor.maps=FreeSpace", "actor.map_weights=1.0", "actor.num_envs=8",
             "evaluator.maps=FreeSpace", "evaluator.interval_s=5", "evaluator.episodes=4",
             "replay.min_size=200", "learner.batch_size=32"]
-    cmd = [sys.executable, "-m", "colloidnav", "train", "--actors", "1", "--duration", "25",
+    cmd = [sys.executable, "-m", "colloidnav", "train", "--actors", "1", "--duration", "300",
            "--run-dir", str(run_dir), "--progress-interval", "1", "--max-restarts", "0"]
     for s in sets:
         cmd += ["--set", s]
-    done = subprocess.run(cmd, capture_output=True, text=True, timeout=200)
-    assert done.returncode == 0, done.stdout + done.stderr
+
+    def ready() -> bool:  # what the checks below need, rather than a fixed 25 s
+        rows = read_progress(run_dir / "progress.csv")
+        return len(rows) >= 10 and rows[-1]["updates"] > 0 and rows[-1]["loss"] is not None \
+            and any(r["success_FreeSpace"] is not None for r in rows)
+
+    code, out = run_until(cmd, ready, tmp_path / "train.log", timeout=240)
+    assert code == 0, out
     rows = read_progress(run_dir / "progress.csv")
     assert len(rows) >= 10
     header = (run_dir / "progress.csv").read_text().splitlines()[0].split(",")

@@ -13,10 +13,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from colloidnav.common.agent.policy import QNetworkPolicy, load_policy
+from colloidnav.common.agent.policy import QNetworkPolicy, load_checkpoint_payload, load_policy
 from colloidnav.common.config import load_config
 from colloidnav.common.metrics import scrape, total
 from colloidnav.common.params import PhysicsParams
+from colloidnav.common.runfolder import read_eval_log
 from colloidnav.common.sim.mapgen import get_map
 from colloidnav.services.evaluator.main import evaluate
 
@@ -61,7 +62,12 @@ def wait_for(predicate, timeout: float, what: str) -> None:
     raise AssertionError(f"timed out after {timeout:.0f} s waiting for {what}")
 
 
+@pytest.mark.skipif(os.environ.get("COLLOIDNAV_LEARNING_TEST") != "1",
+                    reason="a learning benchmark (3 minutes alone on the machine), not part of "
+                           "make test: COLLOIDNAV_LEARNING_TEST=1 runs it")
 def test_training_learns_free_space_navigation(tmp_path):
+    """How well the agent learns: timed, so it needs the machine to itself (run it alone:
+    COLLOIDNAV_LEARNING_TEST=1 python -m pytest -n 0 tests/test_system.py -k learns)."""
     run_dir = tmp_path / "run"
     # 180 s: about 25 s of start-up, then 4,000-5,000 updates on the shared 2 cores; at
     # 110 s (about 2,300 updates) a CI run once stopped at 50% while still climbing.
@@ -139,4 +145,22 @@ def test_kill_actor_and_learner_the_run_recovers(tmp_path):
     assert proc.returncode == 0, out
     checkpoints = sorted((run_dir / "checkpoints").glob("ckpt-*.pt"))
     assert checkpoints, "no final checkpoint"
-    assert np.isfinite(json.loads((run_dir / "summary.json").read_text())["updates"])
+    summary = json.loads((run_dir / "summary.json").read_text())
+    assert np.isfinite(summary["updates"])
+
+    # The run end to end, as the learning run below checks it besides how well the agent
+    # learned: counters summed over the restarts, the run folder, and a final checkpoint
+    # that loads as a policy and plays.
+    assert summary["updates"] > 200 and summary["env_steps"] > 2000, summary
+    assert (run_dir / "config.toml").exists()
+    evaluations = read_eval_log(run_dir / "eval.jsonl")
+    assert evaluations and all("FreeSpace" in e["results"] for e in evaluations), evaluations
+    targets = json.loads((run_dir / "prometheus" / "targets.json").read_text())
+    assert {g["labels"]["service"] for g in targets} == {"replay", "learner", "actor", "evaluator"}
+    # the resumed learner made more than 50 updates from the restarted replay
+    assert load_checkpoint_payload(run_dir)["learner"]["updates"] > 50
+    config = load_config()
+    result = evaluate(load_policy(run_dir), get_map("FreeSpace"), episodes=8, seed=777,
+                      distance_range=(20.0, 40.0), params=PhysicsParams(),
+                      max_steps=config.env.max_episode_steps)
+    assert result["episodes"] == 8 and 0.0 <= result["success_rate"] <= 1.0, result

@@ -20,6 +20,8 @@ from pathlib import Path
 
 import pytest
 
+from conftest import run_until
+
 ROOT = Path(__file__).resolve().parents[1]
 pytestmark = pytest.mark.slow
 
@@ -76,11 +78,22 @@ def test_a_short_training_runs_from_the_wheel(installed: tuple[Path, Path]) -> N
     bin_dir, work = installed
     sets = ["actor.num_envs=8", "replay.min_size=200", "learner.batch_size=32",
             "evaluator.episodes=4"]
-    run([str(bin_dir / "colloidnav"), "train", "--actors", "1", "--duration", "20",
-         "--run-dir", str(work / "run"), "--max-restarts", "0",
-         *[arg for s in sets for arg in ("--set", s)]], cwd=work, timeout=400)
+    progress = work / "run" / "progress.csv"
+
+    def rows() -> list[dict]:
+        with open(progress) as f:
+            return list(csv.DictReader(f))
+
+    # Until a progress row shows both counters moving (then SIGTERM), not a fixed 20 s.
+    env = {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH", "VIRTUAL_ENV")}
+    code, out = run_until(
+        [str(bin_dir / "colloidnav"), "train", "--actors", "1", "--duration", "300",
+         "--run-dir", str(work / "run"), "--max-restarts", "0", "--progress-interval", "1",
+         *[arg for s in sets for arg in ("--set", s)]],
+        lambda: int(rows()[-1]["env_steps"]) > 0 and int(rows()[-1]["updates"]) > 0,
+        work / "train.log", timeout=300, env=env, cwd=work)
+    assert code == 0, out
     state = json.loads((work / "run" / "run.json").read_text())
     assert state["state"] == "finished" and state["exit_code"] == 0
-    with open(work / "run" / "progress.csv") as f:
-        last = list(csv.DictReader(f))[-1]
+    last = rows()[-1]
     assert int(last["env_steps"]) > 0 and int(last["updates"]) > 0

@@ -26,7 +26,7 @@ def test_an_unknown_choice_is_refused(setting):
 
 
 @pytest.mark.parametrize("setting", [
-    "learner.network=fast", "learner.network=paper", "learner.device=cuda:1",
+    "learner.network=strided", "learner.network=paper", "learner.device=cuda:1",
     "learner.device=auto", "env.physics=low-noise", "actor.teacher=none",
     "actor.maps=Procedural,TrainTraps", "evaluator.maps=LargeTest,PeriodicDense",
 ])

@@ -44,7 +44,7 @@ class _ZapHandler:
         self._next_reload = time.monotonic() + RELOAD_S
         self.socket = context.socket(zmq.REP)
         self.socket.setsockopt(zmq.LINGER, 0)
-        self.socket.bind(ZAP_ENDPOINT)
+        self._bind()
         self._stopping = threading.Event()
         self._thread = threading.Thread(target=self._run, name="zap", daemon=True)
         self._thread.start()
@@ -78,6 +78,20 @@ class _ZapHandler:
                             len(self.admitted[domain]),
                             f"; no longer: {', '.join(gone)}" if gone else "",
                             f"; new: {', '.join(new)}" if new else "")
+
+    def _bind(self, timeout_s: float = 5.0) -> None:
+        """Bind the ZAP endpoint; a handler stopped just before may not have released it
+        yet (ZeroMQ frees an inproc endpoint once its closed socket is reaped), so retry."""
+        deadline = time.monotonic() + timeout_s
+        while True:
+            try:
+                self.socket.bind(ZAP_ENDPOINT)
+                return
+            except zmq.ZMQError as exc:
+                if exc.errno != zmq.EADDRINUSE or time.monotonic() > deadline:
+                    self.socket.close(0)
+                    raise
+                time.sleep(0.01)
 
     def _run(self) -> None:
         try:

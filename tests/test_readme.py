@@ -1,4 +1,4 @@
-"""The README's walk-through, run as written: train for a minute, status, plot, evaluate."""
+"""The README's walk-through, run as written: train for half a minute, status, plot, evaluate."""
 
 from __future__ import annotations
 

@@ -221,3 +221,12 @@ def flip_snapshot_byte(path: Path) -> None:
     start = local + 30 + name_len + extra_len
     data[start + info.compress_size // 2] ^= 0xFF
     path.write_bytes(bytes(data))
+
+
+def one_line_error(done: subprocess.CompletedProcess, *words: str) -> None:
+    """A user error: exit status 2 and one line on stderr, naming each of `words`."""
+    assert done.returncode == 2, done.stdout + done.stderr
+    lines = done.stderr.strip().splitlines()
+    assert len(lines) == 1 and "error:" in lines[0], done.stderr
+    for word in words:
+        assert word in lines[0], lines[0]

@@ -73,22 +73,22 @@ def test_both_formats_act_as_the_checkpoint(tmp_path: Path, arch: str,
         assert spec["source"]["updates"] == 7 and spec["source"]["network"] == arch
 
 
-def test_a_checkpoint_under_the_networks_earlier_name_loads(tmp_path: Path) -> None:
-    path = tmp_path / "ckpt-0000000001.pt"
+def checkpoint_naming(network: str, folder: Path) -> Path:
+    """A checkpoint whose config names `network`, as a run from before 0.4.0 recorded it."""
+    path = folder / "ckpt-0000000001.pt"
     save_policy(QNetworkPolicy.untrained("goal-overlay", seed=0), path, 1)
     payload = torch.load(path, weights_only=True)
-    payload["learner"]["config"]["network"] = "fast-ray"  # a run from before 0.4.0
+    payload["learner"]["config"]["network"] = network
     torch.save(payload, path)
-    policy = load_policy(path)
-    assert policy.arch == "goal-overlay"
+    return path
+
+
+def test_a_checkpoint_under_the_networks_earlier_name_loads(tmp_path: Path) -> None:
+    assert load_policy(checkpoint_naming("fast-ray", tmp_path)).arch == "goal-overlay"
 
 
 def test_a_retired_network_and_a_bad_provenance_are_refused_in_one_line(tmp_path: Path) -> None:
-    path = tmp_path / "ckpt-0000000001.pt"
-    save_policy(QNetworkPolicy.untrained("goal-overlay", seed=0), path, 1)
-    payload = torch.load(path, weights_only=True)
-    payload["learner"]["config"]["network"] = "fast-ray-memory"  # a run from before 0.4.0
-    torch.save(payload, path)
+    checkpoint_naming("fast-ray-memory", tmp_path)
     done = cli("export", str(tmp_path), "--out", str(tmp_path / "m.onnx"))
     assert done.returncode == 2 and "fast-ray-memory" in done.stderr
     assert RETIRED_AT in done.stderr and len(done.stderr.strip().splitlines()) == 1

@@ -23,15 +23,7 @@ from colloidnav.common.wire.replay_client import ReplayClient, ReplayError, Repl
 from colloidnav.common.wire.weights import WeightsPublisher, WeightsSubscriber
 from colloidnav.services.bench.replay import start_server, synthetic_chunk
 
-from conftest import cli
-
-
-def one_line_error(done: subprocess.CompletedProcess, *words: str) -> None:
-    assert done.returncode == 2, done.stdout + done.stderr
-    lines = done.stderr.strip().splitlines()
-    assert len(lines) == 1 and "error:" in lines[0], done.stderr
-    for word in words:
-        assert word in lines[0], lines[0]
+from conftest import cli, one_line_error
 
 
 @pytest.fixture(scope="module")

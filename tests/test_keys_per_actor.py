@@ -15,7 +15,6 @@ Real replay servers and clients on loopback with CURVE keys from `colloidnav key
 from __future__ import annotations
 
 import stat
-import subprocess
 import time
 from collections.abc import Iterator
 from pathlib import Path
@@ -31,17 +30,9 @@ from colloidnav.common.wire.zap import RELOAD_S
 from colloidnav.services.bench.replay import synthetic_chunk
 from colloidnav.services.replay.server import ReplayServer, ServerConfig, serve_in_thread
 
-from conftest import cli
+from conftest import cli, one_line_error
 
 CHUNK = 16
-
-
-def one_line_error(done: subprocess.CompletedProcess, *words: str) -> None:
-    assert done.returncode == 2, done.stdout + done.stderr
-    lines = done.stderr.strip().splitlines()
-    assert len(lines) == 1 and "error:" in lines[0], done.stderr
-    for word in words:
-        assert word in lines[0], lines[0]
 
 
 @pytest.fixture

@@ -24,6 +24,7 @@ a plain server, which knows no roles).
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import logging
 import time
 from collections import deque
@@ -48,6 +49,25 @@ REQUEST_RATES: dict[type, tuple[float, float]] = {
 """Request type -> (requests per second, burst) each connection may send: an info reply
 walks every stream and heartbeat, a snapshot writes the whole buffer."""
 
+
+
+def peer_address(frame: zmq.Frame) -> str:
+    """The IP address a message came from ("" where the transport has none)."""
+    try:
+        address = frame.get("Peer-Address")
+    except zmq.ZMQError:
+        return ""
+    return address if isinstance(address, str) else ""
+
+
+def metrics_target(advertised: str, peer: str) -> str:
+    """Where Prometheus may scrape the sender of a heartbeat: the port it advertised, on the
+    address it connected from, never a host of its choosing; "" unless `advertised` is
+    HOST:PORT with a port in 1..65535 and the peer's address is known."""
+    host, sep, port = advertised.rpartition(":")
+    if not sep or not host or not port.isdigit() or not 0 < int(port) < 65536 or not peer:
+        return ""
+    return f"[{peer}]:{int(port)}" if ":" in peer else f"{peer}:{int(port)}"
 
 class TokenBucket:
     """`rate` tokens a second up to `burst`; each request takes one."""
@@ -125,12 +145,13 @@ class RequestDispatch:
         secure = self.config.keys is not None
         for _ in range(limit):
             try:
-                if not secure:
-                    self._handle(sock.recv_multipart(zmq.NOBLOCK))
-                    continue
                 parts = sock.recv_multipart(zmq.NOBLOCK, copy=False)
             except zmq.Again:
                 return True
+            peer = peer_address(parts[-1])
+            if not secure:
+                self._handle([f.bytes for f in parts], peer=peer)
+                continue
             # The ZAP handler named the sender (its role, its key's name) when it admitted
             # its key; a key revoked since is refused per message (ZAP runs at handshakes).
             user = k.user_of(parts[-1])
@@ -138,7 +159,7 @@ class RequestDispatch:
             if self._admission is not None and not self._admission.admits(user):
                 self._revoked(frames, user)
                 continue
-            self._handle(frames, user.partition(":")[0] or "unknown", k.sender_name(user))
+            self._handle(frames, user.partition(":")[0] or "unknown", k.sender_name(user), peer)
         return False
 
     def _revoked(self, frames: list[bytes], user: str) -> None:
@@ -219,9 +240,10 @@ class RequestDispatch:
         error.rid = rid
         self._reject(identity, error)
 
-    def _handle(self, frames: list[bytes], role: str | None = None, sender: str = "") -> None:
+    def _handle(self, frames: list[bytes], role: str | None = None, sender: str = "",
+                peer: str = "") -> None:
         """One message; `role` and `sender` (its key's name) as the ZAP handler named them,
-        None and "" on a plain server."""
+        None and "" on a plain server; `peer` the address it came from ("" if unknown)."""
         if len(frames) != 2:
             self._reject(None, p.ProtocolError("bad_frames", f"{len(frames)} frames"))
             return
@@ -252,6 +274,8 @@ class RequestDispatch:
             self.metrics.priority_updates.labels(result="applied").inc(applied)
             self.metrics.priority_updates.labels(result="stale").inc(len(msg.ids) - applied)
         elif isinstance(msg, p.Heartbeat):
+            msg = dataclasses.replace(msg, metrics_address=metrics_target(msg.metrics_address,
+                                                                           peer))
             if msg.sender not in self._heartbeats:
                 log.info(
                     "heartbeat from new %s sender=%s metrics=%s",

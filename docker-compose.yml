@@ -39,8 +39,10 @@ x-colloidnav-env: &colloidnav-env
   COLLOIDNAV_LOG_FORMAT: plain
   COLLOIDNAV_LOG_LEVEL: ${COLLOIDNAV_LOG_LEVEL:-info}
   COLLOIDNAV_METRICS_PORT: "9100"
-  # Prometheus scrapes every container: the metrics bind every interface (allowed with keys).
+  # Prometheus scrapes every container: the metrics bind every interface, plain HTTP on the
+  # stack's own network (--metrics-public; the keys protect ZeroMQ, not HTTP).
   COLLOIDNAV_METRICS_ADDR: 0.0.0.0
+  COLLOIDNAV_METRICS_PUBLIC: "1"
   # Each service's key files (its secrets below) are mounted here.
   COLLOIDNAV_KEYS: /run/secrets
   COLLOIDNAV_SET: ${COLLOIDNAV_SET:-}

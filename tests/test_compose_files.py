@@ -101,7 +101,7 @@ def test_grafana_will_not_start_without_an_admin_password() -> None:
 def test_every_service_starts_with_the_command_line_it_is_given(name: str, tmp_path) -> None:
     """A flag or variable the CLI rejects, a config file not mounted: the container exits."""
     from colloidnav.common.config import load_config
-    from colloidnav.common.wire.keys import check_bind
+    from colloidnav.common.wire.keys import check_bind, check_metrics_bind
 
     services = platform(name).services
     assert sorted(s.role for s in services.values() if s.role) == sorted(deploy.ROLES)
@@ -109,9 +109,10 @@ def test_every_service_starts_with_the_command_line_it_is_given(name: str, tmp_p
         if svc.argv is None:
             continue
         a = deploy.parse(svc)
-        for address in (getattr(a, "bind", None), getattr(a, "metrics_addr", None)):
-            if address:
-                check_bind(address, keys=a.keys is not None, insecure=a.insecure, what=svc_name)
+        if getattr(a, "bind", None):
+            check_bind(a.bind, keys=a.keys is not None, insecure=a.insecure, what=svc_name)
+        if getattr(a, "metrics_addr", None):
+            check_metrics_bind(a)
         if getattr(a, "config", None):
             assert svc.files.get(str(a.config)), f"{svc_name}: {a.config} is not mounted"
             (tmp_path / "config.toml").write_text(svc.files[str(a.config)])

@@ -215,11 +215,19 @@ def test_a_subscriber_hears_only_the_learners_key(key_dir):
 # ---------------------------------------------------------------- binding
 
 
+def test_metrics_off_loopback_need_their_own_opt_in_even_with_keys(tmp_path):
+    """HTTP metrics are plain whatever the ZeroMQ sockets use: --keys does not open them."""
+    keys = tmp_path / "keys"
+    assert cli("keys", "--out", str(keys)).returncode == 0
+    one_line_error(cli("replay", "--keys", str(keys), "--metrics-addr", "0.0.0.0",
+                       "--wal", "off"), "metrics", "--metrics-public")
+
+
 def test_a_non_loopback_bind_needs_keys_or_insecure():
     port = free_port()
     args = ["replay", "--bind", f"tcp://0.0.0.0:{port}", "--metrics-port", "-1"]
     one_line_error(cli(*args), "0.0.0.0", "--keys", "--insecure")
-    one_line_error(cli("replay", "--metrics-addr", "0.0.0.0"), "metrics endpoint")
+    one_line_error(cli("replay", "--metrics-addr", "0.0.0.0"), "metrics", "--metrics-public")
     one_line_error(cli("learner", "--bind", f"tcp://0.0.0.0:{port}"), "weight broadcast")
     proc = subprocess.Popen([sys.executable, "-m", "colloidnav", *args, "--insecure", "--wal=off"],
                             stderr=subprocess.PIPE, text=True)

@@ -471,6 +471,17 @@ def is_loopback(host: str) -> bool:
         return False
 
 
+def check_metrics_bind(args: argparse.Namespace) -> None:
+    """UsageError for a metrics endpoint off loopback without --metrics-public (or
+    --insecure): HTTP is plain whatever the ZeroMQ sockets use."""
+    host = bind_host(args.metrics_addr)
+    if args.metrics_public or args.insecure or host is None or is_loopback(host):
+        return
+    raise UsageError(f"refusing to serve metrics on {args.metrics_addr} (plain HTTP: --keys "
+                     "does not protect it): pass --metrics-public on a network you trust, or "
+                     "bind 127.0.0.1")
+
+
 def check_bind(address: str, *, keys: bool, insecure: bool, what: str) -> None:
     """UsageError for binding a non-loopback address without keys (unless insecure)."""
     host = bind_host(address)
@@ -482,7 +493,8 @@ def check_bind(address: str, *, keys: bool, insecure: bool, what: str) -> None:
 
 
 def add_key_arguments(parser: argparse.ArgumentParser) -> None:
-    """--keys, --insecure and --metrics-addr, shared by the four services."""
+    """--keys, --insecure, --metrics-addr and --metrics-public, shared by the four
+    services."""
     add = parser.add_argument
     add("--keys", type=Path, default=None, metavar="DIR",
       help="key set from `colloidnav keys`: talk CURVE-encrypted, to and from known keys "
@@ -490,4 +502,8 @@ def add_key_arguments(parser: argparse.ArgumentParser) -> None:
     add("--insecure", action="store_true",
       help="allow binding a non-loopback address without --keys (a network you trust)")
     add("--metrics-addr", default="127.0.0.1",
-      help="address the Prometheus endpoint binds (0.0.0.0: every interface)")
+      help="address the Prometheus endpoint binds (0.0.0.0: every interface; another than "
+           "loopback needs --metrics-public)")
+    add("--metrics-public", action="store_true",
+      help="allow the metrics endpoint on an address other than loopback: plain HTTP, which "
+           "CURVE keys do not protect, so only on a network you trust")

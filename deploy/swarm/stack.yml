@@ -29,6 +29,7 @@ x-env: &env
   COLLOIDNAV_METRICS_PORT: "9100"
   # Prometheus scrapes every task: the metrics bind every interface (allowed with keys).
   COLLOIDNAV_METRICS_ADDR: 0.0.0.0
+  COLLOIDNAV_METRICS_PUBLIC: "1"
   COLLOIDNAV_KEYS: /run/secrets
   COLLOIDNAV_SET: ${COLLOIDNAV_SET:-}
   OMP_NUM_THREADS: ${OMP_NUM_THREADS:-1}

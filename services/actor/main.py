@@ -52,7 +52,7 @@ from colloidnav.common.sim.mapgen import check_training_maps
 from colloidnav.common.wire.keys import (
     ClientKeys,
     add_key_arguments,
-    check_bind,
+    check_metrics_bind,
     is_loopback,
     load_client,
 )
@@ -414,8 +414,7 @@ def run(args: argparse.Namespace) -> int:
     else:
         actor_id = default_actor_id() if args.actor_id is None else args.actor_id
         seed = actor_id * 7919 + 1 if args.seed is None else args.seed
-    check_bind(args.metrics_addr, keys=args.keys is not None, insecure=args.insecure,
-               what="the metrics endpoint")
+    check_metrics_bind(args)
     replay_keys = weights_keys = None
     if args.key_name and args.keys is None:
         raise UsageError("--key-name needs --keys DIR (the key set holding actors/NAME)")
@@ -431,7 +430,7 @@ def run(args: argparse.Namespace) -> int:
     actor.metrics_address = f"{advertised_host(args.replay)}:{port}"
     if not actor.metrics_address.startswith("127.0.0.1:") and is_loopback(args.metrics_addr):
         log.warning("metrics bind %s only, so %s cannot be scraped from elsewhere "
-                    "(--metrics-addr 0.0.0.0 with --keys)", args.metrics_addr,
+                    "(--metrics-addr 0.0.0.0 --metrics-public)", args.metrics_addr,
                     actor.metrics_address)
 
     def stop(signum: int, _frame: object) -> None:

@@ -34,7 +34,11 @@ from colloidnav.common.runfolder import append_jsonl
 from colloidnav.common.sim.envs import resolve_map, resolve_physics
 from colloidnav.common.sim.maps import ObstacleMap
 from colloidnav.common.sim.tasks import sample_tasks
-from colloidnav.common.wire.keys import add_key_arguments, check_bind, load_client
+from colloidnav.common.wire.keys import (
+    add_key_arguments,
+    check_metrics_bind,
+    load_client,
+)
 from colloidnav.common.wire.weights import WeightsLinkMetrics, WeightsSubscriber
 
 log = logging.getLogger("colloidnav.evaluator")
@@ -146,8 +150,7 @@ def run_service(args: argparse.Namespace, config: Config) -> int:
         raise UsageError("give --learner and --run-dir (service), or --checkpoint")
     cfg = config.evaluator
     keys = load_client(args.keys, "evaluator", "weights") if args.keys is not None else None
-    check_bind(args.metrics_addr, keys=keys is not None, insecure=args.insecure,
-               what="the metrics endpoint")
+    check_metrics_bind(args)
     registry = CollectorRegistry()
     metrics = EvaluatorMetrics(registry)
     port = serve_metrics(args.metrics_port, registry, args.metrics_addr)

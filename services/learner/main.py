@@ -52,6 +52,7 @@ from colloidnav.common.wire.keys import (
     ServerKeys,
     add_key_arguments,
     check_bind,
+    check_metrics_bind,
     load_client,
     load_server,
 )
@@ -383,8 +384,7 @@ def run(args: argparse.Namespace) -> int:
     secured = args.keys is not None
     check_bind(args.bind, keys=secured, insecure=args.insecure, what="the weight broadcast")
     if args.metrics_port >= 0:
-        check_bind(args.metrics_addr, keys=secured, insecure=args.insecure,
-                   what="the metrics endpoint")
+        check_metrics_bind(args)
     registry = CollectorRegistry()
     metrics = LearnerMetrics(registry)
     learner = Learner(

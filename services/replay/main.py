@@ -17,7 +17,12 @@ from colloidnav.common.cliutil import UsageError, apply_env_defaults
 from colloidnav.common.config import Config, add_config_arguments, config_field, load_config
 from colloidnav.common.logsetup import add_logging_arguments, setup_logging
 from colloidnav.common.metrics import serve_metrics
-from colloidnav.common.wire.keys import add_key_arguments, check_bind, load_server
+from colloidnav.common.wire.keys import (
+    add_key_arguments,
+    check_bind,
+    check_metrics_bind,
+    load_server,
+)
 from colloidnav.services.replay.server import ReplayServer
 from colloidnav.services.replay.server_config import (
     DEFAULT_BIND,
@@ -107,8 +112,7 @@ def run(args: argparse.Namespace) -> int:
     keys = load_server(args.keys, "replay") if args.keys is not None else None
     check_bind(args.bind, keys=keys is not None, insecure=args.insecure, what="the replay server")
     if args.metrics_port >= 0:
-        check_bind(args.metrics_addr, keys=keys is not None, insecure=args.insecure,
-                   what="the metrics endpoint")
+        check_metrics_bind(args)
     check_durability(args, run_config)
     config = ServerConfig.from_config(
         run_config, bind=args.bind, snapshot_dir=args.snapshot_dir,

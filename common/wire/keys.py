@@ -32,9 +32,7 @@ key (a rogue publisher's weights never arrive).
 
 from __future__ import annotations
 
-import argparse
 import contextlib
-import ipaddress
 import logging
 import os
 import re
@@ -51,6 +49,13 @@ from zmq.utils import z85
 
 from colloidnav.common.cliutil import UsageError
 from colloidnav.common.wire import protocol as p
+from colloidnav.common.wire.binding import (  # noqa: F401  (re-exported)
+    add_key_arguments,
+    bind_host,
+    check_bind,
+    check_metrics_bind,
+    is_loopback,
+)
 from colloidnav.common.wire.zap import Admission, _domains, _watch_handshakes, _zap
 from colloidnav.common.wire.zap import _zap_handlers as _zap_handlers  # (tests use it)
 
@@ -447,63 +452,3 @@ def permitted_type(role: str, cls: type) -> bool:
     """Whether `role` may send messages of class `cls` to the replay server (checked from a
     frame's header, before its body is decoded)."""
     return issubclass(cls, REQUESTS.get(role, ()))
-
-
-# ---------------------------------------------------------------- binding and flags
-
-
-def bind_host(address: str) -> str | None:
-    """The host of a ZeroMQ endpoint (None for ipc:// and inproc://), or a bare host."""
-    scheme, sep, rest = address.partition("://")
-    if not sep:
-        return address.strip("[]")
-    if scheme not in ("tcp", "ws", "wss"):
-        return None
-    return rest.rsplit(":", 1)[0].strip("[]")
-
-
-def is_loopback(host: str) -> bool:
-    if host == "localhost":
-        return True
-    try:
-        return ipaddress.ip_address(host).is_loopback
-    except ValueError:
-        return False
-
-
-def check_metrics_bind(args: argparse.Namespace) -> None:
-    """UsageError for a metrics endpoint off loopback without --metrics-public (or
-    --insecure): HTTP is plain whatever the ZeroMQ sockets use."""
-    host = bind_host(args.metrics_addr)
-    if args.metrics_public or args.insecure or host is None or is_loopback(host):
-        return
-    raise UsageError(f"refusing to serve metrics on {args.metrics_addr} (plain HTTP: --keys "
-                     "does not protect it): pass --metrics-public on a network you trust, or "
-                     "bind 127.0.0.1")
-
-
-def check_bind(address: str, *, keys: bool, insecure: bool, what: str) -> None:
-    """UsageError for binding a non-loopback address without keys (unless insecure)."""
-    host = bind_host(address)
-    if keys or insecure or host is None or is_loopback(host):
-        return
-    raise UsageError(f"refusing to bind {what} to {address} without --keys (anyone who reaches "
-                     "it would be served): give --keys DIR from `colloidnav keys`, bind "
-                     "127.0.0.1, or pass --insecure on a network you trust")
-
-
-def add_key_arguments(parser: argparse.ArgumentParser) -> None:
-    """--keys, --insecure, --metrics-addr and --metrics-public, shared by the four
-    services."""
-    add = parser.add_argument
-    add("--keys", type=Path, default=None, metavar="DIR",
-      help="key set from `colloidnav keys`: talk CURVE-encrypted, to and from known keys "
-           "only (this process reads only the files it needs)")
-    add("--insecure", action="store_true",
-      help="allow binding a non-loopback address without --keys (a network you trust)")
-    add("--metrics-addr", default="127.0.0.1",
-      help="address the Prometheus endpoint binds (0.0.0.0: every interface; another than "
-           "loopback needs --metrics-public)")
-    add("--metrics-public", action="store_true",
-      help="allow the metrics endpoint on an address other than loopback: plain HTTP, which "
-           "CURVE keys do not protect, so only on a network you trust")

@@ -155,9 +155,10 @@ import json, pathlib, sys
 out = pathlib.Path(sys.argv[1])
 summary = json.loads((out / "summary.json").read_text())
 assert (out / "report.md").stat().st_size > 0
-assert summary["checkpoint"] and not summary["errors"], summary.get("errors")
+checkpoint = (summary.get("provenance") or {}).get("checkpoint")
+assert checkpoint and not summary["errors"], summary.get("errors")
 assert "training" in summary["section_seconds"], sorted(summary["section_seconds"])
-print(f"compose-smoke: report of {summary['checkpoint']} with its training curve", file=sys.stderr)
+print(f"compose-smoke: report of {checkpoint} with its training curve", file=sys.stderr)
 EOF
 rm -rf "$report_dir"
 

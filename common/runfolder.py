@@ -29,16 +29,6 @@ from pathlib import Path
 from typing import Any
 
 
-def code_version() -> str:
-    """colloidnav's installed version ("unknown" where it is not installed)."""
-    from importlib.metadata import PackageNotFoundError, version
-
-    try:
-        return version("colloidnav")
-    except PackageNotFoundError:
-        return "unknown"
-
-
 def code_commit() -> str:
     """The commit of the git checkout this code runs from ("+dirty" where tracked files
     differ from it), or "unknown" (an installed wheel, or no git)."""

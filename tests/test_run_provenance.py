@@ -8,7 +8,8 @@ from pathlib import Path
 
 import pytest
 
-from colloidnav.common.runfolder import code_commit, code_version
+import colloidnav
+from colloidnav.common.runfolder import code_commit
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -19,7 +20,7 @@ def test_the_commit_is_the_checkouts_head_marked_dirty_when_files_differ() -> No
     if head.returncode != 0:
         pytest.skip("not a git checkout")
     assert code_commit().split("+")[0] == head.stdout.strip()
-    assert code_version() not in ("", "unknown")
+    assert colloidnav.__version__ not in ("", "unknown")
 
 
 def test_without_git_the_commit_is_unknown(monkeypatch: pytest.MonkeyPatch) -> None:

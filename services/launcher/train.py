@@ -24,6 +24,7 @@ import sys
 import time
 from pathlib import Path
 
+import colloidnav
 from colloidnav.common.cliutil import UsageError, free_port
 from colloidnav.common.config import add_config_arguments, load_config, save_config
 from colloidnav.common.logsetup import add_logging_arguments, setup_logging
@@ -31,7 +32,6 @@ from colloidnav.common.runfolder import (
     ProgressWriter,
     TensorBoardWriter,
     code_commit,
-    code_version,
     progress_columns,
     read_json,
     read_progress,
@@ -354,7 +354,7 @@ class Launcher:
         })
         if state == "running":
             info["started"] = time.strftime("%Y-%m-%dT%H:%M:%S%z")
-            info["version"], info["commit"] = code_version(), code_commit()
+            info["version"], info["commit"] = colloidnav.__version__, code_commit()
         else:
             info.update(exit_code=exit_code, error=self.failed,
                         finished=time.strftime("%Y-%m-%dT%H:%M:%S%z"))

@@ -148,9 +148,8 @@ class RequestDispatch:
                 parts = sock.recv_multipart(zmq.NOBLOCK, copy=False)
             except zmq.Again:
                 return True
-            peer = peer_address(parts[-1])
             if not secure:
-                self._handle([f.bytes for f in parts], peer=peer)
+                self._handle([f.bytes for f in parts], origin=parts[-1])
                 continue
             # The ZAP handler named the sender (its role, its key's name) when it admitted
             # its key; a key revoked since is refused per message (ZAP runs at handshakes).
@@ -159,7 +158,8 @@ class RequestDispatch:
             if self._admission is not None and not self._admission.admits(user):
                 self._revoked(frames, user)
                 continue
-            self._handle(frames, user.partition(":")[0] or "unknown", k.sender_name(user), peer)
+            self._handle(frames, user.partition(":")[0] or "unknown", k.sender_name(user),
+                         parts[-1])
         return False
 
     def _revoked(self, frames: list[bytes], user: str) -> None:
@@ -241,9 +241,10 @@ class RequestDispatch:
         self._reject(identity, error)
 
     def _handle(self, frames: list[bytes], role: str | None = None, sender: str = "",
-                peer: str = "") -> None:
+                origin: zmq.Frame | None = None) -> None:
         """One message; `role` and `sender` (its key's name) as the ZAP handler named them,
-        None and "" on a plain server; `peer` the address it came from ("" if unknown)."""
+        None and "" on a plain server; `origin` its last frame as received, which knows the
+        address it came from (read only for heartbeats)."""
         if len(frames) != 2:
             self._reject(None, p.ProtocolError("bad_frames", f"{len(frames)} frames"))
             return
@@ -274,8 +275,8 @@ class RequestDispatch:
             self.metrics.priority_updates.labels(result="applied").inc(applied)
             self.metrics.priority_updates.labels(result="stale").inc(len(msg.ids) - applied)
         elif isinstance(msg, p.Heartbeat):
-            msg = dataclasses.replace(msg, metrics_address=metrics_target(msg.metrics_address,
-                                                                           peer))
+            msg = dataclasses.replace(msg, metrics_address=metrics_target(
+                msg.metrics_address, peer_address(origin) if origin is not None else ""))
             if msg.sender not in self._heartbeats:
                 log.info(
                     "heartbeat from new %s sender=%s metrics=%s",

@@ -238,3 +238,35 @@ def test_an_actor_and_the_evaluator_fed_wrong_shape_weights_keep_running_and_cou
             except subprocess.TimeoutExpired:
                 p.kill()
         pub.close()
+
+
+@pytest.mark.timeout(90)
+def test_the_evaluator_evaluates_the_newest_weights_once_more_when_stopped(tmp_path):
+    """A run stopped between evaluations still records its newest weights: on SIGTERM the
+    evaluator evaluates what it holds, if it has not yet, and then exits 0."""
+    weights_addr = f"tcp://127.0.0.1:{free_port()}"
+    pub = WeightsPublisher(weights_addr, heartbeat_s=0.5)
+    proc = _service("evaluator", "--learner", weights_addr, "--run-dir", str(tmp_path),
+                    "--metrics-port", "0", "--set", "evaluator.maps=FreeSpace",
+                    "--set", "evaluator.episodes=2", "--set", "evaluator.interval_s=3600",
+                    log=tmp_path / "evaluator.log")
+    eval_log = tmp_path / "eval.jsonl"
+    try:
+        deadline = time.monotonic() + 60
+        while not eval_log.exists():  # the first weights are evaluated at once
+            assert proc.poll() is None and time.monotonic() < deadline, "no first evaluation"
+            pub.publish(1, ARCH, tensors())
+            time.sleep(0.3)
+        for _ in range(10):  # version 2 arrives; the next evaluation is an hour away
+            pub.publish(2, ARCH, tensors(seed=1))
+            time.sleep(0.3)
+        assert [json.loads(line)["weights_version"] for line in
+                eval_log.read_text().splitlines()] == [1]
+        proc.terminate()
+        assert proc.wait(30) == 0
+        assert [json.loads(line)["weights_version"] for line in
+                eval_log.read_text().splitlines()] == [1, 2]
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        pub.close()

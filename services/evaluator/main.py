@@ -2,7 +2,8 @@
 
 Two modes:
 - service: follow the learner's weight broadcast; every `interval_s` evaluate the newest
-  weights, append one JSON line to RUN_DIR/eval.jsonl and update the metrics;
+  weights, append one JSON line to RUN_DIR/eval.jsonl and update the metrics; on SIGTERM,
+  evaluate the newest weights once more if they have not been, then exit;
 - standalone: `--checkpoint FILE --map NAME|--map-path FILE --episodes N --json` evaluates a
   checkpoint once and prints a JSON object as the last line.
 """
@@ -178,8 +179,8 @@ def run_service(args: argparse.Namespace, config: Config) -> int:
     evaluated_version = -2
     meta: dict[str, float] = {}
     next_eval = time.monotonic()
-    while not stop:
-        weights = subscriber.poll(timeout_ms=200)
+    while True:
+        weights = None if stop else subscriber.poll(timeout_ms=200)
         if weights is not None:
             try:
                 policy.load_weights(weights.version, weights.arch, weights.tensors)
@@ -187,7 +188,11 @@ def run_service(args: argparse.Namespace, config: Config) -> int:
             except WeightsMismatch as e:  # evaluate the weights we have
                 subscriber.refuse(str(e))
         metrics.weights_link.update()
-        if time.monotonic() < next_eval or policy.version in (evaluated_version, -1):
+        if policy.version in (evaluated_version, -1):
+            if stop:
+                break
+            continue
+        if time.monotonic() < next_eval and not stop:  # on a stop, the newest weights once
             continue
         t0 = time.monotonic()
         results = evaluate_all(policy, config, maps, episodes, seed)

@@ -422,7 +422,7 @@ class Launcher:
         finally:
             final = self.meter.snapshot(self.children, self._joined)
             self.write_progress(self.meter.row(prev, final))
-            self.log("stopping: final checkpoint and replay snapshot ...")
+            self.log("stopping: a last evaluation, final checkpoint and replay snapshot ...")
             if self._replay is not None:
                 self._replay.close()
             self.stop()

@@ -182,3 +182,36 @@ def test_a_smaller_limit_set_before_stays_and_the_publisher_has_the_cap(key_dir,
         assert limit == p.MAX_FRAME_BYTES + k.CURVE_MESSAGE_OVERHEAD
     finally:
         publisher.close()
+
+
+def test_a_zap_handler_that_dies_is_restarted_by_the_replay_and_admits_again(key_dir, context):
+    """An unexpected exception ends the handler's thread: the replay's housekeeping (once a
+    second) starts a fresh one with the same keys, counts it, and actors get in again."""
+    from colloidnav.services.bench.chaos_agent.sitecustomize import raise_in
+
+    config = ServerConfig(bind="tcp://127.0.0.1:*", keys=k.load_server(key_dir, "replay"),
+                          min_size=1, samples_per_insert=0.0)
+    server = ReplayServer(config)
+    server._ctx = context
+    endpoint = server.bind()
+    stop = threading.Event()
+    thread = threading.Thread(target=server.serve, args=(stop.is_set,), daemon=True)
+    thread.start()
+    actor = k.load_client(key_dir, "actor", "replay")
+    chunk = synthetic_chunk(np.random.default_rng(0), 32)
+    handler = k._zap(context)
+    try:
+        assert raise_in(handler._thread)
+        deadline = time.monotonic() + 10
+        while server.metrics.zap_restarts._value.get() < 1:
+            assert time.monotonic() < deadline, "the dead handler was not restarted"
+            time.sleep(0.1)
+        assert handler._thread.is_alive() and handler.death is None
+        with ReplayClient(endpoint, timeout_s=10.0, keys=actor) as client:
+            client.insert(chunk)
+            client.flush(max_wait_s=10.0)
+        assert server.buffer.size == 32
+    finally:
+        stop.set()
+        thread.join(10)
+        server.close()

@@ -42,12 +42,29 @@ class _ZapHandler:
         """Domain -> (the folder to watch, what reads every key it admits now)."""
         self._seen: dict[bytes, object] = {}
         self._next_reload = time.monotonic() + RELOAD_S
-        self.socket = context.socket(zmq.REP)
+        self._stopping = threading.Event()
+        self.death: str | None = None
+        """What ended the thread, when something it did not expect did."""
+        self._start()
+
+    def _start(self) -> None:
+        self.socket = self.context.socket(zmq.REP)
         self.socket.setsockopt(zmq.LINGER, 0)
         self._bind()
-        self._stopping = threading.Event()
         self._thread = threading.Thread(target=self._run, name="zap", daemon=True)
         self._thread.start()
+
+    @property
+    def died(self) -> bool:
+        """The thread ended, neither by stop() nor with its context."""
+        return (not self._thread.is_alive() and not self._stopping.is_set()
+                and not self.context.closed)
+
+    def revive(self) -> None:
+        """A fresh socket and thread for a handler that died, with the keys it admitted."""
+        self._thread.join(1.0)
+        self._start()
+        self.death = None
 
     def register(self, domain: bytes, clients: dict[bytes, str], folder: Path | None = None,
                  read: Callable[[], dict[bytes, str]] | None = None) -> None:
@@ -109,6 +126,10 @@ class _ZapHandler:
                         self.reload()
                     except Exception:  # a folder gone or unreadable: keep what was admitted
                         log.exception("ZAP handler: could not re-read the actor keys")
+        except BaseException as exc:  # every handshake fails until revive_dead() runs
+            self.death = f"{type(exc).__name__}: {exc}"
+            log.error("ZAP handler thread died (%s): handshakes fail until it is restarted",
+                      self.death)
         finally:
             self.socket.close(0)
 
@@ -174,6 +195,21 @@ def _zap(context: zmq.Context) -> _ZapHandler:
         if handler is None or handler.context is not context:
             handler = _zap_handlers[id(context)] = _ZapHandler(context)
         return handler
+
+
+def revive_dead() -> list[str]:
+    """Restart every ZAP handler of this process whose thread died; what ended each. The
+    secure servers call it about once a second, so a handler that dies costs the clients
+    that connect meanwhile one refused handshake (they retry), never the process."""
+    with _zap_lock:
+        dead = [h for h in _zap_handlers.values() if h.died]
+    revived = []
+    for handler in dead:
+        why = handler.death or "ended"
+        handler.revive()
+        log.warning("ZAP handler restarted (its thread had died: %s)", why)
+        revived.append(why)
+    return revived
 
 
 _FAILURES = (zmq.EVENT_HANDSHAKE_FAILED_AUTH | zmq.EVENT_HANDSHAKE_FAILED_PROTOCOL

@@ -64,6 +64,7 @@ from colloidnav.common.wire.replay_client import (
     ReplayUnavailable,
 )
 from colloidnav.common.wire.weights import WeightsPublisher
+from colloidnav.common.wire.zap import revive_dead
 from colloidnav.services.learner.checkpoint import (
     load_newest_checkpoint,
     non_finite_entry,
@@ -166,6 +167,10 @@ class LearnerMetrics:
         )
         for reason in REFUSAL_REASONS:
             self.auth_refused.labels(reason=reason)
+        self.zap_restarts = Counter(
+            "colloidnav_learner_zap_restarts", "ZAP handler threads restarted after they "
+            "died (subscribers' handshakes meanwhile are refused)", registry=r,
+        )
 
 
 class Learner:
@@ -207,6 +212,7 @@ class Learner:
         """`DoubleDQN.state_dict()` as last published (finite), to roll back to."""
         self._last_checkpoint = time.monotonic()
         self._last_publish = 0.0
+        self._next_zap_check = 0.0
 
     def _resume(self, directory: Path) -> None:
         ckpt = self._load_newest(directory)
@@ -328,6 +334,9 @@ class Learner:
                 self.learn(batch)
             self.publisher.heartbeat()  # when no weights went out for a while
             now = time.monotonic()
+            if now >= self._next_zap_check:
+                self.metrics.zap_restarts.inc(len(revive_dead()))
+                self._next_zap_check = now + 1.0
             if now - self._last_checkpoint >= self.config.learner.checkpoint_interval_s:
                 self.checkpoint()
         self.publish()

@@ -37,6 +37,10 @@ class ReplayMetrics:
         )
         for reason in REFUSAL_REASONS:
             self.auth_refused.labels(reason=reason)
+        self.zap_restarts = Counter(
+            p + "zap_restarts", "ZAP handler threads restarted after they died (handshakes "
+            "meanwhile are refused; connected clients are not affected)", registry=r,
+        )
         self.forbidden = Counter(
             p + "forbidden_requests", "requests refused for the sender's role (answered "
             "forbidden where they carry a request id)", ["role", "request"], registry=r,

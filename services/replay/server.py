@@ -39,6 +39,7 @@ import zmq
 
 from colloidnav.common.wire import keys as k
 from colloidnav.common.wire import protocol as p
+from colloidnav.common.wire.zap import revive_dead
 from colloidnav.services.replay.buffer import ReplayBuffer
 from colloidnav.services.replay.chunk_ledger import ChunkLedger
 from colloidnav.services.replay.dispatch import RequestBuckets, RequestDispatch
@@ -343,6 +344,7 @@ class ReplayServer(RequestDispatch):
 
     def _housekeeping(self, now: float) -> None:
         m = self.metrics
+        m.zap_restarts.inc(len(revive_dead()))
         m.size.set(self.buffer.size)
         m.pending.labels(op="insert").set(len(self._pending_inserts))
         m.pending.labels(op="sample").set(len(self._pending_samples))

@@ -1,12 +1,14 @@
 """`colloidnav keys --out DIR`: a fresh key set for the replay server, the learner's weight
-broadcast and the three client roles (common.wire.keys describes the files).
+broadcast and the three client roles (common.wire.keys describes the files), and the
+certificates of the metrics endpoints and of Prometheus (common.wire.metrics_certs).
 
 `--actors N` also makes N actor keys of their own, `actor-1` ... `actor-N`, in DIR/actors/
 (`NAME.key`, `NAME.key_secret`); an actor uses one with `--keys DIR --key-name NAME`.
 `colloidnav keys add-actor NAME --out DIR` adds one to an existing set (NAME: letters,
 digits, - and _; never a name in use or once revoked); `colloidnav keys revoke NAME --out
 DIR` moves its pair to DIR/revoked/, and the running replay and weight broadcast refuse it
-within seconds, without a restart.
+within seconds, without a restart. `colloidnav keys metrics --out DIR` adds the metrics
+certificates to a key set made without them (`--force`: new ones in place of the old).
 """
 
 from __future__ import annotations
@@ -23,8 +25,15 @@ from colloidnav.common.wire.keys import (
     make_key_set,
     revoke_actor_key,
 )
+from colloidnav.common.wire.metrics_certs import (
+    CA_KEY,
+    CLIENT_FILES,
+    METRICS_DIR,
+    SERVER_FILES,
+    make_metrics_certs,
+)
 
-ACTIONS = ("add-actor", "revoke")
+ACTIONS = ("add-actor", "revoke", "metrics")
 
 
 def owner(value: str) -> tuple[int, int]:
@@ -39,7 +48,8 @@ def owner(value: str) -> tuple[int, int]:
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("action", nargs="?", default=None, metavar="ACTION",
                         help="add-actor NAME: one more actor key in DIR's set; revoke NAME: "
-                             "refuse that actor's key from now on (none: make a key set)")
+                             "refuse that actor's key from now on; metrics: the metrics "
+                             "certificates for DIR's set (none: make a key set)")
     parser.add_argument("name", nargs="?", default=None, metavar="NAME",
                         help="the actor key's name (letters, digits, - and _)")
     parser.add_argument("--out", type=Path, required=True, metavar="DIR",
@@ -58,8 +68,17 @@ def run(args: argparse.Namespace) -> int:
     if args.action is None:
         return make(args)
     if args.action not in ACTIONS:
-        raise UsageError(f"unknown action {args.action!r}: {' or '.join(ACTIONS)} NAME, or "
-                         "none to make a key set")
+        raise UsageError(f"unknown action {args.action!r}: add-actor NAME, revoke NAME, "
+                         "metrics, or none to make a key set")
+    if args.action == "metrics":
+        if args.name is not None or args.actors:
+            raise UsageError("metrics takes neither a NAME nor --actors")
+        if not (args.out / "actor.key").exists():
+            raise UsageError(f"{args.out} holds no key set (make one with "
+                             "`colloidnav keys --out DIR`)")
+        make_metrics_certs(args.out, force=args.force, owner=args.owner)
+        print_metrics(args.out)
+        return 0
     if args.name is None:
         raise UsageError(f"{args.action} needs the actor key's NAME")
     if args.actors or args.force:
@@ -77,8 +96,17 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
+def print_metrics(out: Path) -> None:
+    print(f"metrics certificates in {out}/{METRICS_DIR}/ (*.key are private; the CA's key, "
+          f"{CA_KEY}, only issues certificates: no process reads it)")
+    print(f"  {'endpoints':<10} {' '.join(SERVER_FILES)} (--metrics-tls {out}/{METRICS_DIR})")
+    print(f"  {'Prometheus':<10} {' '.join(CLIENT_FILES)} (tls_config: colloidnav "
+          f"prometheus-config --metrics-tls {out}/{METRICS_DIR})")
+
+
 def make(args: argparse.Namespace) -> int:
     made = make_key_set(args.out, force=args.force, owner=args.owner, actors=args.actors)
+    made += make_metrics_certs(args.out, force=True, owner=args.owner)  # a new set: new CA
     print(f"key set in {args.out} ({len(made)} files; *.key_secret are private, mode 0600)")
     print("each process reads (--keys DIR or COLLOIDNAV_KEYS):")
     for process, files in NEEDS.items():
@@ -87,4 +115,5 @@ def make(args: argparse.Namespace) -> int:
         print(f"  {'actor-N':<10} {ACTORS_DIR}/actor-N.key_secret replay-server.key "
               f"weights-server.key (--key-name actor-N); replay and learner: {ACTORS_DIR}/")
     print("train: all of them; an actor on another machine: the actor's three")
+    print_metrics(args.out)
     return 0

@@ -46,7 +46,10 @@ def test_keys_command_makes_a_set_and_never_overwrites_one_by_accident(tmp_path)
     out = tmp_path / "keys"
     done = cli("keys", "--out", str(out))
     assert done.returncode == 0, done.stderr
-    assert sorted(p.name for p in out.iterdir()) == sorted(f.name for f in k.key_files(out))
+    files = sorted(p.name for p in out.iterdir() if p.is_file())
+    assert files == sorted(f.name for f in k.key_files(out))
+    # and the metrics certificates (tests/test_metrics_tls.py), the CA's key apart
+    assert {p.name for p in out.iterdir() if p.is_dir()} == {"metrics", "metrics-ca"}
     for path in k.key_files(out):
         mode = stat.S_IMODE(path.stat().st_mode)
         assert mode == (0o600 if path.suffix == ".key_secret" else 0o644), path

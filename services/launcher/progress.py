@@ -5,6 +5,7 @@ progress line."""
 from __future__ import annotations
 
 import contextlib
+import ssl
 import time
 from collections.abc import Sequence
 from pathlib import Path
@@ -33,11 +34,11 @@ class MonotoneSum:
         return self.base + sum(self.last.values())
 
 
-def _scrape(child: Child) -> dict | None:
+def _scrape(child: Child, tls: ssl.SSLContext | None) -> dict | None:
     if not child.alive():
         return None
     try:
-        return scrape(f"http://{HOST}:{child.metrics_port}/metrics", 1.0)
+        return scrape(f"http://{HOST}:{child.metrics_port}/metrics", 1.0, tls)
     except OSError:
         return None
 
@@ -47,15 +48,18 @@ class ProgressMeter:
 
     `previous` is the last progress.csv row of a resumed run (its counters continue), `started`
     the launcher's time.monotonic() at its start, `run_start` the wall-clock origin of
-    progress.csv's and the evaluator's time_s.
+    progress.csv's and the evaluator's time_s; `tls`, where the endpoints are HTTPS, the
+    client certificate's context they are read with.
     """
 
-    def __init__(self, run_dir: Path, previous: dict, started: float, run_start: float) -> None:
+    def __init__(self, run_dir: Path, previous: dict, started: float, run_start: float,
+                 tls: ssl.SSLContext | None = None) -> None:
         self.env_steps = MonotoneSum(float(previous.get("env_steps") or 0.0))
         self.updates = MonotoneSum(float(previous.get("updates") or 0.0))
         self.eval_path = run_dir / "eval.jsonl"
         self.started = started
         self.run_start = run_start
+        self.tls = tls
 
     def latest_eval(self) -> dict | None:
         """The newest whole evaluation record (a torn last line is passed over)."""
@@ -67,7 +71,7 @@ class ProgressMeter:
         gauges: dict[str, list[float]] = {"loss": [], "mean_q": [], "epsilon": [],
                                           "replay_size": []}
         for child in children:
-            m = _scrape(child)
+            m = _scrape(child, self.tls)
             if m is None:
                 continue
             if child.role == "actor":
@@ -83,7 +87,7 @@ class ProgressMeter:
                 gauges["replay_size"].append(total(m, "colloidnav_replay_size"))
         for addr in joined:  # actors started by hand count too
             with contextlib.suppress(OSError):
-                m = scrape(f"http://{addr}/metrics", 1.0)
+                m = scrape(f"http://{addr}/metrics", 1.0, self.tls)
                 self.env_steps.update(addr, total(m, "colloidnav_actor_env_steps_total"))
                 if "colloidnav_actor_epsilon" in m:
                     gauges["epsilon"].append(total(m, "colloidnav_actor_epsilon"))

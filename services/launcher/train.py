@@ -6,9 +6,11 @@ them (a crashed child is restarted with a growing delay, at most --max-restarts 
 row; then the run stops and `train` exits 1; see services.launcher.supervision), holds the run
 folder's lock, shows one live progress line and appends it to progress.csv (and, with
 --tensorboard, to TensorBoard event files; see services.launcher.progress), writes the
-Prometheus file-SD targets, and on Ctrl-C / SIGTERM / --duration stops them in data-flow
-order so that the learner writes a final checkpoint and the replay server a final snapshot.
-The run folder's files are described in common.runfolder.
+Prometheus file-SD targets (and RUN/prometheus/prometheus.yml, which reads them), and on
+Ctrl-C / SIGTERM / --duration stops them in data-flow order so that the learner writes a
+final checkpoint and the replay server a final snapshot. The run folder's files are described
+in common.runfolder. With a key set that holds metrics certificates every metrics endpoint is
+HTTPS with client certificates, and the launcher reads them with the client's.
 """
 
 from __future__ import annotations
@@ -38,6 +40,7 @@ from colloidnav.common.runfolder import (
     write_json,
 )
 from colloidnav.common.wire.keys import check_key_set, key_files, load_client, make_key_set
+from colloidnav.common.wire.metrics_certs import client_context, has_metrics_certs, metrics_dir
 from colloidnav.common.wire.replay_client import ReplayClient
 from colloidnav.services.launcher.addresses import ServiceAddresses
 from colloidnav.services.launcher.progress import HOST, ProgressMeter
@@ -48,6 +51,7 @@ from colloidnav.services.launcher.supervision import (
     RunLock,
     exit_description,
 )
+from colloidnav.services.prometheus_config import scrape_config
 
 log = logging.getLogger("colloidnav.train")
 
@@ -103,7 +107,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--keys", type=Path, default=None, metavar="DIR",
         help="key set (`colloidnav keys`) every process uses (default: RUN/keys, made for a "
-        "new run and reused by --resume) [env COLLOIDNAV_KEYS]",
+        "new run and reused by --resume; its metrics stay plain HTTP on loopback); one with "
+        "metrics certificates makes every metrics endpoint HTTPS with client certificates "
+        "[env COLLOIDNAV_KEYS]",
     )
     add_logging_arguments(parser)
     if os.environ.get("COLLOIDNAV_KEYS"):
@@ -153,6 +159,10 @@ class Launcher:
             check_key_set(self.keys_dir)
         else:
             make_key_set(self.keys_dir)
+        # A key set with metrics certificates: every endpoint HTTPS, read with the client's.
+        self.metrics_tls = metrics_dir(self.keys_dir) if has_metrics_certs(self.keys_dir) else None
+        tls = client_context(self.metrics_tls) if self.metrics_tls else None
+        self.scheme = "https" if tls else "http"
         self.config_path = self.run_dir / "config.toml"
         save_config(self.config, self.config_path)
         self.addresses = ServiceAddresses.choose(
@@ -174,19 +184,22 @@ class Launcher:
                                        progress_columns(list(self.config.evaluator.maps)))
         self.started = time.monotonic()
         self.run_start = time.time() - self.time_offset  # the evaluator's time_s origin too
-        self.meter = ProgressMeter(self.run_dir, prev, self.started, self.run_start)
+        self.meter = ProgressMeter(self.run_dir, prev, self.started, self.run_start, tls)
         self._build_children()
 
     def _child(self, name: str, role: str, extra: list[str]) -> Child:
         port = free_port()
         common_args = ["--metrics-port", str(port), "--config", str(self.config_path),
-                       "--keys", str(self.keys_dir),
+                       "--keys", str(self.keys_dir), *self._metrics_tls_args(),
                        "--log-level", self.args.log_level, "--log-format", self.args.log_format]
         log_path = self.run_dir / "logs" / f"{name}.log"
         backoff = Backoff(self.args.max_restarts, getattr(self.args, "stable_after",
                                                           STABLE_AFTER_S))
         return Child(name, role, [*common_args, *extra], port, log_path, backoff=backoff,
                      keep_fds=() if self.lock.fd is None else (self.lock.fd,))
+
+    def _metrics_tls_args(self) -> list[str]:
+        return ["--metrics-tls", str(self.metrics_tls)] if self.metrics_tls else []
 
     def _build_children(self) -> None:
         run = self.run_dir
@@ -249,7 +262,8 @@ class Launcher:
             [
                 {"name": c.name, "role": c.role,
                  "pid": proc.pid if (proc := c.running()) is not None else None,
-                 "metrics": f"http://{HOST}:{c.metrics_port}/metrics", "restarts": c.restarts,
+                 "metrics": f"{self.scheme}://{HOST}:{c.metrics_port}/metrics",
+                 "restarts": c.restarts,
                  "exit_codes": c.exit_codes[-5:]}
                 for c in self.children
             ],
@@ -350,6 +364,7 @@ class Launcher:
             "replay": self.addresses.replay_reach, "learner": self.addresses.weights_reach,
             "config": str(self.config_path),
             "join": self.join_command(), "keys": str(self.keys_dir),
+            "metrics_tls": str(self.metrics_tls) if self.metrics_tls else None,
             "launcher_pid": os.getpid(), "actors": self.args.actors, "state": state,
         })
         if state == "running":
@@ -363,9 +378,9 @@ class Launcher:
     def join_command(self) -> str:
         """How to add an actor by hand, at the address other hosts reach (on another
         machine: with copies of config.toml and the actor's key files at those paths)."""
-        return (f"colloidnav actor --replay {self.addresses.replay_reach} --learner "
-                f"{self.addresses.weights_reach} --config {self.config_path} "
-                f"--keys {self.keys_dir}")
+        return " ".join([f"colloidnav actor --replay {self.addresses.replay_reach} --learner "
+                         f"{self.addresses.weights_reach} --config {self.config_path} "
+                         f"--keys {self.keys_dir}", *self._metrics_tls_args()])
 
     def write_summary(self, last: dict) -> None:
         checkpoints = sorted((self.run_dir / "checkpoints").glob("*.pt"))
@@ -393,6 +408,9 @@ class Launcher:
         self.log(f"run folder {self.run_dir}  (logs in {self.run_dir / 'logs'})")
         self.log(f"more actors: {self.join_command()}")
         self.write_run_json("running")
+        # A Prometheus configuration for this run's targets: `prometheus --config.file=` it.
+        (self.run_dir / "prometheus" / "prometheus.yml").write_text(scrape_config(
+            str(self.run_dir / "prometheus" / "targets.json"), "5s", self.metrics_tls))
         for child in self.children:
             child.start(self.run_start)
         self.write_targets()

@@ -15,7 +15,9 @@
 # on through PUBLISH_ADDR and that of Prometheus and Grafana through MONITOR_ADDR (both
 # loopback by default), CPU and memory limits through *_CPUS and *_MEMORY.
 # The services talk CURVE-encrypted with the key set in COLLOIDNAV_KEYS_DIR (./keys), each
-# given only its own files as secrets; `docker compose run --rm keys` makes the set.
+# given only its own files as secrets; `docker compose run --rm keys` makes the set. Their
+# metrics are HTTPS with client certificates (the set's metrics/ folder): Prometheus alone
+# holds the client certificate. PROMETHEUS_IMAGE and GRAFANA_IMAGE are pinned by digest.
 # A GPU learner: docker compose -f docker-compose.yml -f docker-compose.gpu.yml up -d
 
 name: colloidnav
@@ -39,14 +41,20 @@ x-colloidnav-env: &colloidnav-env
   COLLOIDNAV_LOG_FORMAT: plain
   COLLOIDNAV_LOG_LEVEL: ${COLLOIDNAV_LOG_LEVEL:-info}
   COLLOIDNAV_METRICS_PORT: "9100"
-  # Prometheus scrapes every container: the metrics bind every interface, plain HTTP on the
-  # stack's own network (--metrics-public; the keys protect ZeroMQ, not HTTP).
+  # Prometheus scrapes every container: the metrics bind every interface, HTTPS admitting
+  # only the client certificate Prometheus holds (--metrics-tls: the secrets below).
   COLLOIDNAV_METRICS_ADDR: 0.0.0.0
-  COLLOIDNAV_METRICS_PUBLIC: "1"
+  COLLOIDNAV_METRICS_TLS: /run/secrets/metrics
   # Each service's key files (its secrets below) are mounted here.
   COLLOIDNAV_KEYS: /run/secrets
   COLLOIDNAV_SET: ${COLLOIDNAV_SET:-}
   OMP_NUM_THREADS: ${OMP_NUM_THREADS:-1}
+
+# Every service's metrics endpoint: the CA, its certificate and key (the key set's metrics/).
+x-metrics-server:
+  - &metrics-ca {source: metrics-ca.crt, target: /run/secrets/metrics/ca.crt}
+  - &metrics-server-crt {source: metrics-server.crt, target: /run/secrets/metrics/server.crt}
+  - &metrics-server-key {source: metrics-server.key, target: /run/secrets/metrics/server.key}
 
 x-colloidnav-service: &colloidnav-service
   <<: *colloidnav-image
@@ -54,9 +62,10 @@ x-colloidnav-service: &colloidnav-service
   init: true
   stop_grace_period: 30s
   healthcheck:
-    # Healthy once the service serves its metrics (it does so only after it is set up).
+    # Healthy once the service serves its metrics (it does so only after it is set up): the
+    # port accepts connections (reading it takes the client certificate, Prometheus's alone).
     test: ["CMD", "python", "-c",
-           "import urllib.request as u; u.urlopen('http://127.0.0.1:9100/metrics', timeout=3)"]
+           "import socket; socket.create_connection(('127.0.0.1', 9100), 3).close()"]
     interval: 5s
     timeout: 4s
     retries: 6
@@ -71,7 +80,8 @@ services:
     command: ["replay", "--bind", "tcp://0.0.0.0:5555", "--snapshot-dir", "/data/replay"]
     environment:
       <<: *colloidnav-env
-    secrets: [replay-server.key_secret, actor.key, learner.key, evaluator.key]
+    secrets: [replay-server.key_secret, actor.key, learner.key, evaluator.key,
+              *metrics-ca, *metrics-server-crt, *metrics-server-key]
     volumes:
       - replay-snapshots:/data/replay
     ports:
@@ -92,7 +102,7 @@ services:
       # (docker-compose.gpu.yml sets more).
       COLLOIDNAV_TORCH_THREADS: ${LEARNER_THREADS:-1}
     secrets: [learner.key_secret, replay-server.key, weights-server.key_secret, actor.key,
-              evaluator.key]
+              evaluator.key, *metrics-ca, *metrics-server-crt, *metrics-server-key]
     volumes:
       - checkpoints:/data/checkpoints
     ports:
@@ -113,7 +123,8 @@ services:
     environment:
       <<: *colloidnav-env
       COLLOIDNAV_RUN_SEED: ${COLLOIDNAV_RUN_SEED:-0}
-    secrets: [actor.key_secret, replay-server.key, weights-server.key]
+    secrets: [actor.key_secret, replay-server.key, weights-server.key,
+              *metrics-ca, *metrics-server-crt, *metrics-server-key]
     deploy:
       replicas: ${ACTORS:-2}
       resources:
@@ -129,7 +140,8 @@ services:
     command: ["evaluator", "--learner", "tcp://learner:5556", "--run-dir", "/data/run"]
     environment:
       <<: *colloidnav-env
-    secrets: [evaluator.key_secret, weights-server.key]
+    secrets: [evaluator.key_secret, weights-server.key,
+              *metrics-ca, *metrics-server-crt, *metrics-server-key]
     volumes:
       - run:/data/run
     deploy:
@@ -193,7 +205,7 @@ services:
         limits: {cpus: "${KEYS_CPUS:-0.5}", memory: "${KEYS_MEMORY:-256m}"}
 
   prometheus:
-    image: prom/prometheus:${PROMETHEUS_VERSION:-v2.53.0}
+    image: ${PROMETHEUS_IMAGE:-prom/prometheus:v2.53.0@sha256:075b1ba2c4ebb04bc3a6ab86c06ec8d8099f8fda1c96ef6d104d9bb1def1d8bc}
     command: ["--config.file=/etc/prometheus/prometheus.yml",
               "--storage.tsdb.path=/prometheus",
               "--storage.tsdb.retention.time=${PROMETHEUS_RETENTION:-15d}"]
@@ -201,6 +213,14 @@ services:
     volumes:
       - ./monitoring/prometheus.yml:/etc/prometheus/prometheus.yml:ro
       - prometheus-data:/prometheus
+    # The client certificate it scrapes with. The files keep the key set's owner (1000, the
+    # services' user) and mode (client.key: 0640), so the image's user (nobody) reads them
+    # through the key set's group.
+    secrets:
+      - *metrics-ca
+      - {source: metrics-client.crt, target: /run/secrets/metrics/client.crt}
+      - {source: metrics-client.key, target: /run/secrets/metrics/client.key}
+    group_add: ["1000"]
     ports:
       # Monitoring has its own address: opening the ZeroMQ ports does not open these.
       - "${MONITOR_ADDR:-127.0.0.1}:${PROMETHEUS_PORT:-9090}:9090"
@@ -215,7 +235,7 @@ services:
       start_period: 30s
 
   grafana:
-    image: grafana/grafana:${GRAFANA_VERSION:-11.1.0}
+    image: ${GRAFANA_IMAGE:-grafana/grafana:11.1.0@sha256:079600c9517b678c10cda6006b4487d3174512fd4c6cface37df7822756ed7a5}
     restart: ${RESTART_POLICY:-unless-stopped}
     environment:
       GF_SECURITY_ADMIN_USER: ${GRAFANA_ADMIN_USER:-admin}
@@ -262,3 +282,9 @@ secrets:
   learner.key_secret: {file: "${COLLOIDNAV_KEYS_DIR:-./keys}/learner.key_secret"}
   evaluator.key: {file: "${COLLOIDNAV_KEYS_DIR:-./keys}/evaluator.key"}
   evaluator.key_secret: {file: "${COLLOIDNAV_KEYS_DIR:-./keys}/evaluator.key_secret"}
+  # Its metrics/ folder: the services' endpoints (ca, server) and Prometheus (ca, client).
+  metrics-ca.crt: {file: "${COLLOIDNAV_KEYS_DIR:-./keys}/metrics/ca.crt"}
+  metrics-server.crt: {file: "${COLLOIDNAV_KEYS_DIR:-./keys}/metrics/server.crt"}
+  metrics-server.key: {file: "${COLLOIDNAV_KEYS_DIR:-./keys}/metrics/server.key"}
+  metrics-client.crt: {file: "${COLLOIDNAV_KEYS_DIR:-./keys}/metrics/client.crt"}
+  metrics-client.key: {file: "${COLLOIDNAV_KEYS_DIR:-./keys}/metrics/client.key"}

@@ -2,8 +2,10 @@
 # End-to-end check of docker-compose.yml on a real engine:
 #   set up the engine where missing (scripts/docker-setup.sh), build the images, make a key
 #   set (`docker compose run --rm keys`, into a temporary COLLOIDNAV_KEYS_DIR),
-#   `docker compose up -d --scale actor=2` (every service CURVE with its own key files), wait until the learner's updates rise and
-#   Prometheus reports every target up (both actor replicas included), stop one actor and see
+#   `docker compose up -d --scale actor=2` (every service CURVE with its own key files, its
+#   metrics HTTPS with client certificates), wait until Prometheus reports every target up
+#   (both actor replicas included) and the learner's updates rise (read through Prometheus,
+#   the one holder of the metrics client certificate), stop one actor and see
 #   training continue, run the `report` service (`colloidnav report --quick`) on the run's
 #   volumes, run every Grafana dashboard panel's query against the stack's Prometheus (its
 #   variables at "All"; each must return data, and its result count is printed), then
@@ -82,14 +84,18 @@ timeout "$(left)" "${DC[@]}" up -d --no-build --scale actor="$ACTORS" \
     >/tmp/compose-smoke-up.log 2>&1 \
     || { tail -n 20 /tmp/compose-smoke-up.log >&2; fail "docker compose up failed"; }
 
-# Sum of every sample of METRIC served at :9100/metrics inside CONTAINER ("" if unreachable).
+# Sum of every sample of METRIC that CONTAINER serves, as Prometheus last scraped it ("" if
+# none): its job is the container's compose service, an actor replica's target its address.
 metric_sum() {
-    docker exec "$1" python -c "
-import sys, urllib.request as u
-text = u.urlopen('http://127.0.0.1:9100/metrics', timeout=3).read().decode()
-vals = [float(l.rsplit(None, 1)[1]) for l in text.splitlines()
-        if l.split('{')[0].split(' ')[0] == sys.argv[1]]
-print(sum(vals) if vals else '')" "$2" 2>/dev/null
+    local service selector ip
+    service=$(docker inspect -f '{{index .Config.Labels "com.docker.compose.service"}}' "$1" \
+        2>/dev/null) || return 0
+    selector="job=\"$service\""
+    if [ "$service" = actor ]; then
+        ip=$(docker inspect -f '{{range .NetworkSettings.Networks}}{{.IPAddress}}{{end}}' "$1")
+        selector+=",instance=\"$ip:9100\""
+    fi
+    prom_sum "$PROMETHEUS_PORT" "$2{$selector}"
 }
 
 # Wait up to $3 s (and the deadline) until METRIC in CONTAINER exceeds $4; print the value.
@@ -110,11 +116,6 @@ learner=$(dc ps -q learner)
 [ -n "$learner" ] || fail "no learner container"
 dc logs replay 2>&1 | grep -q "keys=curve" || fail "the replay server does not use the keys"
 
-log "waiting for the learner to start updating"
-u1=$(wait_above "$learner" "$UPDATES_METRIC" 300 0) || fail "learner never updated"
-u2=$(wait_above "$learner" "$UPDATES_METRIC" 60 "$u1") || fail "learner updates did not rise"
-log "learner updates rising: $u1 -> $u2"
-
 wait_targets() {
     local n=$1 budget=$2 state="" end=$(( $(date +%s) + $2 ))
     while [ "$(date +%s)" -lt "$end" ] && [ "$(left)" -gt 0 ]; do
@@ -127,6 +128,11 @@ wait_targets() {
 
 log "waiting for Prometheus to report every target up ($ACTORS actors via DNS discovery)"
 wait_targets "$ACTORS" 120 || fail "Prometheus did not see every target up"
+
+log "waiting for the learner to start updating"
+u1=$(wait_above "$learner" "$UPDATES_METRIC" 300 0) || fail "learner never updated"
+u2=$(wait_above "$learner" "$UPDATES_METRIC" 60 "$u1") || fail "learner updates did not rise"
+log "learner updates rising: $u1 -> $u2"
 
 read -r -a actors <<< "$(dc ps -q actor | tr '\n' ' ')"
 [ "${#actors[@]}" = "$ACTORS" ] || fail "expected $ACTORS actor containers, found ${#actors[@]}"

@@ -39,6 +39,23 @@ sys.exit(0 if good and len(targets) == sum(want.values()) else 1)
 EOF
 }
 
+# prom_sum PORT SELECTOR: sum(SELECTOR) as the Prometheus on PORT last scraped it ("" when
+# nothing matches). The services' metrics are HTTPS that only Prometheus's client
+# certificate may read, so the smoke tests read them through Prometheus.
+prom_sum() {
+    "$PY" - "$1" "$2" <<'EOF'
+import json, sys, urllib.parse, urllib.request as u
+port, selector = sys.argv[1], sys.argv[2]
+query = urllib.parse.urlencode({"query": f"sum({selector})"})
+try:
+    result = json.load(u.urlopen(f"http://127.0.0.1:{port}/api/v1/query?{query}", timeout=5))
+    values = result["data"]["result"]
+except (OSError, ValueError, KeyError):
+    values = []
+print(values[0]["value"][1] if values else "")
+EOF
+}
+
 require_docker() {  # NAME: set up the engine where missing; exit 77 (skip) where none can run
     local rc=0
     timeout "$(left)" scripts/docker-setup.sh || rc=$?

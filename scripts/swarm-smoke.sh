@@ -5,8 +5,9 @@
 #   make a key set with the image (`colloidnav keys`, into a temporary COLLOIDNAV_KEYS_DIR,
 #   whose files the stack's secrets read), `docker swarm init`, `docker stack deploy` the
 #   stack with two actors and small settings,
-#   wait until the learner's updates rise and Prometheus reports every service's targets up
-#   (both actor tasks found as tasks.actor), run every dashboard query against that
+#   wait until Prometheus reports every service's targets up (both actor tasks found as
+#   tasks.actor, every endpoint HTTPS with client certificates) and the learner's updates
+#   rise (read through Prometheus), run every dashboard query against that
 #   Prometheus, then tear it all down: `docker stack rm`, the stack's volumes, and
 #   `docker swarm leave --force`. The teardown runs whatever happened before it (a failed
 #   step, Ctrl-C, a timeout). A node that is in a swarm already is used as it is and left in
@@ -183,32 +184,15 @@ timeout "$(left)" docker stack deploy --resolve-image never -c deploy/swarm/stac
     >/tmp/swarm-smoke-deploy.log 2>&1 \
     || { tail -n 20 /tmp/swarm-smoke-deploy.log >&2; fail "docker stack deploy failed"; }
 
-# The running container of a service's first task ("" while there is none).
-container_of() {
-    timeout 30 docker ps -q --filter "label=com.docker.swarm.service.name=${STACK}_$1" \
-        --filter status=running 2>/dev/null | head -n 1
-}
-
-# Sum of every sample of METRIC served at :9100/metrics inside CONTAINER ("" if unreachable).
-metric_sum() {
-    timeout 20 docker exec "$1" python -c "
-import sys, urllib.request as u
-text = u.urlopen('http://127.0.0.1:9100/metrics', timeout=3).read().decode()
-vals = [float(l.rsplit(None, 1)[1]) for l in text.splitlines()
-        if l.split('{')[0].split(' ')[0] == sys.argv[1]]
-print(sum(vals) if vals else '')" "$2" 2>/dev/null
-}
-
 # Wait up to $2 s (and the deadline) until the learner's updates exceed $1; set UPDATES to
 # the value. It runs in this shell (no command substitution), so Ctrl-C or a TERM stops it
-# within seconds. The learner's container is looked up anew each time (Swarm may replace a
-# failed task).
+# within seconds. The updates are read through Prometheus (its job `learner`, whichever
+# task Swarm runs), the one holder of the metrics client certificate.
 UPDATES=""
 wait_updates_above() {
-    local floor=$1 v="" c end=$(( $(date +%s) + $2 ))
+    local floor=$1 v="" end=$(( $(date +%s) + $2 ))
     while [ "$(date +%s)" -lt "$end" ] && [ "$(date +%s)" -lt "$DEADLINE" ]; do
-        c=$(container_of learner)
-        [ -n "$c" ] && v=$(metric_sum "$c" colloidnav_learner_updates_total)
+        v=$(prom_sum "$PROMETHEUS_PORT" 'colloidnav_learner_updates_total{job="learner"}')
         if [ -n "$v" ] && "$PY" -c "import sys; sys.exit(not float('$v') > float('$floor'))"; then
             UPDATES=$v; return 0
         fi
@@ -218,15 +202,8 @@ wait_updates_above() {
     return 1
 }
 
-log "waiting for the learner to start updating"
-wait_updates_above 0 240 || fail "learner never updated"
-u1=$UPDATES
-wait_updates_above "$u1" 60 || fail "learner updates did not rise"
-u2=$UPDATES
-log "training proceeds: learner updates $u1 -> $u2"
-
 log "waiting for Prometheus to scrape every service ($ACTORS actors as tasks.actor)"
-state="" end=$(( $(date +%s) + 120 ))
+state="" end=$(( $(date +%s) + 240 ))
 until state=$(targets_up "$PROMETHEUS_PORT" "$ACTORS"); do
     if [ "$(date +%s)" -ge "$end" ] || [ "$(date +%s)" -ge "$DEADLINE" ]; then
         fail "Prometheus targets: $state (wanted every target up, $ACTORS actors)"
@@ -234,6 +211,13 @@ until state=$(targets_up "$PROMETHEUS_PORT" "$ACTORS"); do
     sleep 3
 done
 log "Prometheus targets: $state"
+
+log "waiting for the learner to start updating"
+wait_updates_above 0 240 || fail "learner never updated"
+u1=$UPDATES
+wait_updates_above "$u1" 60 || fail "learner updates did not rise"
+u2=$UPDATES
+log "training proceeds: learner updates $u1 -> $u2"
 
 log "running every dashboard panel's query against Prometheus"
 timeout "$(left)" "$PY" monitoring/dashboard.py --check "http://127.0.0.1:$PROMETHEUS_PORT" \

@@ -46,6 +46,8 @@ FILES = {"compose": ["docker-compose.yml"],
          "compose+gpu": ["docker-compose.yml", "docker-compose.gpu.yml"],
          "compose+smoke": ["docker-compose.yml", "scripts/compose.smoke.yml"],
          "swarm": ["deploy/swarm/stack.yml"]}
+PINNED = r"[\w./-]+:(?!latest@)[\w.-]+@sha256:[0-9a-f]{64}"
+"""An image pulled from a registry: by tag (not `latest`) and by digest."""
 DOCKER = bool(shutil.which("docker")) and subprocess.run(
     ["docker", "compose", "version"], capture_output=True, timeout=60).returncode == 0
 # --- the schema fallback -------------------------------------------------------------------
@@ -409,7 +411,9 @@ def compose_platform(cfg: dict, swarm: bool) -> Platform:
         hc = s.get("healthcheck") or {}
         test = ["CMD-SHELL", hc["test"]] if isinstance(hc.get("test"), str) else hc.get("test")
         svc.healthcheck = bool(test) and test[0] != "NONE" and not hc.get("disable")
-        svc.probes = {int(p) for p in re.findall(r"https?://[\w.-]+:(\d+)", " ".join(test or []))}
+        # The ports it checks: by URL, or by connecting (an HTTPS endpoint wants a certificate).
+        found = re.findall(r"https?://[\w.-]+:(\d+)|\('[\w.-]+', (\d+)\)", " ".join(test or []))
+        svc.probes = {int(port) for pair in found for port in pair if port}
         svc.waits_for = {d for d, c in (s.get("depends_on") or {}).items()
                          if c.get("condition") == "service_healthy"}
         deploy = s.get("deploy") or {}
@@ -496,8 +500,8 @@ def k8s_platform() -> Platform:
             if m.get("readOnly") and ("persistentVolumeClaim" in v or "emptyDir" in v):
                 svc.read_only.add(path)
         ports = {p.get("name"): p["containerPort"] for p in c.get("ports", [])}
-        probes = [c[k]["httpGet"]["port"] for k in ("readinessProbe", "livenessProbe")
-                  if "httpGet" in c.get(k, {})]
+        probes = [c[k][kind]["port"] for k in ("readinessProbe", "livenessProbe")
+                  for kind in ("httpGet", "tcpSocket") if kind in c.get(k, {})]
         svc.probes = {ports.get(p, p) for p in probes}
         svc.healthcheck = "readinessProbe" in c
         svc.replicas = d["spec"].get("replicas", 1)

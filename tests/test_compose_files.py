@@ -207,13 +207,14 @@ def test_training_state_survives_a_restart(name: str) -> None:
 
 @pytest.mark.parametrize("name", PLATFORMS)
 def test_every_image_and_mounted_file_exists(name: str) -> None:
-    """A missing Dockerfile, config or provisioning file: the build fails or a mount is empty."""
+    """A missing Dockerfile, config or provisioning file: the build fails or a mount is empty;
+    an image pulled by tag alone may change under it."""
     for svc_name, svc in platform(name).services.items():
         assert not svc.missing, (svc_name, svc.missing)
         if svc.build:
             assert (Path(svc.build["context"]) / svc.build["dockerfile"]).is_file(), svc_name
-        elif svc.image not in deploy.built_images():  # a registry's image, pinned
-            assert re.fullmatch(r"[\w./-]+:(?!latest$)[\w.-]+", svc.image), svc_name
+        elif svc.image not in deploy.built_images():  # a registry's: by tag and digest
+            assert re.fullmatch(deploy.PINNED, svc.image), (svc_name, svc.image)
 
 
 # --- compose ---------------------------------------------------------------------------------
@@ -308,10 +309,11 @@ def test_report_and_keys_services_use_the_stacks_volumes_and_key_folder() -> Non
                 if Path(t) in (path, *path.parents)} <= report, role
     kind, folder = svc["keys"].mounts[str(deploy.parse(svc["keys"]).out)]
     assert kind == "bind"
-    for name in ("compose", "swarm"):
-        files = platform(name).secret_files
-        assert {Path(f).parent for f in files.values()} == {Path(folder)}, name
-        assert all(Path(f).name == n for n, f in files.items()), name
+    for name in ("compose", "swarm"):  # the CURVE keys, and metrics/ as metrics-NAME
+        for secret, f in platform(name).secret_files.items():
+            file = secret.removeprefix("metrics-")
+            sub = Path(folder) / "metrics" if file != secret else Path(folder)
+            assert Path(f) == sub / file, (name, secret)
 
 
 def test_image_runs_as_a_user_and_never_contains_keys() -> None:

@@ -206,3 +206,44 @@ def test_prometheus_scrapes_every_target_and_answers_every_dashboard_query(tmp_p
     assert train.returncode == 0, tail(logs["train"])
     assert actor.returncode == 0, tail(logs["actor"])
     assert prometheus.returncode == 0, tail(logs["prometheus"])
+
+
+def test_prometheus_scrapes_a_tls_endpoint_with_the_generated_config(tmp_path):
+    """The tls_config `colloidnav prometheus-config --metrics-tls` writes, read by the real
+    Prometheus against a real HTTPS endpoint that requires its client certificate."""
+    from prometheus_client import CollectorRegistry, Counter
+
+    from colloidnav.common.metrics import serve_metrics
+    from colloidnav.common.wire.metrics_certs import metrics_dir, server_context
+    from colloidnav.services.cli import main
+
+    assert main(["keys", "--out", str(tmp_path / "keys")]) == 0
+    registry = CollectorRegistry()
+    Counter("tls_probe", "scraped over TLS", registry=registry).inc()
+    folder = metrics_dir(tmp_path / "keys")
+    target = serve_metrics(0, registry, "127.0.0.1", tls=server_context(folder))
+    targets = tmp_path / "targets.json"
+    targets.write_text(json.dumps([{"targets": [f"127.0.0.1:{target}"],
+                                    "labels": {"process": "tls"}}]))
+    config = subprocess.run(
+        [sys.executable, "-m", "colloidnav", "prometheus-config", "--targets", str(targets),
+         "--scrape-interval", "1s", "--metrics-tls", str(folder)],
+        capture_output=True, text=True, check=True).stdout
+    (tmp_path / "prometheus.yml").write_text(config)
+    port, log = free_port(), tmp_path / "prometheus.log"
+    prometheus = start([PROMETHEUS, f"--config.file={tmp_path / 'prometheus.yml'}",
+                        f"--storage.tsdb.path={tmp_path / 'tsdb'}",
+                        f"--web.listen-address=127.0.0.1:{port}"], log)
+    try:
+        def up() -> list[dict]:
+            return api(port, "/api/v1/targets", state="active")["activeTargets"]
+
+        wait_until(lambda: [t for t in up() if t["health"] == "up"], 30,
+                   lambda: f"the TLS target up: {up()}")
+        wait_until(lambda: api(port, "/api/v1/query", query="tls_probe_total")["result"], 10,
+                   "tls_probe_total in Prometheus")
+        (sample,) = api(port, "/api/v1/query", query="tls_probe_total")["result"]
+        assert sample["metric"]["process"] == "tls" and sample["value"][1] == "1"
+    finally:
+        stop(prometheus, 20)
+    assert prometheus.returncode == 0, tail(log)

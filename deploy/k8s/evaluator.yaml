@@ -32,7 +32,7 @@ spec:
           ports:
             - {name: metrics, containerPort: 9100}
           readinessProbe:
-            httpGet: {path: /metrics, port: metrics}
+            tcpSocket: {port: metrics}  # HTTPS needs a client certificate
             periodSeconds: 5
           resources:
             requests: {cpu: 500m, memory: 1Gi}
@@ -43,9 +43,19 @@ spec:
             capabilities: {drop: [ALL]}
           volumeMounts:
             - {name: keys, mountPath: /etc/colloidnav/keys, readOnly: true}
+            - {name: metrics-tls, mountPath: /etc/colloidnav/metrics-tls, readOnly: true}
             - {name: run, mountPath: /data/run}
             - {name: tmp, mountPath: /tmp}
       volumes:
+        - name: metrics-tls
+          # The metrics endpoint's certificate (HTTPS, client certificates required).
+          secret:
+            secretName: colloidnav-metrics-tls
+            defaultMode: 0440
+            items:
+              - {key: ca.crt, path: ca.crt}
+              - {key: server.crt, path: server.crt}
+              - {key: server.key, path: server.key}
         - name: keys
           # Only this service's files of the key set (deploy/README.md: Keys).
           secret:

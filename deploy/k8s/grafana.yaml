@@ -32,7 +32,7 @@ spec:
         seccompProfile: {type: RuntimeDefault}
       containers:
         - name: grafana
-          image: grafana/grafana:11.1.0
+          image: grafana/grafana:11.1.0@sha256:079600c9517b678c10cda6006b4487d3174512fd4c6cface37df7822756ed7a5
           env:
             - {name: GF_SECURITY_ADMIN_USER, value: admin}
             - name: GF_SECURITY_ADMIN_PASSWORD

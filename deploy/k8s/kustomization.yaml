@@ -6,6 +6,8 @@
 # The key set the services talk CURVE with (each pod mounts only its own files of it):
 #   colloidnav keys --out keys
 #   kubectl -n colloidnav create secret generic colloidnav-keys --from-file=keys/
+# and its metrics certificates (HTTPS with client certificates; not the CA's key):
+#   kubectl -n colloidnav create secret generic colloidnav-metrics-tls --from-file=keys/metrics/
 apiVersion: kustomize.config.k8s.io/v1beta1
 kind: Kustomization
 namespace: colloidnav

@@ -41,10 +41,10 @@ spec:
             - {name: weights, containerPort: 5556}
             - {name: metrics, containerPort: 9100}
           readinessProbe:
-            httpGet: {path: /metrics, port: metrics}
+            tcpSocket: {port: metrics}  # HTTPS needs a client certificate
             periodSeconds: 5
           livenessProbe:
-            httpGet: {path: /metrics, port: metrics}
+            tcpSocket: {port: metrics}  # HTTPS needs a client certificate
             initialDelaySeconds: 120
             periodSeconds: 10
           resources:
@@ -56,9 +56,19 @@ spec:
             capabilities: {drop: [ALL]}
           volumeMounts:
             - {name: keys, mountPath: /etc/colloidnav/keys, readOnly: true}
+            - {name: metrics-tls, mountPath: /etc/colloidnav/metrics-tls, readOnly: true}
             - {name: checkpoints, mountPath: /data/checkpoints}
             - {name: tmp, mountPath: /tmp}
       volumes:
+        - name: metrics-tls
+          # The metrics endpoint's certificate (HTTPS, client certificates required).
+          secret:
+            secretName: colloidnav-metrics-tls
+            defaultMode: 0440
+            items:
+              - {key: ca.crt, path: ca.crt}
+              - {key: server.crt, path: server.crt}
+              - {key: server.key, path: server.key}
         - name: keys
           # Only this service's files of the key set (deploy/README.md: Keys).
           secret:

@@ -1,5 +1,6 @@
 # Prometheus for the cluster, configured by prometheus.yml (a generated ConfigMap, see
-# kustomization.yaml); its data is on the PersistentVolumeClaim prometheus-data. Reach it with
+# kustomization.yaml); its data is on the PersistentVolumeClaim prometheus-data. It scrapes
+# over HTTPS with the client certificate of the Secret colloidnav-metrics-tls. Reach it with
 # `kubectl -n colloidnav port-forward svc/prometheus 9090`.
 apiVersion: apps/v1
 kind: Deployment
@@ -28,7 +29,7 @@ spec:
         seccompProfile: {type: RuntimeDefault}
       containers:
         - name: prometheus
-          image: prom/prometheus:v2.53.0
+          image: prom/prometheus:v2.53.0@sha256:075b1ba2c4ebb04bc3a6ab86c06ec8d8099f8fda1c96ef6d104d9bb1def1d8bc
           args: ["--config.file=/etc/prometheus/prometheus.yml",
                  "--storage.tsdb.path=/prometheus", "--storage.tsdb.retention.time=15d"]
           ports:
@@ -48,9 +49,19 @@ spec:
             capabilities: {drop: [ALL]}
           volumeMounts:
             - {name: config, mountPath: /etc/prometheus}
+            - {name: metrics-tls, mountPath: /etc/colloidnav/metrics-tls, readOnly: true}
             - {name: data, mountPath: /prometheus}
             - {name: tmp, mountPath: /tmp}
       volumes:
+        - name: metrics-tls
+          # The client certificate it scrapes the services' HTTPS endpoints with.
+          secret:
+            secretName: colloidnav-metrics-tls
+            defaultMode: 0440
+            items:
+              - {key: ca.crt, path: ca.crt}
+              - {key: client.crt, path: client.crt}
+              - {key: client.key, path: client.key}
         - name: config
           configMap: {name: prometheus-config}
         - name: data

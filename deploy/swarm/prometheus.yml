@@ -1,6 +1,7 @@
 # Prometheus scrape configuration for the Swarm stack. In Swarm a service name resolves to
 # one virtual IP; `tasks.<service>` resolves to every task (replica), which is what DNS
-# discovery of the actors needs.
+# discovery of the actors needs. Every endpoint is HTTPS and admits only the key set's client
+# certificate (Prometheus's secrets in stack.yml), checked under the one name it carries.
 global:
   scrape_interval: 5s
   evaluation_interval: 5s
@@ -12,15 +13,28 @@ scrape_configs:
     relabel_configs: &run  # the dashboard's `run` variable
       - target_label: run
         replacement: colloidnav
+    scheme: https
+    tls_config: &tls
+      ca_file: /run/secrets/metrics/ca.crt
+      cert_file: /run/secrets/metrics/client.crt
+      key_file: /run/secrets/metrics/client.key
+      server_name: colloidnav-metrics
+      insecure_skip_verify: false
   - job_name: learner
     static_configs:
       - targets: ["learner:9100"]
     relabel_configs: *run
+    scheme: https
+    tls_config: *tls
   - job_name: evaluator
     static_configs:
       - targets: ["evaluator:9100"]
     relabel_configs: *run
+    scheme: https
+    tls_config: *tls
   - job_name: actor
+    scheme: https
+    tls_config: *tls
     dns_sd_configs:
       - names: ["tasks.actor"]
         type: A

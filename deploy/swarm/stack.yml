@@ -13,7 +13,8 @@
 # long-lived connections, Prometheus needs each task's own address, and it works where the
 # kernel lacks IPVS. Ports are therefore published in host mode, on the node of the task.
 # The services talk CURVE-encrypted: the key set's files (COLLOIDNAV_KEYS_DIR, default ./keys
-# beside docker-compose.yml) become swarm secrets, each service given only its own.
+# beside docker-compose.yml) become swarm secrets, each service given only its own; the metrics
+# are HTTPS with client certificates (the set's metrics/ folder), Prometheus's alone.
 # Every service has CPU and memory limits, with docker-compose.yml's variables and defaults
 # (REPLAY_CPUS, REPLAY_MEMORY, ...). Reservations, the share the scheduler sets aside on a
 # node, are off by default (0), so that a one-node swarm on a small machine schedules every
@@ -27,16 +28,18 @@ x-env: &env
   COLLOIDNAV_LOG_FORMAT: plain
   COLLOIDNAV_LOG_LEVEL: ${COLLOIDNAV_LOG_LEVEL:-info}
   COLLOIDNAV_METRICS_PORT: "9100"
-  # Prometheus scrapes every task: the metrics bind every interface (allowed with keys).
+  # Prometheus scrapes every task: the metrics bind every interface, HTTPS admitting only the
+  # client certificate Prometheus holds (--metrics-tls: the metrics secrets below).
   COLLOIDNAV_METRICS_ADDR: 0.0.0.0
-  COLLOIDNAV_METRICS_PUBLIC: "1"
+  COLLOIDNAV_METRICS_TLS: /run/secrets/metrics
   COLLOIDNAV_KEYS: /run/secrets
   COLLOIDNAV_SET: ${COLLOIDNAV_SET:-}
   OMP_NUM_THREADS: ${OMP_NUM_THREADS:-1}
 
 x-healthcheck: &healthcheck
+  # The metrics port accepts connections (reading it takes Prometheus's client certificate).
   test: ["CMD", "python", "-c",
-         "import urllib.request as u; u.urlopen('http://127.0.0.1:9100/metrics', timeout=3)"]
+         "import socket; socket.create_connection(('127.0.0.1', 9100), 3).close()"]
   interval: 5s
   timeout: 4s
   retries: 6
@@ -44,6 +47,15 @@ x-healthcheck: &healthcheck
 
 # A key file as the image's user (1000) reads it.
 x-secret: &secret {uid: "1000", gid: "1000", mode: 0400}
+# Prometheus's files, as its image's user (nobody) reads them.
+x-prometheus-secret: &prometheus-secret {uid: "65534", gid: "65534", mode: 0400}
+# Every service's metrics endpoint: the CA, its certificate and key (the key set's metrics/).
+x-metrics-server:
+  - &metrics-ca {<<: *secret, source: metrics-ca.crt, target: /run/secrets/metrics/ca.crt}
+  - &metrics-server-crt {<<: *secret, source: metrics-server.crt,
+                         target: /run/secrets/metrics/server.crt}
+  - &metrics-server-key {<<: *secret, source: metrics-server.key,
+                         target: /run/secrets/metrics/server.key}
 
 x-restart: &restart
   condition: any
@@ -59,6 +71,9 @@ services:
       - {<<: *secret, source: actor.key}
       - {<<: *secret, source: learner.key}
       - {<<: *secret, source: evaluator.key}
+      - *metrics-ca
+      - *metrics-server-crt
+      - *metrics-server-key
     healthcheck: *healthcheck
     volumes:
       - replay-snapshots:/data/replay
@@ -94,6 +109,9 @@ services:
       - {<<: *secret, source: weights-server.key_secret}
       - {<<: *secret, source: actor.key}
       - {<<: *secret, source: evaluator.key}
+      - *metrics-ca
+      - *metrics-server-crt
+      - *metrics-server-key
     healthcheck: *healthcheck
     volumes:
       - checkpoints:/data/checkpoints
@@ -124,6 +142,9 @@ services:
       - {<<: *secret, source: actor.key_secret}
       - {<<: *secret, source: replay-server.key}
       - {<<: *secret, source: weights-server.key}
+      - *metrics-ca
+      - *metrics-server-crt
+      - *metrics-server-key
     healthcheck: *healthcheck
     networks: [colloidnav]
     deploy:
@@ -142,6 +163,9 @@ services:
     secrets:
       - {<<: *secret, source: evaluator.key_secret}
       - {<<: *secret, source: weights-server.key}
+      - *metrics-ca
+      - *metrics-server-crt
+      - *metrics-server-key
     healthcheck: *healthcheck
     volumes:
       - run:/data/run
@@ -156,11 +180,18 @@ services:
       restart_policy: *restart
 
   prometheus:
-    image: ${PROMETHEUS_IMAGE:-prom/prometheus:v2.53.0}
+    image: ${PROMETHEUS_IMAGE:-prom/prometheus:v2.53.0@sha256:075b1ba2c4ebb04bc3a6ab86c06ec8d8099f8fda1c96ef6d104d9bb1def1d8bc}
     command: ["--config.file=/etc/prometheus/prometheus.yml", "--storage.tsdb.path=/prometheus"]
     configs:
       - source: prometheus
         target: /etc/prometheus/prometheus.yml
+    # The client certificate it scrapes the services' HTTPS endpoints with.
+    secrets:
+      - {<<: *prometheus-secret, source: metrics-ca.crt, target: /run/secrets/metrics/ca.crt}
+      - {<<: *prometheus-secret, source: metrics-client.crt,
+         target: /run/secrets/metrics/client.crt}
+      - {<<: *prometheus-secret, source: metrics-client.key,
+         target: /run/secrets/metrics/client.key}
     volumes:
       - prometheus-data:/prometheus
     ports:
@@ -180,7 +211,7 @@ services:
       restart_policy: *restart
 
   grafana:
-    image: ${GRAFANA_IMAGE:-grafana/grafana:11.1.0}
+    image: ${GRAFANA_IMAGE:-grafana/grafana:11.1.0@sha256:079600c9517b678c10cda6006b4487d3174512fd4c6cface37df7822756ed7a5}
     environment:
       # No default: `docker stack deploy` refuses to run until it is set.
       GF_SECURITY_ADMIN_PASSWORD: ${GRAFANA_ADMIN_PASSWORD:?set GRAFANA_ADMIN_PASSWORD}
@@ -244,3 +275,9 @@ secrets:
   learner.key_secret: {file: "${COLLOIDNAV_KEYS_DIR:-../../keys}/learner.key_secret"}
   evaluator.key: {file: "${COLLOIDNAV_KEYS_DIR:-../../keys}/evaluator.key"}
   evaluator.key_secret: {file: "${COLLOIDNAV_KEYS_DIR:-../../keys}/evaluator.key_secret"}
+  # Its metrics/ folder: the services' endpoints (ca, server) and Prometheus (ca, client).
+  metrics-ca.crt: {file: "${COLLOIDNAV_KEYS_DIR:-../../keys}/metrics/ca.crt"}
+  metrics-server.crt: {file: "${COLLOIDNAV_KEYS_DIR:-../../keys}/metrics/server.crt"}
+  metrics-server.key: {file: "${COLLOIDNAV_KEYS_DIR:-../../keys}/metrics/server.key"}
+  metrics-client.crt: {file: "${COLLOIDNAV_KEYS_DIR:-../../keys}/metrics/client.crt"}
+  metrics-client.key: {file: "${COLLOIDNAV_KEYS_DIR:-../../keys}/metrics/client.key"}

@@ -38,26 +38,40 @@ def test_soak_reports_memory_and_descriptors_per_service() -> None:
     assert result["rss_growth_ratio_is"] == "rss_mb_end / rss_mb_start - 1"
 
 
+NEW_KINDS = ("fsync_failure", "damaged_log_record", "stream_spoofing", "oversized_message",
+             "zap_death")
+
+
 @pytest.mark.slow
 def test_chaos_faults_are_survived_and_reported() -> None:
-    code, result, out = bench("chaos", "--faults", "3", "--duration", "12", "--actors", "1",
-                              "--kinds", "kill_actor,bad_chunks,sigstop_learner", "--no-loop",
+    kinds = ("kill_actor", "bad_chunks", *NEW_KINDS)
+    code, result, out = bench("chaos", "--faults", str(len(kinds)), "--duration", "25",
+                              "--actors", "1", "--kinds", ",".join(kinds), "--no-loop",
                               "--seed", "3", "--json", *FAST)
     assert code == 0, out
     for key in ("faults_injected", "faults_survived", "acknowledged_lost",
-                "nonfinite_updates_applied", "faults"):
+                "victim_chunks_dropped", "nonfinite_updates_applied", "faults"):
         assert key in result, key
-    assert result["faults_injected"] == 3
-    assert result["faults_survived"] == 3, result["faults"]
-    assert {f["kind"] for f in result["faults"]} == {"kill_actor", "bad_chunks",
-                                                    "sigstop_learner"}
-    for fault in result["faults"]:
-        assert {"kind", "time_s", "survived", "evidence"} <= set(fault)
-        assert fault["evidence"]["updates_after"] > 0
-        assert fault["evidence"]["env_steps_after"] > 0
-    chunks = next(f for f in result["faults"] if f["kind"] == "bad_chunks")["evidence"]
+    assert result["faults_injected"] == len(kinds)
+    assert result["faults_survived"] == len(kinds), result["faults"]
+    assert {f["kind"] for f in result["faults"]} == set(kinds)
+    assert result["acknowledged_lost"] == 0 and result["victim_chunks_dropped"] == 0
+    evidence = {f["kind"]: f["evidence"] for f in result["faults"]}
+    for fault in evidence.values():
+        assert fault["updates_after"] > 0
+        assert fault["env_steps_after"] > 0
+    chunks = evidence["bad_chunks"]
     assert chunks["counted"] >= chunks["sent"] == 5  # every one refused and counted
     assert "accepted" not in chunks["replies"].values()
+    assert evidence["fsync_failure"]["failed_syncs_counted"] >= 1
+    assert evidence["fsync_failure"]["same_process"]
+    damaged = evidence["damaged_log_record"]
+    assert damaged["damage_counted"] >= 1 and "1 record" in damaged["log"]
+    assert result["destroyed_by_faults"] == damaged["transitions_destroyed"] > 0
+    spoof = evidence["stream_spoofing"]
+    assert spoof["spoofed_transitions_acknowledged"] > 0 and spoof["victim_went_past_them"]
+    assert not evidence["oversized_message"]["answered_the_oversized"]
+    assert evidence["zap_death"]["restarts_counted"] >= 1
     assert result["nonfinite_updates_applied"] == 0
     assert result["acknowledged_lost"] >= 0 and result["acknowledged"] > 0
 

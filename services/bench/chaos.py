@@ -2,16 +2,21 @@
 
 Starts `colloidnav train` (its run folder on a small loop-mounted ext4 filesystem where this
 process may mount one, so that the disk can be filled), then injects `--faults` faults drawn
-from `services.bench.chaos_faults.FAULTS`: every kind once, then kills and other repeatable kinds,
-in a seeded order, each after a random pause. After each fault it checks that the run goes
+from `services.bench.chaos_kinds.FAULTS`: every kind once, then kills and other repeatable
+kinds, in a seeded order, each after a random pause. Faults that act inside a process (a
+failing fsync, a thread that dies) go through the chaos agent, which the run's processes
+import at start-up (`services.bench.chaos_agent`). After each fault it checks that the run goes
 on: every service is up and learner updates and actor env steps both grow. A fault counts
 as survived when the run went on and the fault was handled as it should be (see each
 kind's evidence).
 
 At the end the actors are paused and `acknowledged_lost` is computed: transitions the
 replay acknowledged (the actors' colloidnav_actor_acknowledged_transitions_total, over every
-actor process) minus the transitions it still accounts for (its `inserted` count, restored
-from its snapshot and write-ahead log after a restart; FIFO eviction does not lower it).
+actor process, plus the spoofing faults' own) minus the transitions it still accounts for
+(its `inserted` count, restored from its snapshot and write-ahead log after a restart; FIFO
+eviction does not lower it) and minus those a damaged_log_record fault destroyed on purpose
+(`destroyed_by_faults`). `victim_chunks_dropped` counts real actors' chunks the replay
+dropped as duplicates of spoofed ones.
 `nonfinite_updates_applied` counts non-finite weights the learner had to hold back after an
 update (colloidnav_learner_withheld_weights_total) and non-finite weights seen on the
 broadcast.
@@ -38,7 +43,8 @@ from colloidnav.common.cliutil import UsageError
 from colloidnav.common.config import Config, load_config
 from colloidnav.common.wire.replay_client import ReplayClient
 from colloidnav.common.wire.weights import WeightsSubscriber
-from colloidnav.services.bench.chaos_faults import FAULTS, REPEATABLE, Chaos, client_keys
+from colloidnav.services.bench.chaos_faults import Chaos, client_keys
+from colloidnav.services.bench.chaos_kinds import FAULTS, REPEATABLE
 from colloidnav.services.bench.liverun import LiveRun
 from colloidnav.services.bench.loopfs import LoopUnavailable, loop_filesystem
 
@@ -49,8 +55,8 @@ small enough that its snapshots fit the loop filesystem."""
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--faults", type=int, default=20, help="faults to inject")
-    parser.add_argument("--duration", type=float, default=600.0,
+    parser.add_argument("--faults", type=int, default=30, help="faults to inject")
+    parser.add_argument("--duration", type=float, default=900.0,
                         help="seconds over which the faults are spread (recoveries may add)")
     parser.add_argument("--seed", type=int, default=0, help="seed of the faults' order and times")
     parser.add_argument("--actors", type=int, default=2, help="actor processes")
@@ -117,7 +123,7 @@ def run_folder(work: Path, use_loop: bool, size_mb: int) -> Iterator[tuple[Path,
     yield work / "run", False
 
 
-def acknowledged_lost(run: LiveRun, replay_address: str, keys: dict) -> dict:
+def acknowledged_lost(run: LiveRun, replay_address: str, keys: dict, ctx: Chaos) -> dict:
     """Pause the actors, then compare what the replay acknowledged with what it holds."""
     actors = [s for s in run.by_role("actor") if s.alive]
     for s in actors:
@@ -134,8 +140,20 @@ def acknowledged_lost(run: LiveRun, replay_address: str, keys: dict) -> dict:
         for s in actors:
             signal_pid(s.pid, signal.SIGCONT)
     inserted = int(info.get("inserted", 0))
-    return {"acknowledged_lost": max(0, int(acked) - inserted), "acknowledged": int(acked),
+    acked = int(acked) + ctx.extra_acknowledged
+    return {"acknowledged_lost": max(0, acked - ctx.destroyed - inserted),
+            "acknowledged": acked, "destroyed_by_faults": ctx.destroyed,
             "replay_inserted": inserted, "replay_size": int(info.get("size", 0))}
+
+
+def agent_env(folder: Path) -> dict[str, str]:
+    """The variables that make the run's processes load the chaos agent, asked through
+    `folder`."""
+    from colloidnav.services.bench import chaos_agent
+
+    path = [str(Path(chaos_agent.__file__).parent), os.environ.get("PYTHONPATH", "")]
+    return {"COLLOIDNAV_CHAOS_DIR": str(folder),
+            "PYTHONPATH": os.pathsep.join(x for x in path if x)}
 
 
 def signal_pid(pid: int | None, sig: int) -> None:
@@ -164,8 +182,10 @@ def run(args: argparse.Namespace) -> int:
     try:
         with run_folder(work, "disk_full" in kinds and not args.no_loop, args.loop_mb) as (
                 run_dir, mounted):
+            agent = work / "agent"
+            agent.mkdir()
             live = LiveRun(run_dir, actors=args.actors, sets=sets, log_path=work / "train.log",
-                           extra=["--max-restarts", "1000"])
+                           extra=["--max-restarts", "1000"], env=agent_env(agent))
             watch = None
             try:
                 summary = inject(args, live, config, rng, order, mounted, results)
@@ -180,6 +200,7 @@ def run(args: argparse.Namespace) -> int:
     survived = sum(r["survived"] for r in results)
     out = {"faults_injected": len(results), "faults_survived": survived,
            "acknowledged_lost": summary.get("acknowledged_lost"),
+           "victim_chunks_dropped": summary.get("victim_chunks_dropped"),
            "nonfinite_updates_applied": summary.get("nonfinite_updates_applied"),
            "seed": args.seed, **{k: v for k, v in summary.items() if k != "_watch"},
            "faults": results}
@@ -196,7 +217,8 @@ def inject(args: argparse.Namespace, live: LiveRun, config: Config, rng: np.rand
     ctx = Chaos(run=live, rng=rng, replay_address=info["replay"],
                 weights_address=info["learner"], arch=config.learner.network,
                 width=config.env.sensor_width, loop_mounted=mounted, keys_dir=keys_dir,
-                disk_full_s=args.disk_full_s)
+                disk_full_s=args.disk_full_s,
+                agent_dir=Path(live.env["COLLOIDNAV_CHAOS_DIR"]))
     watch = WeightsWatch(info["learner"], client_keys(keys_dir, "evaluator", "weights"))
     watch.start()
     t0 = time.monotonic()
@@ -226,12 +248,13 @@ def inject(args: argparse.Namespace, live: LiveRun, config: Config, rng: np.rand
     totals = live.poll()
     try:
         lost = acknowledged_lost(live, ctx.replay_address,
-                                 client_keys(keys_dir, "evaluator", "replay"))
+                                 client_keys(keys_dir, "evaluator", "replay"), ctx)
     except Exception as exc:  # the replay is gone: nothing to compare with
         lost = {"acknowledged_lost": None, "acknowledged_lost_error": str(exc)}
     withheld = live.counters.total("colloidnav_learner_withheld_weights_total")
     return {
         **lost,
+        "victim_chunks_dropped": ctx.victim_chunks_dropped,
         "nonfinite_updates_applied": int(withheld) + watch.nonfinite,
         "nonfinite_updates_skipped": live.counters.total(
             "colloidnav_learner_skipped_updates_total"),

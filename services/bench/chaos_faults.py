@@ -1,4 +1,6 @@
-"""The faults `colloidnav bench chaos` injects into a live run, one function per kind.
+"""The faults `colloidnav bench chaos` injects into a live run from outside it (kills,
+damaged files, a full disk, bad input, frozen processes), one function per kind, and the
+context and helpers every fault module shares.
 
 Each fault takes the `Chaos` context, does its damage and returns (expected, evidence):
 `expected` is whether the run handled it as it should (the killed service back under a new
@@ -45,7 +47,15 @@ class Chaos:
     loop_mounted: bool
     keys_dir: Path | None = None
     disk_full_s: float = 20.0
+    agent_dir: Path | None = None
+    """Where the in-process faults are asked for (`chaos_agent`), None if not installed."""
     notes: list[str] = field(default_factory=list)
+    extra_acknowledged: int = 0
+    """Transitions the faults themselves had acknowledged (spoofed inserts)."""
+    destroyed: int = 0
+    """Acknowledged transitions a fault destroyed on purpose (a damaged log record)."""
+    victim_chunks_dropped: int = 0
+    """Chunks of a spoofed actor that the replay dropped as duplicates."""
 
     def pick(self, role: str) -> Service:
         services = self.run.by_role(role)
@@ -69,7 +79,7 @@ def client_keys(keys_dir: Path | None, role: str, server: str) -> dict:
     return {"keys": load_client(keys_dir, role, server)}
 
 
-def _client(
+def raw_client(
     ctx: Chaos, kind: int, address: str, keys: ClientKeys | None = None
 ) -> zmq.Socket[bytes]:
     """A raw client socket, a CURVE client with `keys` if given."""
@@ -83,7 +93,7 @@ def _client(
     return sock
 
 
-def _wait_new_pid(run: LiveRun, name: str, old: int | None, timeout: float = 90.0) -> int | None:
+def wait_new_pid(run: LiveRun, name: str, old: int | None, timeout: float = 90.0) -> int | None:
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
         s = run.service(name)
@@ -93,15 +103,15 @@ def _wait_new_pid(run: LiveRun, name: str, old: int | None, timeout: float = 90.
     return None
 
 
-def _kill(ctx: Chaos, service: Service) -> Evidence:
+def kill(ctx: Chaos, service: Service) -> Evidence:
     before = ctx.run.metrics(service, 1.0) or {}  # its last counters, read just before it dies
     os.kill(service.require_pid(), signal.SIGKILL)
-    new = _wait_new_pid(ctx.run, service.name, service.pid)
+    new = wait_new_pid(ctx.run, service.name, service.pid)
     evidence: Evidence = {"service": service.name, "killed_pid": service.pid, "new_pid": new,
                           "restarts": ctx.run.service(service.name).restarts}
     if service.role == "replay" and new:  # what the restore brought back
         size = "colloidnav_replay_size"
-        _wait_for(lambda: ctx.run.metrics(ctx.run.service(service.name)) is not None, 30)
+        wait_for(lambda: ctx.run.metrics(ctx.run.service(service.name)) is not None, 30)
         evidence.update(size_before=total(before, size),
                         size_after=ctx.counter(service.name, size))
     return evidence
@@ -109,7 +119,7 @@ def _kill(ctx: Chaos, service: Service) -> Evidence:
 
 def kill_service(role: str) -> Callable[[Chaos], tuple[bool, Evidence]]:
     def fault(ctx: Chaos) -> tuple[bool, Evidence]:
-        evidence = _kill(ctx, ctx.pick(role))
+        evidence = kill(ctx, ctx.pick(role))
         return evidence["new_pid"] is not None, evidence
     fault.__doc__ = f"kill -9 of the {role}; the launcher restarts it"
     return fault
@@ -123,7 +133,7 @@ def _corrupt(path: Path, rng: np.random.Generator) -> None:
         f.write(rng.bytes(size - size // 2))
 
 
-def _wait_for(predicate: Callable[[], bool], timeout: float) -> bool:
+def wait_for(predicate: Callable[[], bool], timeout: float) -> bool:
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
         if predicate():
@@ -132,10 +142,10 @@ def _wait_for(predicate: Callable[[], bool], timeout: float) -> bool:
     return predicate()
 
 
-def _wait_count(ctx: Chaos, name: str, metric: str, timeout: float = 60.0,
+def wait_count(ctx: Chaos, name: str, metric: str, timeout: float = 60.0,
                 **labels: str) -> float:
     """The restarted service's counter once it is at least 1 (or after the timeout)."""
-    _wait_for(lambda: ctx.counter(name, metric, **labels) >= 1, timeout)
+    wait_for(lambda: ctx.counter(name, metric, **labels) >= 1, timeout)
     return ctx.counter(name, metric, **labels)
 
 
@@ -144,13 +154,13 @@ def _damage_then_kill(ctx: Chaos, path: Path, service: str, errors_metric: str,
     """Damage `path`, kill `service`: its restart must set the file aside, count a restore
     error and fall back to the previous good file."""
     _corrupt(path, ctx.rng)
-    evidence = _kill(ctx, ctx.run.service(service))
+    evidence = kill(ctx, ctx.run.service(service))
     bad = path.with_name(path.name + BAD_SUFFIX)
     errors = 0.0
     if evidence["new_pid"]:
-        errors = _wait_count(ctx, service, errors_metric, op="restore")
+        errors = wait_count(ctx, service, errors_metric, op="restore")
     evidence.update(set_aside=bad.exists(), restore_errors=errors,
-                    **{log_word: _last_line(ctx.run.run_dir / "logs" / f"{service}.log",
+                    **{log_word: last_line(ctx.run.run_dir / "logs" / f"{service}.log",
                                             log_word)})
     return bool(evidence["new_pid"]) and bad.exists() and errors >= 1, evidence
 
@@ -159,7 +169,7 @@ def corrupt_checkpoint(ctx: Chaos) -> tuple[bool, Evidence]:
     """The newest checkpoint damaged, then the learner killed: it must restore the previous."""
     folder = ctx.run.run_dir / "checkpoints"
     listed = lambda: sorted(folder.glob("ckpt-*.pt"))  # noqa: E731
-    if not _wait_for(lambda: len(listed()) >= 2, 120):
+    if not wait_for(lambda: len(listed()) >= 2, 120):
         return False, {"error": "fewer than 2 checkpoints to fall back on"}
     newest = listed()[-1]
     survived, evidence = _damage_then_kill(
@@ -171,13 +181,13 @@ def corrupt_checkpoint(ctx: Chaos) -> tuple[bool, Evidence]:
 def corrupt_snapshot(ctx: Chaos) -> tuple[bool, Evidence]:
     """The replay snapshot damaged, then the replay killed: it restores the previous one."""
     path = ctx.run.run_dir / "replay" / "replay-snapshot.npz"
-    if not _wait_for(path.exists, 60):
+    if not wait_for(path.exists, 60):
         return False, {"error": "no replay snapshot"}
     return _damage_then_kill(ctx, path, "replay", "colloidnav_replay_snapshot_errors_total",
                              "restored")
 
 
-def _last_line(log: Path, word: str) -> str | None:
+def last_line(log: Path, word: str) -> str | None:
     try:
         lines = [line for line in log.read_text(errors="replace").splitlines() if word in line]
     except OSError:
@@ -231,7 +241,7 @@ def bad_chunks(ctx: Chaos) -> tuple[bool, Evidence]:
     metric = "colloidnav_replay_rejected_messages_total"
     before = {r: ctx.counter("replay", metric, reason=r) for r in ("non_finite", "bad_value")}
     keys = client_keys(ctx.keys_dir, "actor", "replay").get("keys")
-    sock = _client(ctx, zmq.DEALER, ctx.replay_address, keys)  # as an actor of the run
+    sock = raw_client(ctx, zmq.DEALER, ctx.replay_address, keys)  # as an actor of the run
     replies: dict[str, str] = {}
     try:
         chunks = _bad_chunks(ctx.width)
@@ -283,7 +293,7 @@ def wrong_shape_weights(ctx: Chaos) -> tuple[bool, Evidence]:
             sock.close(0)
     finally:
         os.kill(ctx.run.launcher_pid, signal.SIGCONT)
-    new = _wait_new_pid(ctx.run, "learner", learner.pid)
+    new = wait_new_pid(ctx.run, "learner", learner.pid)
     time.sleep(2.0)
     crashed = [s.name for s in ctx.run.services()
                if s.role in ("actor", "evaluator") and s.restarts > restarts0.get(s.name, 0)]
@@ -295,7 +305,7 @@ def wrong_shape_weights(ctx: Chaos) -> tuple[bool, Evidence]:
         "crashed": crashed, "refusals_counted": refused, "learner_new_pid": new}
 
 
-def _info_answered(sock: zmq.Socket[bytes], wait_ms: int = 3000) -> bool:
+def info_answered(sock: zmq.Socket[bytes], wait_ms: int = 3000) -> bool:
     """Ask for the replay's info on `sock`, then close it: whether a reply came in time."""
     try:
         sock.send(p.encode(p.InfoRequest(1)))
@@ -307,7 +317,7 @@ def _info_answered(sock: zmq.Socket[bytes], wait_ms: int = 3000) -> bool:
 def unauthorised_client(ctx: Chaos) -> tuple[bool, Evidence]:
     """A client with a key the run does not know asks the replay for its info."""
     if ctx.keys_dir is None:
-        answered = _info_answered(_client(ctx, zmq.DEALER, ctx.replay_address))
+        answered = info_answered(raw_client(ctx, zmq.DEALER, ctx.replay_address))
         return False, {"served": answered,
                        "note": "no keys: the replay serves any client that reaches its port"}
     from colloidnav.common.wire.keys import ClientKeys
@@ -317,8 +327,8 @@ def unauthorised_client(ctx: Chaos) -> tuple[bool, Evidence]:
     public, secret = zmq.curve_keypair()
     server = client_keys(ctx.keys_dir, "actor", "replay")["keys"].server
     keys = ClientKeys("actor", public, secret, server)
-    answered = _info_answered(_client(ctx, zmq.DEALER, ctx.replay_address, keys))
-    _wait_for(lambda: ctx.counter("replay", metric) > before, 10)
+    answered = info_answered(raw_client(ctx, zmq.DEALER, ctx.replay_address, keys))
+    wait_for(lambda: ctx.counter("replay", metric) > before, 10)
     counted = ctx.counter("replay", metric) - before
     return not answered and counted >= 1, {"served": answered, "refusals_counted": counted,
                                            "key": "a fresh CURVE key pair"}
@@ -338,21 +348,3 @@ def sigstop_learner(ctx: Chaos) -> tuple[bool, Evidence]:
     same = ctx.run.service("learner").pid == learner.pid
     return same, {"stopped_s": round(seconds, 1), "pid": learner.pid, "same_process": same,
                   "env_steps_while_stopped": t1["env_steps"] - t0["env_steps"]}
-
-
-FAULTS: dict[str, Callable[[Chaos], tuple[bool, Evidence]]] = {
-    "kill_replay": kill_service("replay"),
-    "kill_learner": kill_service("learner"),
-    "kill_actor": kill_service("actor"),
-    "kill_evaluator": kill_service("evaluator"),
-    "corrupt_checkpoint": corrupt_checkpoint,
-    "corrupt_snapshot": corrupt_snapshot,
-    "disk_full": disk_full,
-    "bad_chunks": bad_chunks,
-    "wrong_shape_weights": wrong_shape_weights,
-    "unauthorised_client": unauthorised_client,
-    "sigstop_learner": sigstop_learner,
-}
-REPEATABLE = ("kill_replay", "kill_learner", "kill_actor", "kill_evaluator", "sigstop_learner",
-              "bad_chunks")
-"""The kinds drawn again once every kind has had its turn."""

@@ -78,8 +78,10 @@ class LiveRun:
 
     def __init__(self, run_dir: Path, *, actors: int, duration: float | None = None,
                  sets: list[str] | tuple[str, ...] = (), extra: list[str] | None = None,
-                 log_path: Path | None = None) -> None:
+                 log_path: Path | None = None, env: dict[str, str] | None = None) -> None:
         self.run_dir = Path(run_dir)
+        self.env = dict(env or {})
+        """Variables the launcher (and so every service) gets on top of this process's."""
         self.log_path = Path(log_path or self.run_dir.parent / f"{self.run_dir.name}.log")
         cmd = [sys.executable, "-m", "colloidnav", "train", "--actors", str(actors),
                "--run-dir", str(self.run_dir), "--progress-interval", "1"]
@@ -96,7 +98,7 @@ class LiveRun:
     # --- the launcher ----------------------------------------------------------------------
     def start(self, timeout: float = 60.0) -> None:
         self._log = open(self.log_path, "ab")  # noqa: SIM115 — closed in stop()
-        env = dict(os.environ, PYTHONUNBUFFERED="1")
+        env = dict(os.environ, PYTHONUNBUFFERED="1", **self.env)
         self.process = subprocess.Popen(self.cmd, stdout=self._log, stderr=subprocess.STDOUT,
                                         env=env)
         deadline = time.monotonic() + timeout

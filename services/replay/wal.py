@@ -194,6 +194,19 @@ def read_records(
         pos = resume
 
 
+def record_spans(path: Path) -> list[tuple[int, int]]:
+    """(offset, bytes) of each whole record at the start of a log, up to the first that is
+    not whole: where tools that inspect or damage a log find its records."""
+    with open(path, "rb") as f:
+        data = f.read()
+    view, pos, spans = memoryview(data), 0, []
+    while not isinstance(found := _record_at(view, pos, len(data)), str):
+        size = _HEADER.size + len(found[1])
+        spans.append((pos, size))
+        pos += size
+    return spans
+
+
 class WriteAheadLog:
     """Appends insert frames to `<directory>/replay-wal.log` and fsyncs them on `sync()`."""
 

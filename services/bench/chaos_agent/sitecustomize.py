@@ -3,8 +3,8 @@ chaos` run (imported at start-up because the benchmark puts this folder first on
 PYTHONPATH; inert without COLLOIDNAV_CHAOS_DIR).
 
 The benchmark asks for a fault with a file in COLLOIDNAV_CHAOS_DIR naming a role:
-- `fsync-fail.<role>`: while it exists, os.fsync raises EIO in that role's processes, as it
-  does when a disk fails its writeback;
+- `fsync-fail.<role>`: while it exists, os.fsync and os.fdatasync raise EIO in that role's
+  processes, as they do when a disk fails its writeback;
 - `kill-thread.<role>.<thread>`: the role's thread of that name is ended by an exception
   raised in it (as an unexpected error would end it); the file is removed once done.
 
@@ -22,7 +22,9 @@ import os
 import sys
 import threading
 import time
+from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 POLL_S = 0.2
 
@@ -49,16 +51,21 @@ def kill_thread(name: str) -> bool:
     return any([raise_in(t) for t in threading.enumerate() if t.name == name])
 
 
-def install(folder: Path, role: str) -> None:
-    real_fsync = os.fsync
-    fail_flag = folder / f"fsync-fail.{role}"
+def failing(real: Callable[[Any], None], flag: Path) -> Callable[[Any], None]:
+    """`real` (os.fsync or os.fdatasync), raising EIO instead while `flag` exists."""
 
-    def fsync(fd: object) -> None:
-        if fail_flag.exists():
+    def sync(fd: Any) -> None:
+        if flag.exists():
             raise OSError(errno.EIO, "Input/output error (injected by bench chaos)")
-        real_fsync(fd)  # type: ignore[arg-type]
+        real(fd)
 
-    os.fsync = fsync  # type: ignore[assignment]
+    return sync
+
+
+def install(folder: Path, role: str) -> None:
+    flag = folder / f"fsync-fail.{role}"
+    os.fsync = failing(os.fsync, flag)
+    os.fdatasync = failing(os.fdatasync, flag)
 
     def watch() -> None:
         prefix = f"kill-thread.{role}."

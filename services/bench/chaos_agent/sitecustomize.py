@@ -64,8 +64,8 @@ def failing(real: Callable[[Any], None], flag: Path) -> Callable[[Any], None]:
 
 def install(folder: Path, role: str) -> None:
     flag = folder / f"fsync-fail.{role}"
-    os.fsync = failing(os.fsync, flag)
-    os.fdatasync = failing(os.fdatasync, flag)
+    os.fsync = failing(os.fsync, flag)  # type: ignore[assignment]
+    os.fdatasync = failing(os.fdatasync, flag)  # type: ignore[assignment]
 
     def watch() -> None:
         prefix = f"kill-thread.{role}."

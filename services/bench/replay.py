@@ -4,11 +4,12 @@ Starts `colloidnav replay` as a subprocess (prioritised sampling, HER k = 4, no 
 a temporary snapshot folder with the write-ahead log on or off: `--wal`), then measures
 transitions inserted per second (chunks of 256 transitions, as an actor sends them) and
 transitions served per second (batches of 256 with prefetch, sending priority updates back
-as a learner does). With `--keys DIR` it measures twice, plain and with CURVE (the actor's
-key inserting, the learner's sampling), in rounds that take the two in turn, and prints the
-medians side by side. `--kill9 N` instead kills the server with SIGKILL N times while a
-client inserts, restarts it on the same folder each time, and counts acknowledged
-transitions lost (`services.bench.replay_kill`).
+as a learner does). With `--keys DIR` it measures three ways: plain, with CURVE (the
+actors' shared key inserting, the learner's sampling) and with an actor's own key inserting
+(`curve_own_key`, its ratio taken to the shared key's), in rounds that take the three in
+turn, and prints the medians side by side. `--kill9 N` instead kills the server with SIGKILL
+N times while a client inserts, restarts it on the same folder each time, and counts
+acknowledged transitions lost (`services.bench.replay_kill`).
 """
 
 from __future__ import annotations
@@ -28,7 +29,7 @@ from pathlib import Path
 import numpy as np
 
 from colloidnav.common.params import SENSOR_WIDTH
-from colloidnav.common.wire.keys import check_key_set, load_client
+from colloidnav.common.wire.keys import actor_names, check_key_set, load_client
 from colloidnav.common.wire.protocol import TransitionChunk, make_chunk
 from colloidnav.common.wire.replay_client import ReplayClient
 
@@ -142,7 +143,8 @@ class Target(contextlib.AbstractContextManager):
     """A fresh server on a temporary folder and two clients: one inserting (the actor's
     role), one sampling (the learner's); with keys, all of it CURVE-encrypted."""
 
-    def __init__(self, wal: str, keys: Path | None = None, seconds: float = 5.0) -> None:
+    def __init__(self, wal: str, keys: Path | None = None, seconds: float = 5.0,
+                 actor_name: str = "") -> None:
         self.data = tempfile.TemporaryDirectory(prefix="colloidnav-bench-replay-")
         self.proc, endpoint, _ = start_server(
             # No snapshot while measuring, not even the one a long log triggers (rounds of
@@ -152,7 +154,7 @@ class Target(contextlib.AbstractContextManager):
              "--capacity", "500000", "--samples-per-insert", "0", "--min-size", "1",
              "--her-k", "4", "--n-step", "3", "--sampling", "prioritized",
              *(["--keys", str(keys)] if keys else [])])
-        actor = load_client(keys, "actor", "replay") if keys else None
+        actor = load_client(keys, "actor", "replay", name=actor_name) if keys else None
         self.endpoint = endpoint
         self.learner = load_client(keys, "learner", "replay") if keys else None
         # Each client waits while the other target is measured: a timeout well beyond that.
@@ -204,6 +206,55 @@ ROWS = (("inserts_per_s", f"(chunks of {CHUNK})"),
         ("samples_per_s", f"(batches of {BATCH}, prioritised, HER k=4, 3-step)"))
 
 
+LABELS = {"plain": "plain", "curve": "CURVE", "curve_own_key": "own key"}
+"""The targets of --keys: no keys; CURVE with the actors' shared key; CURVE with an actor's
+own key (`colloidnav keys add-actor`), the learner sampling in both."""
+
+
+def compare_with_keys(wal: str, keys: Path, seconds: float) -> dict:
+    """Medians of ROUNDS rounds of each target in LABELS, taken in turn. The key set is
+    copied, and the copy gets an actor key of its own, so that `keys` is left as it was."""
+    import shutil
+
+    from colloidnav.common.wire.keys import add_actor_key
+
+    with tempfile.TemporaryDirectory(prefix="colloidnav-bench-keys-") as tmp:
+        copy = Path(tmp) / "keys"
+        shutil.copytree(keys, copy)
+        if "bench-actor" not in actor_names(copy):
+            add_actor_key(copy, "bench-actor")
+        with (Target(wal, seconds=seconds) as plain, Target(wal, copy, seconds) as curve,
+              Target(wal, copy, seconds, actor_name="bench-actor") as own):
+            targets = (("plain", plain), ("curve", curve), ("curve_own_key", own))
+            figures: dict[str, dict[str, list[float]]] = {label: {} for label, _ in targets}
+            for name, _note in ROWS:
+                if name == "samples_per_s":  # sampling costs grow with the buffer's size
+                    size = max(t.size() for _, t in targets)
+                    for _, target in targets:
+                        target.fill(size)
+                for _ in range(ROUNDS):  # in turn, so that a busy spell hits all alike
+                    for label, target in targets:
+                        rate = target.inserts(seconds) if name == "inserts_per_s" else (
+                            target.samples(seconds))
+                        figures[label].setdefault(name, []).append(rate)
+    median = {label: {n: round(statistics.median(v)) for n, v in f.items()}
+              for label, f in figures.items()}
+    result: dict = {**median["plain"], "curve": median["curve"],
+                    "curve_own_key": median["curve_own_key"]}
+    print(f"{'':<14} {'plain':>10} {'CURVE':>10} {'own key':>10} {'CURVE/plain':>12} "
+          f"{'own/CURVE':>10}   (medians of {ROUNDS})")
+    for name, note in ROWS:
+        plain_rate, curve_rate = max(median["plain"][name], 1), median["curve"][name]
+        own_rate = median["curve_own_key"][name]
+        ratio = name.replace("_per_s", "_ratio")
+        result["curve"][ratio] = round(curve_rate / plain_rate, 3)
+        result["curve_own_key"][ratio] = round(own_rate / max(curve_rate, 1), 3)
+        print(f"{name:<14} {plain_rate:>10,} {curve_rate:>10,} {own_rate:>10,} "
+              f"{curve_rate / plain_rate:>12.2f} {own_rate / max(curve_rate, 1):>10.2f} {note}",
+              flush=True)
+    return result
+
+
 def run(args: argparse.Namespace) -> int:
     wal = getattr(args, "wal", "on")
     if getattr(args, "kill9", 0) > 0:
@@ -221,28 +272,7 @@ def run(args: argparse.Namespace) -> int:
             result["final_size"] = plain.size()
     else:
         check_key_set(keys)
-        with Target(wal, seconds=seconds) as plain, Target(wal, keys, seconds) as curve:
-            figures: dict[str, dict[str, list[float]]] = {"plain": {}, "curve": {}}
-            targets = (("plain", plain), ("curve", curve))
-            for name, _note in ROWS:
-                if name == "samples_per_s":  # sampling costs grow with the buffer's size
-                    size = max(t.size() for _, t in targets)
-                    for _, target in targets:
-                        target.fill(size)
-                for _ in range(ROUNDS):  # in turn, so that a busy spell hits both alike
-                    for label, target in targets:
-                        rate = target.inserts(seconds) if name == "inserts_per_s" else (
-                            target.samples(seconds))
-                        figures[label].setdefault(name, []).append(rate)
-            median = {label: {n: round(statistics.median(v)) for n, v in f.items()}
-                      for label, f in figures.items()}
-        result = {**median["plain"], "curve": median["curve"]}
-        print(f"{'':<14} {'plain':>10} {'CURVE':>10} {'ratio':>6}   (medians of {ROUNDS})")
-        for name, note in ROWS:
-            ratio = median["curve"][name] / max(median["plain"][name], 1)
-            result["curve"][name.replace("_per_s", "_ratio")] = round(ratio, 3)
-            print(f"{name:<14} {median['plain'][name]:>10,} {median['curve'][name]:>10,} "
-                  f"{ratio:>6.2f} {note}", flush=True)
+        result = compare_with_keys(wal, keys, seconds)
     result.update(wal=wal == "on", chunk=CHUNK, batch=BATCH)
     if args.json:
         print(json.dumps(result))

@@ -33,7 +33,6 @@ BUILD_INFO = "colloidnav_build_info"
 TLS_TIMEOUT_S = 10.0
 """How long a TLS connection may take per step (handshake, request, reply) before it is
 dropped: a client that connects and sends nothing holds one thread that long, no more."""
-_endpoint_tls: ssl.SSLContext | None = None
 
 
 def package_version() -> str:
@@ -63,12 +62,14 @@ def register_service_metrics(registry: CollectorRegistry) -> Gauge:
     return info
 
 
-def set_endpoint_tls(folder: Path | None) -> None:
-    """Make this process's metrics endpoint HTTPS with client certificates required, from the
-    certificates in `folder` (`--metrics-tls`; the `colloidnav` command sets it for every
-    service before it runs), or plain HTTP (None). UsageError where the files are unusable."""
-    global _endpoint_tls
-    _endpoint_tls = None if folder is None else server_context(folder)
+def endpoint_tls(args: Any) -> ssl.SSLContext | None:
+    """A service's metrics endpoint: HTTPS with client certificates required, from the
+    certificates in its `--metrics-tls` folder, or plain HTTP (None); UsageError where the
+    files are unusable. Services call it before their slow start-up work."""
+    folder = getattr(args, "metrics_tls", None)
+    if folder is None or getattr(args, "metrics_port", 0) < 0:
+        return None
+    return server_context(Path(folder))
 
 
 class _QuietHandler(WSGIRequestHandler):
@@ -118,12 +119,11 @@ def serve_metrics(
 
     Port 0 asks the OS for a free port (many actors on one box); the bound port is returned
     so the service can log it and the launcher can list it for Prometheus. `tls` (a
-    metrics_certs.server_context; default: the process's, set_endpoint_tls) makes it HTTPS.
+    metrics_certs.server_context, as `endpoint_tls` makes it) makes it HTTPS.
     """
     served = REGISTRY if registry is None else registry
-    context = tls if tls is not None else _endpoint_tls
-    if context is not None:
-        return int(_serve_tls(port, addr, served, context).server_port)
+    if tls is not None:
+        return int(_serve_tls(port, addr, served, tls).server_port)
     server, _thread = start_http_server(port, addr=addr, registry=served)
     return int(server.server_port)
 

@@ -5,8 +5,7 @@ service loads only what it needs.
 
 A user's mistake (a bad `--set` value, an unknown choice, a missing file) is one line on
 stderr and exit status 2, as argparse does for a wrong flag; COLLOIDNAV_TRACEBACK=1 shows the
-traceback instead. A service's `--metrics-tls` takes effect here, for the whole process
-(common.metrics.set_endpoint_tls), before the service runs.
+traceback instead.
 """
 
 from __future__ import annotations
@@ -108,11 +107,6 @@ def main(argv: list[str] | None = None) -> int:
               f"'colloidnav {DEPRECATED[command]}'", file=sys.stderr)
     try:
         args = build_parser(command).parse_args(argv)
-        if hasattr(args, "metrics_tls"):  # a service: how its metrics endpoint serves
-            from colloidnav.common.metrics import set_endpoint_tls
-
-            serving = getattr(args, "metrics_port", 0) >= 0
-            set_endpoint_tls(args.metrics_tls if serving else None)
         return int(importlib.import_module(args._module).run(args) or 0)
     except user_error_types() as e:
         if os.environ.get("COLLOIDNAV_TRACEBACK"):

@@ -16,7 +16,6 @@ import pytest
 import yaml
 from prometheus_client import CollectorRegistry, Counter
 
-from colloidnav.common import metrics
 from colloidnav.common.cliutil import UsageError
 from colloidnav.common.metrics import scrape, serve_metrics
 from colloidnav.common.wire import keys as k
@@ -41,11 +40,6 @@ def endpoint(key_set: Path) -> str:
     port = serve_metrics(0, registry, "127.0.0.1", tls=mc.server_context(mc.metrics_dir(key_set)))
     return f"https://127.0.0.1:{port}/metrics"
 
-
-@pytest.fixture(autouse=True)
-def plain_endpoints():
-    yield
-    metrics.set_endpoint_tls(None)  # no test leaves the process serving TLS
 
 
 def client(key_set: Path) -> ssl.SSLContext:

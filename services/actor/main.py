@@ -45,7 +45,7 @@ from colloidnav.common.config import (
     load_config,
 )
 from colloidnav.common.logsetup import add_logging_arguments, setup_logging
-from colloidnav.common.metrics import serve_metrics
+from colloidnav.common.metrics import endpoint_tls, serve_metrics
 from colloidnav.common.sim.envs import ColloidNavVectorEnv
 from colloidnav.common.sim.geodesic import EpisodeDistances
 from colloidnav.common.sim.mapgen import check_training_maps
@@ -415,6 +415,7 @@ def run(args: argparse.Namespace) -> int:
         actor_id = default_actor_id() if args.actor_id is None else args.actor_id
         seed = actor_id * 7919 + 1 if args.seed is None else args.seed
     check_metrics_bind(args)
+    tls = endpoint_tls(args)
     replay_keys = weights_keys = None
     if args.key_name and args.keys is None:
         raise UsageError("--key-name needs --keys DIR (the key set holding actors/NAME)")
@@ -423,7 +424,7 @@ def run(args: argparse.Namespace) -> int:
         weights_keys = load_client(args.keys, "actor", "weights", args.key_name)
     registry = CollectorRegistry()
     metrics = ActorMetrics(actor_id, registry)
-    port = serve_metrics(args.metrics_port, registry, args.metrics_addr)
+    port = serve_metrics(args.metrics_port, registry, args.metrics_addr, tls=tls)
     actor = Actor(config=config, actor_id=actor_id, replay=args.replay, learner=args.learner,
                   metrics=metrics, seed=seed, replay_keys=replay_keys,
                   weights_keys=weights_keys)

@@ -29,7 +29,7 @@ from colloidnav.common.baselines.policies import Policy, run_episodes
 from colloidnav.common.cliutil import UsageError, apply_env_defaults
 from colloidnav.common.config import Config, add_config_arguments, load_config
 from colloidnav.common.logsetup import add_logging_arguments, setup_logging
-from colloidnav.common.metrics import register_service_metrics, serve_metrics
+from colloidnav.common.metrics import endpoint_tls, register_service_metrics, serve_metrics
 from colloidnav.common.params import PhysicsParams
 from colloidnav.common.runfolder import append_jsonl
 from colloidnav.common.sim.envs import resolve_map, resolve_physics
@@ -152,9 +152,10 @@ def run_service(args: argparse.Namespace, config: Config) -> int:
     cfg = config.evaluator
     keys = load_client(args.keys, "evaluator", "weights") if args.keys is not None else None
     check_metrics_bind(args)
+    tls = endpoint_tls(args)
     registry = CollectorRegistry()
     metrics = EvaluatorMetrics(registry)
-    port = serve_metrics(args.metrics_port, registry, args.metrics_addr)
+    port = serve_metrics(args.metrics_port, registry, args.metrics_addr, tls=tls)
     maps = {name: resolve_map(name) for name in cfg.maps}
     episodes = args.episodes or cfg.episodes
     seed = cfg.seed if args.seed is None else args.seed

@@ -45,7 +45,7 @@ from colloidnav.common.config import (
 )
 from colloidnav.common.learning import build_learner
 from colloidnav.common.logsetup import add_logging_arguments, setup_logging
-from colloidnav.common.metrics import register_service_metrics, serve_metrics
+from colloidnav.common.metrics import endpoint_tls, register_service_metrics, serve_metrics
 from colloidnav.common.wire.keys import (
     REFUSAL_REASONS,
     ClientKeys,
@@ -394,6 +394,7 @@ def run(args: argparse.Namespace) -> int:
     check_bind(args.bind, keys=secured, insecure=args.insecure, what="the weight broadcast")
     if args.metrics_port >= 0:
         check_metrics_bind(args)
+    tls = endpoint_tls(args)
     registry = CollectorRegistry()
     metrics = LearnerMetrics(registry)
     learner = Learner(
@@ -407,7 +408,7 @@ def run(args: argparse.Namespace) -> int:
 
     signal.signal(signal.SIGTERM, stop)
     signal.signal(signal.SIGINT, stop)
-    port = (serve_metrics(args.metrics_port, registry, args.metrics_addr)
+    port = (serve_metrics(args.metrics_port, registry, args.metrics_addr, tls=tls)
             if args.metrics_port >= 0 else -1)
     log.info("network=%s device=%s replay=%s weights=%s metrics :%d", config.learner.network,
              learner.dqn.device, args.replay, args.bind, port)

@@ -16,7 +16,7 @@ from pathlib import Path
 from colloidnav.common.cliutil import UsageError, apply_env_defaults
 from colloidnav.common.config import Config, add_config_arguments, config_field, load_config
 from colloidnav.common.logsetup import add_logging_arguments, setup_logging
-from colloidnav.common.metrics import serve_metrics
+from colloidnav.common.metrics import endpoint_tls, serve_metrics
 from colloidnav.common.wire.keys import (
     add_key_arguments,
     check_bind,
@@ -113,6 +113,7 @@ def run(args: argparse.Namespace) -> int:
     check_bind(args.bind, keys=keys is not None, insecure=args.insecure, what="the replay server")
     if args.metrics_port >= 0:
         check_metrics_bind(args)
+    tls = endpoint_tls(args)
     check_durability(args, run_config)
     config = ServerConfig.from_config(
         run_config, bind=args.bind, snapshot_dir=args.snapshot_dir,
@@ -124,7 +125,8 @@ def run(args: argparse.Namespace) -> int:
     signal.signal(signal.SIGTERM, lambda *_: server.request_stop())
     signal.signal(signal.SIGINT, lambda *_: server.request_stop())
     if args.metrics_port >= 0:
-        port = serve_metrics(args.metrics_port, server.metrics.registry, args.metrics_addr)
+        port = serve_metrics(args.metrics_port, server.metrics.registry, args.metrics_addr,
+                             tls=tls)
         log.info("metrics port=%d", port)
     server.bind()
     try:

@@ -1,8 +1,8 @@
 """An actor on another machine joins `colloidnav train --host`: two network namespaces joined
 by a veth pair stand for the two machines (root only; the test skips where namespaces cannot
 be made). The training binds its veth address with the run's keys; the printed join command,
-run in the other namespace, stores transitions in the replay; an actor without keys stores
-nothing."""
+run in the other namespace, stores transitions in the replay; an actor without keys and one
+whose own key was revoked store nothing."""
 
 from __future__ import annotations
 
@@ -10,6 +10,7 @@ import csv
 import json
 import os
 import shlex
+import shutil
 import signal
 import subprocess
 import sys
@@ -124,6 +125,24 @@ def test_an_actor_in_another_namespace_joins_with_the_printed_command(
         assert thief.poll() is None  # it keeps trying: the handshake never completes
         assert replay_size(run) == 0, "an actor without keys stored transitions"
         stop(thief)
+
+        # An actor key of its own, copied to the other machine, then revoked on this one.
+        keys = Path(info["keys"])
+        for action in ("add-actor", "revoke"):
+            done = subprocess.run([sys.executable, "-m", "colloidnav", "keys", action,
+                                   "remote-1", "--out", str(keys)], capture_output=True,
+                                  text=True, timeout=60)
+            assert done.returncode == 0, done.stderr
+            if action == "add-actor":
+                shutil.copytree(keys, tmp_path / "remote-keys")
+        revoked_cmd = [a if a != info["keys"] else str(tmp_path / "remote-keys")
+                       for a in actor_cmd] + ["--key-name", "remote-1"]
+        revoked = in_ns(actor_ns, revoked_cmd, tmp_path / "revoked.log")
+        procs.append(revoked)
+        time.sleep(12)  # the replay re-reads its key folder each second
+        assert revoked.poll() is None, (tmp_path / "revoked.log").read_text()[-2000:]
+        assert replay_size(run) == 0, "an actor with a revoked key stored transitions"
+        stop(revoked)
 
         joined = in_ns(actor_ns, actor_cmd, tmp_path / "actor.log")
         procs.append(joined)

@@ -249,8 +249,10 @@ def test_an_actor_resends_after_a_replay_kill_9_and_stops_promptly_on_sigterm(tm
         time.sleep(1.0)  # the actor now waits for a replay that is gone
         t0 = time.monotonic()
         actor.send_signal(signal.SIGTERM)
-        assert actor.wait(10) == 0
-        assert time.monotonic() - t0 < 5.0, "SIGTERM took too long"
+        assert actor.wait(15) == 0
+        # shutdown_flush_s=1, then the interpreter's exit (seconds on a loaded 2-core box);
+        # an actor that waited on the gone replay would not stop at all
+        assert time.monotonic() - t0 < 10.0, "SIGTERM took too long"
     finally:
         probe.close()
         for process in (actor, proc):

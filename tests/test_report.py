@@ -25,7 +25,8 @@ PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 PARAMS = PhysicsParams()
 FIGURES = ("fig2_trajectories.png", "fig2_displacements.png", "fig3_length_time.png",
            "fig3_obstacle_runs.png",
-           "fig4_msd.png", "fig5_tsne.png", "fig5_value_field.png", "fig_rule.png",
+           "fig4_msd.png", "fig4_cover.png", "fig5_tsne.png", "fig5_value_field.png",
+           "fig_rule.png",
            "fig_training.png", "fig_trap_size.png", "fig_success_failures.png")
 
 
@@ -79,7 +80,10 @@ def test_the_committed_report_names_no_machine_path():
     folder = Path(__file__).resolve().parents[1] / "docs" / "report"
     _assert_no_machine_path(folder)
     summary = json.loads((folder / "summary.json").read_text())
-    for source in (summary["provenance"], summary["baseline"]["provenance"]):
+    sources = [summary["provenance"]]
+    if summary.get("baseline"):
+        sources.append(summary["baseline"]["provenance"])
+    for source in sources:
         assert source["checkpoint"].startswith("checkpoints/ckpt-") and source["commit"]
 
 
@@ -176,6 +180,26 @@ def test_summary_holds_the_headline_numbers(drl_report: tuple[int, Path]):
     assert s["sections"]["representation"]["tsne"]["hidden_units"] == 128
     # an untrained agent does not navigate: the report must say so
     assert any("Greedy success" in line for line in shortfalls(s))
+
+
+def test_summary_holds_each_paper_figure_for_the_agent_and_the_rule(
+        drl_report: tuple[int, Path]):
+    _, out = drl_report
+    s = json.loads((out / "summary.json").read_text())
+    maps = {"FreeSpace", "PeriodicSparse", "PeriodicDense"}
+    assert set(s["msd_exponents"]) == set(s["msd_exponents_rule"]) == maps
+    assert set(s["far_mode_vmax_tau_rule"]) == {"FreeSpace", "Rectangles"}
+    fits = s["rule_fit_of_references"]
+    assert fits["rule"]["agreement"] == 1.0  # the fit returns the rule it is shown
+    assert set(s["msd_crossover_by_cover"]) == {"policy", "rule"}
+    rows = s["paper_comparison"]
+    assert {"agent", "rule", "paper", "verdict"} <= set(rows[0])
+    assert any(r["figure"].startswith("Fig. 4a crossover") for r in rows)
+    assert all(r["verdict"] for r in rows)
+    report = (out / "report.md").read_text()
+    assert "## Against the paper, beside the paper's rule" in report
+    assert "### Definitions: the paper's words and ours" in report
+    assert (out / "fig4_cover.png").read_bytes()[:8] == PNG_MAGIC
 
 
 def test_quick_report_scores_the_reference_policies_beside_the_agent(

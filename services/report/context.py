@@ -59,7 +59,7 @@ QUICK = Sizes(
     rule_step=3.0, success_episodes=4, success_max_steps=100,
 )
 DEFAULT = Sizes(
-    trajectory_steps=2000, displacement_runs=500,
+    trajectory_steps=2000, displacement_runs=4000,
     lengths=(10.0, 20.0, 30.0, 40.0, 50.0, 60.0, 70.0, 80.0, 90.0, 100.0), length_runs=100,
     length_max_steps=3000, obstacle_crop=100, mdp_bins=16, mdp_jump_samples=4000,
     mdp_resim_samples=64, msd_particles=20, msd_time=1000.0, tsne_points=2500, field_step=2,

@@ -30,8 +30,8 @@ from colloidnav.common.cliutil import apply_env_defaults
 from colloidnav.common.params import PRESETS, physics_preset
 from colloidnav.services.report.context import DEFAULT, QUICK, Context, Progress
 
-STEPS = ("trajectories", "displacements", "length_time", "msd", "representation", "rule_fit",
-         "success", "trap_size", "mdp_ceiling", "training")
+STEPS = ("trajectories", "displacements", "length_time", "msd", "msd_cover", "representation",
+         "rule_fit", "success", "trap_size", "mdp_ceiling", "training")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -99,6 +99,7 @@ def _steps(ctx: Context, run_dir: Path | None) -> dict[str, Callable[[], dict[st
         length_time,
         mdp_ceiling,
         msd,
+        msd_cover,
         representation,
         rule_fit,
         success,
@@ -112,6 +113,7 @@ def _steps(ctx: Context, run_dir: Path | None) -> dict[str, Callable[[], dict[st
         "displacements": lambda: displacements.build(ctx),
         "length_time": lambda: length_time.build(ctx),
         "msd": lambda: msd.build(ctx),
+        "msd_cover": lambda: msd_cover.build(ctx),
         "representation": lambda: representation.build(ctx),
         "rule_fit": lambda: rule_fit.build(ctx),
         "success": lambda: success.build(ctx),
@@ -157,6 +159,7 @@ def _json_safe(value: Any) -> Any:
 
 
 def run(args: argparse.Namespace) -> int:
+    from colloidnav.services.report import paper_check
     from colloidnav.services.report.report import headline, write_report
 
     t0 = time.perf_counter()
@@ -205,11 +208,13 @@ def run(args: argparse.Namespace) -> int:
         "baseline": {"provenance": baseline_source, "training": baseline_setup,
                      "label": ctx.baseline_label} if baseline is not None else None,
         "vmax": params.vmax, "control_interval_tau": params.control_interval,
+        "trans_diffusivity": params.trans_diffusivity,
         "quick": args.quick, "seed": args.seed, "wanted_L_s": list(sizes.lengths),
         "runtime_s": round(time.perf_counter() - t0, 1), "section_seconds": seconds,
         "errors": errors, "sections": sections,
     }
     summary.update(headline(sections))
+    summary["paper_comparison"] = paper_check.rows(summary)
     summary = _json_safe(summary)
     (out / "summary.json").write_text(json.dumps(summary, indent=1, allow_nan=False))
     write_report(summary, out)

@@ -7,6 +7,7 @@ import math
 from pathlib import Path
 from typing import Any
 
+from colloidnav.services.report import paper_check
 from colloidnav.services.report.provenance import describe
 from colloidnav.services.report.references import REFERENCE_LABELS, REFERENCES, describe_maps
 
@@ -64,13 +65,25 @@ def headline(sections: dict[str, Any]) -> dict[str, Any]:
                zip(e["size_lo"], e["size_hi"], e["success"], strict=True)}
         for kind, e in traps.items()}
     msd = sections.get("msd") or {}
-    out["msd_exponents"] = {k: v for k, v in msd.items() if k != "windows_tau"}
+    keys = ("short", "long", "crossover_tau", "drift_speed_vmax", "equal_terms_tau")
+    out["msd_exponents"] = {k: {x: v.get(x) for x in keys} for k, v in msd.items()
+                            if isinstance(v, dict) and "crossover_tau" in v}
+    out["msd_exponents_rule"] = {k: {x: v.get(x) for x in keys}
+                                 for k, v in (msd.get("rule") or {}).items()}
+    cover = sections.get("msd_cover") or {}
+    if cover.get("policy"):
+        out["msd_crossover_by_cover"] = {
+            who: {f"{e['cover']:.2f}": e["crossover_tau"] for e in cover[who]}
+            for who in ("policy", "rule")}
     disp = sections.get("displacements") or {}
     out["far_mode_vmax_tau"] = {k: v["far_mode_vmax_tau"] for k, v in disp.items()}
+    out["far_mode_vmax_tau_rule"] = {k: (v.get("rule") or {}).get("far_mode_vmax_tau")
+                                     for k, v in disp.items()}
     rule = sections.get("rule_fit")
     if rule:
         out["rule_fit"] = {k: rule[k] for k in ("d_c_a", "d_c_vmax_tau", "alpha_c_deg",
                                                 "agreement", "paper_rule_agreement")}
+        out["rule_fit_of_references"] = {k: rule[k] for k in ("rule", "geodesic") if k in rule}
     return out
 
 
@@ -263,6 +276,7 @@ def write_report(summary: dict[str, Any], out: Path) -> None:
              f"{summary['runtime_s']:.0f} s on one core.", "",
              "Produced by:", "", f"    {summary['command']}", ""]
     lines += _training_lines(summary)
+    lines += paper_check.lines(summary)
     lines += ["## Where we fall short", ""]
     falls = shortfalls(summary)
     lines += [f"- {x}" for x in falls] if falls else ["- Nowhere, by the checks below."]
@@ -279,8 +293,11 @@ def write_report(summary: dict[str, Any], out: Path) -> None:
         _figure(lines, out, "fig2_trajectories.png", "Fig. 2a-d")
     if "displacements" in s:
         lines += ["## Fig. 2e-h: displacement distributions", ""]
-        lines += _table(["map", "runs", "far mode at t = tau (vmax tau)", "paper"],
-                        [[k, v["runs"], v["far_mode_vmax_tau"], "~0.75"]
+        lines += _table(["map", "runs", "far mode at t = tau (vmax tau)", "rule (Eq. 3)",
+                         "always ON, facing the target", "paper"],
+                        [[k, v["runs"], v["far_mode_vmax_tau"],
+                          (v.get("rule") or {}).get("far_mode_vmax_tau"),
+                          (v.get("always_on_aligned") or {}).get("far_mode_vmax_tau"), "~0.75"]
                          for k, v in s["displacements"].items()])
         _figure(lines, out, "fig2_displacements.png", "Fig. 2e-h")
     if "length_time" in s:
@@ -335,12 +352,17 @@ def write_report(summary: dict[str, Any], out: Path) -> None:
                   "first lag after which the local exponent stays >= 1.9.", ""]
         paper_msd = {"FreeSpace": ("2", "2", "-"), "PeriodicSparse": ("1.7", "2", "~10"),
                      "PeriodicDense": ("1.7", "2", "~100")}
-        lines += _table(["map", "short", "long", "crossover (tau)", "drift (vmax)",
-                         "paper short", "paper long", "paper crossover (tau)"],
-                        [[k, v["short"], v["long"], v["crossover_tau"], v["drift_speed_vmax"],
+        rule = s["msd"].get("rule") or {}
+        lines += _table(["map", "who", "short", "long", "crossover (tau)", "drift (vmax)",
+                         "4 D_eff / v_d^2 (tau)", "paper short", "paper long",
+                         "paper crossover (tau)"],
+                        [[k, who, v["short"], v["long"], v["crossover_tau"],
+                          v["drift_speed_vmax"], v.get("equal_terms_tau"),
                           *paper_msd.get(k, ("", "", ""))]
-                         for k, v in s["msd"].items() if k != "windows_tau"])
+                         for who, group in (("agent", s["msd"]), ("rule", rule))
+                         for k, v in group.items() if isinstance(v, dict) and "crossover_tau" in v])
         _figure(lines, out, "fig4_msd.png", "Fig. 4")
+        _figure(lines, out, "fig4_cover.png", "Fig. 4 against obstacle cover")
     rep = s.get("representation")
     if rep and "skipped" not in rep:
         t, f = rep["tsne"], rep["value_field"]
@@ -361,7 +383,12 @@ def write_report(summary: dict[str, Any], out: Path) -> None:
                          ["d_c (a)", r["d_c_a"], "~8"],
                          ["alpha_c (degrees)", r["alpha_c_deg"], "~30"],
                          ["agreement of the fitted rule", _pct(r["agreement"]), ""],
-                         ["agreement of the paper's rule", _pct(r["paper_rule_agreement"]), ""]])
+                         ["agreement of the paper's rule", _pct(r["paper_rule_agreement"]), ""],
+                         *([f"{label}: d_c (vmax tau), alpha_c (degrees)",
+                            f"{_fmt(r[k]['d_c_vmax_tau'])}, {_fmt(r[k]['alpha_c_deg'], 0)}", ""]
+                           for k, label in (("rule", "Eq. 3 fitted to the paper's rule"),
+                                            ("geodesic", "Eq. 3 fitted to the geodesic "
+                                             "teacher (free-space MDP cone)")) if k in r)])
         _figure(lines, out, "fig_rule.png", "free-space action map")
     if "success" in s:
         sc = s["success"]

@@ -1,5 +1,6 @@
 """The free-space rule read off the policy: on a grid of body-frame goal offsets, where
-does its action switch; fit (d_c, alpha_c) of Eq. (3) to maximise agreement with it."""
+does its action switch; fit (d_c, alpha_c) of Eq. (3) to maximise agreement with it, and the
+same fit to the paper's rule (a check of the fit) and to the geodesic teacher's cone."""
 
 from __future__ import annotations
 
@@ -8,7 +9,7 @@ from typing import Any
 
 import numpy as np
 
-from colloidnav.common.baselines.policies import Policy, observe
+from colloidnav.common.baselines.policies import Policy, RulePolicy, observe
 from colloidnav.common.params import SENSOR_WIDTH, TARGET_RADIUS
 from colloidnav.common.sim.mapgen import get_map
 from colloidnav.services.report.context import (
@@ -97,7 +98,23 @@ def build(ctx: Context) -> dict[str, Any]:
     ax.legend(fontsize=7, loc="lower left")
     save_figure(fig, ctx.path("fig_rule.png"))
     np.savez_compressed(ctx.path("fig_rule.npz"), offsets=offsets, actions=actions)
-    return {"d_c_a": d_c, "d_c_vmax_tau": d_c / ctx.vmax_tau,
+    return {**reference_fits(ctx), "d_c_a": d_c, "d_c_vmax_tau": d_c / ctx.vmax_tau,
             "alpha_c_deg": math.degrees(alpha_c), "agreement": finite_or_none(agreement),
             "paper_rule_agreement": paper, "on_fraction": float(np.mean(actions)),
             "grid_step_a": ctx.sizes.rule_step}
+
+
+def reference_fits(ctx: Context) -> dict[str, Any]:
+    """Eq. (3) fitted to the paper's rule (d_c = 0.4 vmax tau, alpha_c = 30 degrees: the fit
+    must return them) and to the geodesic teacher, whose cone is the free-space MDP's."""
+    from colloidnav.services.report.references import reference_policy
+
+    out: dict[str, Any] = {}
+    for who, policy in (("rule", RulePolicy(d_c=PAPER_D_C_VMAX_TAU * ctx.vmax_tau,
+                                            alpha_c=math.radians(PAPER_ALPHA_C_DEG))),
+                        ("geodesic", reference_policy("geodesic", get_map("FreeSpace")))):
+        offsets, actions = body_frame_actions(policy, ctx.sizes.rule_step)
+        d_c, alpha_c, agreement = fit_rule(offsets, actions)
+        out[who] = {"d_c_vmax_tau": d_c / ctx.vmax_tau, "alpha_c_deg": math.degrees(alpha_c),
+                    "agreement": agreement}
+    return out

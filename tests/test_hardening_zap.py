@@ -43,6 +43,25 @@ def context() -> Iterator[zmq.Context]:
     threading.Thread(target=ctx.term, daemon=True).start()
 
 
+@pytest.fixture
+def secure_replay(key_dir, context) -> Iterator[tuple[ReplayServer, str]]:
+    """A CURVE replay server of the test's own context, serving in a thread: (it, endpoint)."""
+    config = ServerConfig(bind="tcp://127.0.0.1:*", keys=k.load_server(key_dir, "replay"),
+                          min_size=1, samples_per_insert=0.0)
+    server = ReplayServer(config)
+    server._ctx = context
+    endpoint = server.bind()
+    stop = threading.Event()
+    thread = threading.Thread(target=server.serve, args=(stop.is_set,), daemon=True)
+    thread.start()
+    try:
+        yield server, endpoint
+    finally:
+        stop.set()
+        thread.join(10)
+        server.close()
+
+
 def stranger(role: str, server_public: bytes) -> k.ClientKeys:
     public, secret = zmq.curve_keypair()
     return k.ClientKeys(role, public, secret, server_public)
@@ -56,38 +75,27 @@ def stop_zap_handler(ctx: zmq.Context) -> None:
 # ---------------------------------------------------------------- fail closed
 
 
-def test_a_replay_without_its_zap_handler_stores_nothing_from_any_key(key_dir, context):
-    config = ServerConfig(bind="tcp://127.0.0.1:*", keys=k.load_server(key_dir, "replay"),
-                          min_size=1, samples_per_insert=0.0)
-    server = ReplayServer(config)
-    server._ctx = context
-    endpoint = server.bind()
-    stop = threading.Event()
-    thread = threading.Thread(target=server.serve, args=(stop.is_set,), daemon=True)
-    thread.start()
+def test_a_replay_without_its_zap_handler_stores_nothing_from_any_key(key_dir, context,
+                                                                       secure_replay):
+    server, endpoint = secure_replay
     actor = k.load_client(key_dir, "actor", "replay")
     chunk = synthetic_chunk(np.random.default_rng(0), 32)
-    try:
-        with ReplayClient(endpoint, timeout_s=10.0, keys=actor) as client:
-            client.insert(chunk)  # the handler is up: the actor's key gets in
-            client.flush(max_wait_s=10.0)
-        assert server.buffer.size == 32
+    with ReplayClient(endpoint, timeout_s=10.0, keys=actor) as client:
+        client.insert(chunk)  # the handler is up: the actor's key gets in
+        client.flush(max_wait_s=10.0)
+    assert server.buffer.size == 32
 
-        stop_zap_handler(context)
-        for keys in (stranger("actor", actor.server), actor):
-            with ReplayClient(endpoint, timeout_s=1.5, keys=keys) as client:
-                with pytest.raises((ReplayUnavailable, ReplayError)) as refused:
-                    client.insert(chunk)
-                    client.flush()
-                # refused at the handshake, not admitted without a role and answered
-                assert refused.type is ReplayUnavailable, refused.value
-        assert server.buffer.size == 32  # nothing more was stored
-        forbidden = server.metrics.forbidden.labels(role="unknown", request="InsertRequest")
-        assert forbidden._value.get() == 0
-    finally:
-        stop.set()
-        thread.join(10)
-        server.close()
+    stop_zap_handler(context)
+    for keys in (stranger("actor", actor.server), actor):
+        with ReplayClient(endpoint, timeout_s=1.5, keys=keys) as client:
+            with pytest.raises((ReplayUnavailable, ReplayError)) as refused:
+                client.insert(chunk)
+                client.flush()
+            # refused at the handshake, not admitted without a role and answered
+            assert refused.type is ReplayUnavailable, refused.value
+    assert server.buffer.size == 32  # nothing more was stored
+    forbidden = server.metrics.forbidden.labels(role="unknown", request="InsertRequest")
+    assert forbidden._value.get() == 0
 
 
 def test_a_weight_publisher_without_its_zap_handler_reaches_no_subscriber(key_dir, context):
@@ -184,34 +192,23 @@ def test_a_smaller_limit_set_before_stays_and_the_publisher_has_the_cap(key_dir,
         publisher.close()
 
 
-def test_a_zap_handler_that_dies_is_restarted_by_the_replay_and_admits_again(key_dir, context):
+def test_a_zap_handler_that_dies_is_restarted_by_the_replay_and_admits_again(
+        key_dir, context, secure_replay):
     """An unexpected exception ends the handler's thread: the replay's housekeeping (once a
     second) starts a fresh one with the same keys, counts it, and actors get in again."""
     from colloidnav.services.bench.chaos_agent.sitecustomize import raise_in
 
-    config = ServerConfig(bind="tcp://127.0.0.1:*", keys=k.load_server(key_dir, "replay"),
-                          min_size=1, samples_per_insert=0.0)
-    server = ReplayServer(config)
-    server._ctx = context
-    endpoint = server.bind()
-    stop = threading.Event()
-    thread = threading.Thread(target=server.serve, args=(stop.is_set,), daemon=True)
-    thread.start()
+    server, endpoint = secure_replay
     actor = k.load_client(key_dir, "actor", "replay")
     chunk = synthetic_chunk(np.random.default_rng(0), 32)
     handler = k._zap(context)
-    try:
-        assert raise_in(handler._thread)
-        deadline = time.monotonic() + 10
-        while server.metrics.zap_restarts._value.get() < 1:
-            assert time.monotonic() < deadline, "the dead handler was not restarted"
-            time.sleep(0.1)
-        assert handler._thread.is_alive() and handler.death is None
-        with ReplayClient(endpoint, timeout_s=10.0, keys=actor) as client:
-            client.insert(chunk)
-            client.flush(max_wait_s=10.0)
-        assert server.buffer.size == 32
-    finally:
-        stop.set()
-        thread.join(10)
-        server.close()
+    assert raise_in(handler._thread)
+    deadline = time.monotonic() + 10
+    while server.metrics.zap_restarts._value.get() < 1:
+        assert time.monotonic() < deadline, "the dead handler was not restarted"
+        time.sleep(0.1)
+    assert handler._thread.is_alive() and handler.death is None
+    with ReplayClient(endpoint, timeout_s=10.0, keys=actor) as client:
+        client.insert(chunk)
+        client.flush(max_wait_s=10.0)
+    assert server.buffer.size == 32

@@ -127,3 +127,15 @@ def test_jitter_speed_of_a_particle_that_never_switches_on():
     measured = np.mean(np.hypot(*steps.T)) / 0.1 / 20.0
     assert paper_check.jitter_speed(summary) == pytest.approx(measured, rel=0.01)
     assert paper_check.jitter_speed({}) is None
+
+
+def test_fig4_measure_gives_the_drift_in_vmax():
+    from colloidnav.services.report import msd
+
+    steps, dt, vmax = 2000, 0.1, 20.0
+    along = np.arange(steps + 1)[:, None] * dt * 5.0  # 5 a/tau along 45 degrees
+    xy = np.repeat((along * msd.DIRECTION)[:, None, :], 3, axis=1)
+    entry = msd.measure(xy, dt, (40.0, 100.0), vmax)
+    assert entry["drift_speed_vmax"] == pytest.approx(5.0 / vmax)
+    assert entry["v_d"] == pytest.approx(5.0)
+    assert entry["long"] == pytest.approx(2.0)

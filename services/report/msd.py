@@ -63,11 +63,12 @@ def directed_runs(policy: Policy, obstacle_map: Any, n: int, steps: int, params:
     return out
 
 
-def measure(xy: np.ndarray, dt: float, long_window: tuple[float, float]) -> dict[str, Any]:
+def measure(xy: np.ndarray, dt: float, long_window: tuple[float, float],
+            vmax: float) -> dict[str, Any]:
     """Fig. 4's numbers for one trajectory set, with the sensitivity to windows and levels."""
     t, msd = msd_curve(xy, dt)
     v, diff, t_eq = drift_diffusion(xy, dt)
-    drift = float(np.mean((xy[-1] - xy[0]) @ DIRECTION) / ((xy.shape[0] - 1) * dt))
+    drift = float(np.mean((xy[-1] - xy[0]) @ DIRECTION) / ((xy.shape[0] - 1) * dt)) / vmax
     return {
         "short": finite_or_none(exponent(t, msd, SHORT_WINDOW)),
         "long": finite_or_none(exponent(t, msd, long_window)),
@@ -108,7 +109,7 @@ def build(ctx: Context) -> dict[str, Any]:
             tag = f"msd/{name}" if who == "policy" else f"msd/{name}/rule"
             xy = directed_runs(policy, m, ctx.sizes.msd_particles, steps, ctx.params,
                                ctx.rng(tag), ctx.progress)
-            entry = measure(xy, dt, long_window)
+            entry = measure(xy, dt, long_window, ctx.params.vmax)
             t, msd = entry.pop("curve")
             curves.append((t, msd))
             (summary if who == "policy" else summary["rule"])[name] = entry

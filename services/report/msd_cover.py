@@ -48,7 +48,7 @@ def build(ctx: Context) -> dict[str, Any]:
             ctx.progress(f"fig4 cover: r = {radius:g} a, cover {cover:.0%} ({who})")
             xy = directed_runs(policy, m, n, steps, ctx.params,
                                ctx.rng(f"msd_cover/{radius:g}/{who}"))
-            entry = measure(xy, dt, long_window)
+            entry = measure(xy, dt, long_window, ctx.params.vmax)
             entry.pop("curve")
             entry["cover"] = cover
             out[who].append(entry)

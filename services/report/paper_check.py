@@ -275,11 +275,14 @@ def _definitions(summary: dict[str, Any]) -> list[str]:
                 f"[{win['long'][0]:g}, {win['long'][1]:g}] tau (long).", "",
                 f"**Crossover.** The paper: \"{QUOTES['crossover']}\" Ours: the lag after "
                 f"which the local exponent (slope between neighbouring lags) stays >= "
-                f"{msd.get('level', 1.9):g}, interpolated in log t. The paper does not say how "
-                "it places the transition. The report used to take the first of 40 lags "
-                "(24% apart) at which the exponent had reached 1.9; every map then landed on "
-                "the same lag, 56.3 tau. Across levels, and the intersection of the short- "
-                "and long-time power laws:", ""]
+                f"{msd.get('level', 1.9):g}, interpolated in log t between the 120 lags. The "
+                "paper does not say how it places the transition. Without interpolation, on "
+                "40 lags 24% apart, a crossing can only take one of the grid's lags (..., 45.2, "
+                "56.3, 70.0, 87.1 tau, ...), and maps whose crossings lie within a grid step "
+                "of each other share one: the crossing itself is set by the physics, "
+                "9 x 4 D_eff / v_d^2 = 36 D_eff / v_d^2 for drift plus spread, which differs "
+                "little between maps. Across levels, fit windows, and the intersection of the "
+                "short- and long-time power laws:", ""]
         body = []
         for who, group in (("agent", msd), ("rule", msd.get("rule") or {})):
             for name, e in group.items():

@@ -349,7 +349,9 @@ def write_report(summary: dict[str, Any], out: Path) -> None:
         lines += ["## Fig. 4: MSD of directed transport", "",
                   f"Exponents fitted over t in [{win['short'][0]:g}, {win['short'][1]:g}] tau "
                   f"(short) and [{win['long'][0]:g}, {win['long'][1]:g}] tau (long); crossover: "
-                  "first lag after which the local exponent stays >= 1.9.", ""]
+                  "the lag after which the local exponent stays >= 1.9, interpolated between "
+                  "lags; 4 D_eff / v_d^2: where drift and spread are equal (Definitions, "
+                  "above).", ""]
         paper_msd = {"FreeSpace": ("2", "2", "-"), "PeriodicSparse": ("1.7", "2", "~10"),
                      "PeriodicDense": ("1.7", "2", "~100")}
         rule = s["msd"].get("rule") or {}

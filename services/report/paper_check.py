@@ -137,15 +137,16 @@ def rows(summary: dict[str, Any]) -> list[dict[str, Any]]:
         ok = [all(v is not None and p / CROSSOVER_FACTOR <= v <= p * CROSSOVER_FACTOR
                   for v, p in ((a["crossover_tau"], 10.0), (b["crossover_tau"], 100.0)))
               for a, b in ((sparse, dense), (sparse_rule, dense_rule))]
-        same = (f"a level crossing measures drift against spread, not detours: for "
-                f"v_d^2 t^2 + 4 D_eff t the local exponent reaches {msd.get('level', 1.9):g} "
-                f"at 9 x 4 D_eff / v_d^2, here {_f(sparse.get('level_crossover_model_tau'), 0)}"
-                f" / {_f(dense.get('level_crossover_model_tau'), 0)} tau (measured "
-                f"{_f(sparse['crossover_tau'], 0)} / {_f(dense['crossover_tau'], 0)}), and free "
-                f"space has one too ({_f((free or {}).get('crossover_tau'), 0)} tau; rule "
-                f"{_f((free_rule or {}).get('crossover_tau'), 0)}). Obstacles move it only as "
-                "far as they change D_eff / v_d^2: dense over sparse is "
-                f"{_f(_ratio(dense, sparse), 1)} for the agent, "
+        same = (f"the local exponent's crossing of {msd.get('level', 1.9):g} marks where the "
+                "drift outgrows the spread of intermittent propulsion, and free space has one "
+                f"too ({_f((free or {}).get('crossover_tau'), 0)} tau; rule "
+                f"{_f((free_rule or {}).get('crossover_tau'), 0)}): for v_d^2 t^2 + 4 D_eff t "
+                f"it falls at 9 x 4 D_eff / v_d^2, here "
+                f"{_f(sparse.get('level_crossover_model_tau'), 0)} / "
+                f"{_f(dense.get('level_crossover_model_tau'), 0)} tau (measured "
+                f"{_f(sparse['crossover_tau'], 0)} / {_f(dense['crossover_tau'], 0)}). "
+                "Obstacles cut the drift and add spread (detours), which moves it by dense "
+                f"over sparse {_f(_ratio(dense, sparse), 1)} for the agent, "
                 f"{_f(_ratio(dense_rule, sparse_rule), 1)} for the rule (paper 10)")
         out.append({"figure": "Fig. 4a crossover to t^2, PeriodicSparse / PeriodicDense (tau)",
                     "paper": "~10 / ~100",

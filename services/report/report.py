@@ -174,24 +174,33 @@ def shortfalls(summary: dict[str, Any]) -> list[str]:
         if mode is None:
             out.append(f"No far mode of the displacement at t = tau on {name}.")
         elif abs(mode - PAPER["far_mode_vmax_tau"]) > 0.15:
-            out.append(f"The far mode on {name} is {mode:.2f} vmax tau (paper ~0.75).")
+            by_rule = summary.get("far_mode_vmax_tau_rule", {}).get(name)
+            out.append(f"The far mode on {name} is {mode:.2f} vmax tau (paper ~0.75"
+                       + (f"; the paper's rule here {by_rule:.2f}" if by_rule else "") + ").")
     for name, sp in summary["speed_L_over_T_vmax"].items():
         paper = PAPER["speed_free_vmax" if name == "FreeSpace" else "speed_obstacles_vmax"]
         v = sp.get("policy")
         if v is not None and abs(v - paper) > SPEED_TOLERANCE * paper:
-            out.append(f"<L>/<T> on {name} is {v:.2f} vmax (paper ~{paper}).")
+            by_rule = sp.get("rule")
+            out.append(f"<L>/<T> on {name} is {v:.2f} vmax (paper ~{paper}"
+                       + (f"; the paper's rule here {by_rule:.2f}" if by_rule else "") + ").")
     for name, e in summary["msd_exponents"].items():
         long, short = e.get("long"), e.get("short")
         if long is not None and long < 1.8:
             out.append(f"The long-time MSD exponent on {name} is {long:.2f} (paper ~2).")
         if name == "FreeSpace" and short is not None and short < 1.8:
-            out.append(f"The short-time MSD exponent in free space is {short:.2f} (paper ~2).")
+            by_rule = summary.get("msd_exponents_rule", {}).get(name, {}).get("short")
+            out.append(f"The short-time MSD exponent in free space is {short:.2f} (paper ~2"
+                       + (f"; the paper's rule here {by_rule:.2f}" if by_rule else "") + ").")
     rule = summary.get("rule_fit")
     if rule:
         if abs(rule["d_c_vmax_tau"] - PAPER["d_c_vmax_tau"]) > 0.15:
             out.append(f"The fitted d_c is {rule['d_c_vmax_tau']:.2f} vmax tau (paper ~0.4).")
         if abs(rule["alpha_c_deg"] - PAPER["alpha_c_deg"]) > 10:
-            out.append(f"The fitted alpha_c is {rule['alpha_c_deg']:.0f} degrees (paper ~30).")
+            own = summary.get("rule_fit_of_references", {}).get("rule", {}).get("alpha_c_deg")
+            out.append(f"The fitted alpha_c is {rule['alpha_c_deg']:.0f} degrees (paper ~30"
+                       + (f"; the same fit to the paper's rule returns {own:.0f}" if own else "")
+                       + ").")
     rep = sections.get("representation") or {}
     if "skipped" in rep:
         out.append(f"Fig. 5 is not drawn: {rep['skipped']}.")
@@ -277,7 +286,8 @@ def write_report(summary: dict[str, Any], out: Path) -> None:
              "Produced by:", "", f"    {summary['command']}", ""]
     lines += _training_lines(summary)
     lines += paper_check.lines(summary)
-    lines += ["## Where we fall short", ""]
+    lines += ["## Where we fall short", "",
+              "Each miss of a paper number is explained in 'Against the paper', above.", ""]
     falls = shortfalls(summary)
     lines += [f"- {x}" for x in falls] if falls else ["- Nowhere, by the checks below."]
     lines += ["", "Checks: <T>/<T>_MDP <= 1.2 at every L_s; success >= 95% per map; far mode "

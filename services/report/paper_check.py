@@ -8,6 +8,8 @@ from __future__ import annotations
 import math
 from typing import Any
 
+from colloidnav.services.report import paper_check_fig5
+
 FAR_MODE = 0.75
 FAR_MODE_TOL = 0.1
 """vmax tau: '~0.75' read to its last digit."""
@@ -197,7 +199,7 @@ def rows(summary: dict[str, Any]) -> list[dict[str, Any]]:
         out.append({"figure": f"Fig. 3 <L>/<T> with obstacles, {e['map']} (vmax)",
                     "paper": "~0.36", "agent": agent, "rule": rule, "mdp": mdp,
                     "verdict": _verdict(ok[0], ok[1], same, differs)})
-    return out
+    return out + paper_check_fig5.rows(summary)
 
 
 def _table(header: list[str], body: list[list[str]]) -> list[str]:
@@ -306,4 +308,4 @@ def _definitions(summary: dict[str, Any]) -> list[str]:
         out += [f"**Speed.** The paper: \"{QUOTES['speed']}\". Ours: the least-squares slope "
                 "through the origin of <L> against <T> over the L_s of Fig. 3, <L> the sum of "
                 "the step lengths between control updates.", ""]
-    return out
+    return out + paper_check_fig5.definitions(summary)

@@ -7,7 +7,7 @@ import math
 from pathlib import Path
 from typing import Any
 
-from colloidnav.services.report import paper_check
+from colloidnav.services.report import fig5_text, paper_check
 from colloidnav.services.report.provenance import describe
 from colloidnav.services.report.references import REFERENCE_LABELS, REFERENCES, describe_maps
 
@@ -385,7 +385,9 @@ def write_report(summary: dict[str, Any], out: Path) -> None:
                           "V falls with distance"],
                          ["grad V_XY descends the geodesic distance",
                           _pct(f["geodesic_agreement"]), "arrows circumvent obstacles"]])
+        lines += fig5_text.tsne_lines(t)
         _figure(lines, out, "fig5_tsne.png", "Fig. 5a")
+        lines += fig5_text.field_lines(f)
         _figure(lines, out, "fig5_value_field.png", "Fig. 5b")
     if "rule_fit" in s:
         r = s["rule_fit"]

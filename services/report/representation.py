@@ -1,6 +1,6 @@
-"""Fig. 5: what the Q-network learned. (a) t-SNE of its last hidden layer over the admissible
-states around one obstacle, coloured by V = max Q; (b) the normalised gradient of the
-orientation-averaged V (Eq. 5) over a test map."""
+"""Fig. 5a: what the Q-network learned: t-SNE of its last hidden layer over the admissible
+states around one obstacle, coloured by V = max Q, and how its axes follow the shortest-path
+distance and the orientation to the target (Fig. 5b, the value field, is `value_field`)."""
 
 from __future__ import annotations
 
@@ -8,12 +8,10 @@ from typing import Any
 
 import numpy as np
 import torch
-from scipy import ndimage
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import dijkstra
 
 from colloidnav.common.baselines.policies import observe
-from colloidnav.common.sim.mapgen import get_map
 from colloidnav.common.sim.maps import ObstacleMap
 from colloidnav.services.report.context import (
     Context,
@@ -22,6 +20,7 @@ from colloidnav.services.report.context import (
     new_figure,
     save_figure,
 )
+from colloidnav.services.report.field_stats import angle_to_target, axis_correlations
 
 BATCH = 4096
 
@@ -105,8 +104,16 @@ def tsne(ctx: Context) -> dict[str, Any]:
     save_figure(fig, ctx.path("fig5_tsne.png"))
     np.savez_compressed(ctx.path("fig5_tsne.npz"), states=states, embedding=emb, value=v)
     dist = np.hypot(*(states[:, :2] - goal).T)
+    geo = geodesic_distance(m.grid, (int(goal[1]), int(goal[0])))
+    path = geo[states[:, 1].astype(int), states[:, 0].astype(int)]
+    reach = np.isfinite(path)
+    alpha = angle_to_target(states, goal)
     return {"states": len(states), "hidden_units": int(feats.shape[1]),
-            "corr_value_distance": finite_or_none(np.corrcoef(v, dist)[0, 1])}
+            "corr_value_distance": finite_or_none(np.corrcoef(v, dist)[0, 1]),
+            "corr_value_path_distance": finite_or_none(np.corrcoef(v[reach], path[reach])[0, 1]),
+            # the paper: shortest-path distance along one axis, orientation along the other
+            "axes": {"path_distance": axis_correlations(emb[reach], path[reach]),
+                     "abs_angle_to_target": axis_correlations(emb, alpha)}}
 
 
 def geodesic_distance(grid: np.ndarray, goal_cell: tuple[int, int]) -> np.ndarray:
@@ -132,69 +139,9 @@ def geodesic_distance(grid: np.ndarray, goal_cell: tuple[int, int]) -> np.ndarra
     return out.reshape(rows, cols)
 
 
-def value_field(ctx: Context) -> dict[str, Any]:
-    m = get_map("Rectangles")
-    step = ctx.sizes.field_step
-    goal = np.array([m.width - 10.5, m.height - 10.5])
-    if m.blocked(goal):
-        goal = m.sample_free(ctx.rng("field"), 1, margin=2.0)[0]
-    xs = np.arange(step / 2, m.width, step)
-    ys = np.arange(step / 2, m.height, step)
-    gx, gy = np.meshgrid(xs, ys)
-    xy = np.column_stack([gx.ravel(), gy.ravel()])
-    free = ~m.blocked(xy)
-    orient = np.arange(1, 9) * (np.pi / 4)  # Eq. (5): i pi / 4, i = 1..8
-    pose = np.column_stack([np.repeat(xy[free], 8, axis=0), np.tile(orient, int(free.sum()))])
-    ctx.progress(f"fig5b: V over {int(free.sum())} positions x 8 orientations")
-    _, v = features_and_values(ctx.q_policy, m, pose, np.tile(goal, (len(pose), 1)),
-                               hidden=False)
-    vxy = np.full(len(xy), np.nan)
-    vxy[free] = v.reshape(-1, 8).mean(axis=1)
-    vxy = vxy.reshape(gx.shape)
-    # gradient across obstacle edges: fill obstacle points with the nearest free value
-    nearest = ndimage.distance_transform_edt(np.isnan(vxy), return_distances=False,
-                                             return_indices=True)
-    filled = vxy[tuple(nearest)]
-    gy_, gx_ = np.gradient(filled, step)
-    norm = np.hypot(gx_, gy_)
-    ok = ~np.isnan(vxy) & (norm > 0)
-    u = np.where(ok, gx_ / np.where(norm > 0, norm, 1), np.nan)
-    w = np.where(ok, gy_ / np.where(norm > 0, norm, 1), np.nan)
-    # does the field point along the way to the goal? compare with the geodesic descent
-    geo = geodesic_distance(m.grid, (int(goal[1]), int(goal[0])))
-    cells = (gy.astype(int), gx.astype(int))
-    g_at = geo[cells]
-    gfill = np.where(np.isfinite(g_at), g_at, np.nan)
-    nearest_g = ndimage.distance_transform_edt(np.isnan(gfill), return_distances=False,
-                                               return_indices=True)
-    gdy, gdx = np.gradient(gfill[tuple(nearest_g)], step)
-    descent = -(u * gdx + w * gdy) > 0
-    far = ok & (np.hypot(gx - goal[0], gy - goal[1]) > 3)
-    agreement = float(np.mean(descent[far])) if far.any() else float("nan")
-    fig, ax = new_figure(figsize=(7, 6.4))
-    # V under the obstacles is the nearest free value (drawn over): no gaps at their edges
-    im = ax.imshow(filled, origin="lower", extent=(0, m.width, 0, m.height), cmap="viridis",
-                   alpha=0.55, interpolation="nearest")
-    ax.imshow(np.ma.masked_where(~m.grid, m.grid), origin="lower", cmap="Greys", vmin=0,
-              vmax=1.6, extent=(0, m.width, 0, m.height), interpolation="nearest")
-    ax.set_aspect("equal")
-    ax.set_xlabel("x (a)")
-    ax.set_ylabel("y (a)")
-    fig.colorbar(im, ax=ax, label="V_XY (orientation average of max Q)")
-    ax.quiver(gx, gy, u, w, angles="xy", scale_units="xy", scale=1 / (0.8 * step), width=0.003)
-    ax.plot(*goal, "*", color="red", ms=16, mec="k", mew=0.5)
-    ax.set_xlim(0, m.width)
-    ax.set_ylim(0, m.height)
-    ax.set_title(f"Fig. 5b: normalised gradient of V_XY (Eq. 5), Rectangles\n{agreement:.0%} "
-                 "of the arrows descend the geodesic distance to the target", fontsize=9)
-    save_figure(fig, ctx.path("fig5_value_field.png"))
-    np.savez_compressed(ctx.path("fig5_value_field.npz"), x=gx, y=gy, v_xy=vxy, u=u, w=w,
-                        target=goal)
-    return {"map": "Rectangles", "target": goal.tolist(), "step": step,
-            "geodesic_agreement": finite_or_none(agreement)}
-
-
 def build(ctx: Context) -> dict[str, Any]:
     if ctx.q_policy is None:
         return {"skipped": f"the {ctx.label} policy has no Q-network (use --policy drl)"}
+    from colloidnav.services.report.value_field import value_field
+
     return {"tsne": tsne(ctx), "value_field": value_field(ctx)}

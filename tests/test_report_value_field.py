@@ -137,3 +137,11 @@ def test_fig5_tables_render_with_and_without_the_mdp():
     assert "MDP descending" not in text and "--skip-mdp" in text
     text = "\n".join(fig5_text.tsne_lines(rep["tsne"]))
     assert "| shortest-path distance to the target | 0.10 | -0.90 | 0.92 | -90 |" in text
+
+
+def test_the_value_field_shortfall_is_stated_only_when_it_misses():
+    field = _summary(0.65, 0.99)["sections"]["representation"]["value_field"]
+    (line,) = fig5_text.shortfall(field)
+    assert "65%" in line and "MDP on the same map 99%" in line and "up to 30 a" in line
+    assert fig5_text.shortfall(_summary(0.9, 0.99)["sections"]["representation"][
+        "value_field"]) == []

@@ -72,3 +72,19 @@ def tsne_lines(tsne: dict[str, Any]) -> list[str]:
              "axis 1). The paper: distance along one axis, orientation along the other.", ""]
     return lines + _table(["quantity", "r(axis 1)", "r(axis 2)", "r(best direction)",
                            "best direction (degrees)"], body)
+
+
+def shortfall(field: dict[str, Any], level: float = 0.8) -> list[str]:
+    """'Where we fall short': the value field's arrows where fewer than `level` descend."""
+    agent, mdp = field.get("agent") or {}, field.get("mdp") or {}
+    share = agent.get("share")
+    if share is None or share >= level:
+        return []
+    reach = agent.get("coherent_up_to_a")
+    return [f"Only {_pct(share)} of Fig. 5b's arrows descend the geodesic distance to the "
+            f"target (paper: all obstacles circumvented"
+            + (f"; the MDP on the same map {_pct(mdp['share'])}" if "share" in mdp else "")
+            + f"): {_pct(agent.get('share_within_proxy'))} within the proxy radius "
+            f"({_num(field.get('proxy_radius_a'), 0)} a of path), "
+            f"{_pct(agent.get('share_beyond_proxy'))} beyond it; coherent up to "
+            + (f"{reach:g} a." if reach is not None else "no distance.")]

@@ -204,6 +204,7 @@ def shortfalls(summary: dict[str, Any]) -> list[str]:
     rep = sections.get("representation") or {}
     if "skipped" in rep:
         out.append(f"Fig. 5 is not drawn: {rep['skipped']}.")
+    out += fig5_text.shortfall(rep.get("value_field") or {})
     return out
 
 

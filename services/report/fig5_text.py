@@ -1,6 +1,6 @@
 """report.md's tables for Fig. 5: the value field's descending arrows (agent and MDP, by
 geodesic distance from the target against the proxy radius) and the t-SNE axes' correlations
-with the shortest-path distance and |angle to the target|."""
+with the shortest-path distance and the absolute angle to the target."""
 
 from __future__ import annotations
 
@@ -64,7 +64,7 @@ def tsne_lines(tsne: dict[str, Any]) -> list[str]:
     if not axes:
         return []
     names = {"path_distance": "shortest-path distance to the target",
-             "abs_angle_to_target": "|angle between heading and target| (0 facing it)"}
+             "abs_angle_to_target": "absolute angle between heading and target (0 facing it)"}
     body = [[names.get(k, k), _num(a.get("axis_1")), _num(a.get("axis_2")), _num(a.get("best")),
              _num(a.get("best_angle_deg"), 0)] for k, a in axes.items()]
     lines = ["Pearson r of each t-SNE axis of Fig. 5a with the state, and of the direction in "

@@ -4,7 +4,6 @@ horizontally, orientation vertically', each with a verdict drawn from the number
 
 from __future__ import annotations
 
-import math
 from typing import Any
 
 COHERENT = 0.8
@@ -28,6 +27,10 @@ QUOTES = {
 
 def _pct(v: float | None) -> str:
     return "n/a" if v is None else f"{v:.0%}"
+
+
+def _r(v: float | None) -> str:
+    return "n/a" if v is None else f"{v:.2f}"
 
 
 def _line_angle(a: float | None, b: float | None) -> float | None:
@@ -77,10 +80,10 @@ def tsne_row(tsne: dict[str, Any]) -> dict[str, Any] | None:
     between = _line_angle(dist.get("best_angle_deg"), orient.get("best_angle_deg"))
     ortho = between is not None and between >= 90.0 - ORTHOGONAL_TOL
     measured = (f"the direction that follows the shortest-path distance best has r = "
-                f"{r_d:.2f} (axis 1 {dist.get('axis_1') or math.nan:.2f}, axis 2 "
-                f"{dist.get('axis_2') or math.nan:.2f}); the one that follows |angle to the "
-                f"target| has r = {r_o:.2f} (axis 1 {orient.get('axis_1') or math.nan:.2f}, "
-                f"axis 2 {orient.get('axis_2') or math.nan:.2f}); the two directions are "
+                f"{r_d:.2f} (axis 1 {_r(dist.get('axis_1'))}, axis 2 "
+                f"{_r(dist.get('axis_2'))}); the one that follows the absolute angle to the "
+                f"target has r = {r_o:.2f} (axis 1 {_r(orient.get('axis_1'))}, axis 2 "
+                f"{_r(orient.get('axis_2'))}); the two directions are "
                 + (f"{between:.0f}" if between is not None else "n/a")
                 + " degrees apart (t-SNE fixes no rotation: only the directions' angle "
                   "and their r carry meaning)")
@@ -88,7 +91,8 @@ def tsne_row(tsne: dict[str, Any]) -> dict[str, Any] | None:
         verdict = f"matches within the paper's precision: {measured}"
     else:
         verdict = f"the agent differs: {measured}"
-    return {"figure": "Fig. 5a t-SNE: r of the best direction with path distance / |angle|",
+    return {"figure": "Fig. 5a t-SNE: r of the best direction with path distance / "
+                      "absolute angle to the target",
             "paper": "distance horizontal, orientation vertical",
             "agent": f"{r_d:.2f} / {r_o:.2f}", "rule": None, "mdp": None, "verdict": verdict}
 

@@ -180,21 +180,12 @@ def run_service(args: argparse.Namespace, config: Config) -> int:
     evaluated_version = -2
     meta: dict[str, float] = {}
     next_eval = time.monotonic()
-    while True:
-        weights = None if stop else subscriber.poll(timeout_ms=200)
-        if weights is not None:
-            try:
-                policy.load_weights(weights.version, weights.arch, weights.tensors)
-                meta = weights.meta
-            except WeightsMismatch as e:  # evaluate the weights we have
-                subscriber.refuse(str(e))
-        metrics.weights_link.update()
-        if policy.version in (evaluated_version, -1):
-            if stop:
-                break
-            continue
-        if time.monotonic() < next_eval and not stop:  # on a stop, the newest weights once
-            continue
+
+    def unevaluated() -> bool:
+        return policy.version not in (evaluated_version, -1)
+
+    def evaluate_newest() -> None:
+        nonlocal evaluated_version, next_eval
         t0 = time.monotonic()
         results = evaluate_all(policy, config, maps, episodes, seed)
         record = {
@@ -214,6 +205,20 @@ def run_service(args: argparse.Namespace, config: Config) -> int:
         log.info("version %d: %s (%.1f s)", policy.version,
                  " ".join(f"{k} {v['success_rate']:.0%}" for k, v in results.items()),
                  time.monotonic() - t0)
+
+    while not stop:
+        weights = subscriber.poll(timeout_ms=200)
+        if weights is not None:
+            try:
+                policy.load_weights(weights.version, weights.arch, weights.tensors)
+                meta = weights.meta
+            except WeightsMismatch as e:  # evaluate the weights we have
+                subscriber.refuse(str(e))
+        metrics.weights_link.update()
+        if time.monotonic() >= next_eval and unevaluated():
+            evaluate_newest()
+    if unevaluated():  # stopped between evaluations: the newest weights still get one
+        evaluate_newest()
     subscriber.close()
     return 0
 

@@ -123,8 +123,9 @@ def run_folder(work: Path, use_loop: bool, size_mb: int) -> Iterator[tuple[Path,
     yield work / "run", False
 
 
-def acknowledged_lost(run: LiveRun, replay_address: str, keys: dict, ctx: Chaos) -> dict:
+def acknowledged_lost(ctx: Chaos, keys: dict) -> dict:
     """Pause the actors, then compare what the replay acknowledged with what it holds."""
+    run = ctx.run
     actors = [s for s in run.by_role("actor") if s.alive]
     for s in actors:
         run.metrics(s)
@@ -134,7 +135,7 @@ def acknowledged_lost(run: LiveRun, replay_address: str, keys: dict, ctx: Chaos)
         for s in actors:
             run.metrics(s)
         acked = run.totals()["acknowledged"]
-        with ReplayClient(replay_address, timeout_s=10.0, **keys) as client:
+        with ReplayClient(ctx.replay_address, timeout_s=10.0, **keys) as client:
             info = client.info(max_wait_s=10.0)
     finally:
         for s in actors:
@@ -247,8 +248,7 @@ def inject(args: argparse.Namespace, live: LiveRun, config: Config, rng: np.rand
               f"{'survived' if survived else 'NOT survived'} {evidence} {progress}", flush=True)
     totals = live.poll()
     try:
-        lost = acknowledged_lost(live, ctx.replay_address,
-                                 client_keys(keys_dir, "evaluator", "replay"), ctx)
+        lost = acknowledged_lost(ctx, client_keys(keys_dir, "evaluator", "replay"))
     except Exception as exc:  # the replay is gone: nothing to compare with
         lost = {"acknowledged_lost": None, "acknowledged_lost_error": str(exc)}
     withheld = live.counters.total("colloidnav_learner_withheld_weights_total")

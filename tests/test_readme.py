@@ -42,7 +42,9 @@ def test_the_readme_walkthrough_works_word_for_word(tmp_path: Path) -> None:
         assert done.returncode == 0, f"{command}: {done.stderr[-2000:]}"
         outputs.append(done.stdout)
     run = tmp_path / "runs" / "demo"
-    assert (run / "progress.csv").exists() and (run / "eval.jsonl").exists()
+    logs = {name: (run / "logs" / f"{name}.log").read_text()[-1500:]
+            for name in ("evaluator", "learner") if (run / "logs" / f"{name}.log").exists()}
+    assert (run / "progress.csv").exists() and (run / "eval.jsonl").exists(), (outputs[0], logs)
     assert "finished" in outputs[1]  # status of a finished run
     assert (run / "plots" / "success.png").stat().st_size > 10_000
     result = json.loads(outputs[3].strip().splitlines()[-1])

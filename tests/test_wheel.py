@@ -54,6 +54,8 @@ def installed(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
          "--no-index", "--no-deps", str(wheel)], cwd=tmp)
     work = tmp / "work"
     work.mkdir()
+    # The wheel's kernels are compiled into its own site-packages: once, before its processes.
+    run([str(venv / "bin" / "python"), "-m", "colloidnav.common.sim.precompile"], cwd=work)
     return venv / "bin", work
 
 

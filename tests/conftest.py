@@ -31,8 +31,7 @@ W = SENSOR_WIDTH
 
 # --- scheduling under pytest-xdist (addopts: -n 4 --dist loadgroup --no-loadscope-reorder) -
 
-LONGEST_FIRST = ("test_wheel.py", "test_readme.py", "test_prometheus.py", "test_system.py",
-                 "test_bench_chaos.py")
+LONGEST_FIRST = ("test_bench_chaos.py", "test_readme.py", "test_wheel.py", "test_prometheus.py")
 """The files of the longest `slow` tests, longest first (the other `slow` ones follow)."""
 
 

@@ -44,9 +44,19 @@ NEW_KINDS = ("fsync_failure", "damaged_log_record", "stream_spoofing", "oversize
 
 @pytest.mark.slow
 def test_chaos_faults_are_survived_and_reported() -> None:
-    kinds = ("kill_actor", "bad_chunks", *NEW_KINDS)
-    code, result, out = bench("chaos", "--faults", str(len(kinds)), "--duration", "25",
-                              "--actors", "1", "--kinds", ",".join(kinds), "--no-loop",
+    """One run, ten kinds of fault: kill -9 of an actor, the learner and the replay, bad,
+    spoofed and oversized input, a dead ZAP thread, a damaged log, a disk that fails its
+    fsyncs and (where a loop filesystem mounts here) a full one."""
+    # Probed here, in a folder of its own, not at import: every xdist worker imports this
+    # file at the same time, and their probes would share /tmp/probe.img and /tmp/probe.
+    with tempfile.TemporaryDirectory() as probe:
+        loop = loop_mounts_work(Path(probe))
+    kinds = ("kill_actor", "kill_learner", "kill_replay", "bad_chunks", *NEW_KINDS,
+             *(("disk_full",) if loop else ()))
+    disk = (["--disk-full-s", "10", "--loop-mb", "160", "--set", "replay.capacity=40000"]
+            if loop else ["--no-loop"])
+    code, result, out = bench("chaos", "--faults", str(len(kinds)), "--duration", "30",
+                              "--actors", "1", "--kinds", ",".join(kinds), *disk,
                               "--seed", "3", "--json", *FAST)
     assert code == 0, out
     for key in ("faults_injected", "faults_survived", "acknowledged_lost",
@@ -60,6 +70,12 @@ def test_chaos_faults_are_survived_and_reported() -> None:
     for fault in evidence.values():
         assert fault["updates_after"] > 0
         assert fault["env_steps_after"] > 0
+    for role in ("actor", "learner", "replay"):  # kill -9: restarted as a new process
+        killed = evidence[f"kill_{role}"]
+        assert killed["new_pid"] not in (None, killed["killed_pid"]) and killed["restarts"] >= 1
+    learner, replay = evidence["kill_learner"], evidence["kill_replay"]
+    assert learner["version_after"] > learner["version_before"]  # resumed, versions go on
+    assert replay["size_after"] >= replay["size_before"] > 0  # restored from its log
     chunks = evidence["bad_chunks"]
     assert chunks["counted"] >= chunks["sent"] == 5  # every one refused and counted
     assert "accepted" not in chunks["replies"].values()
@@ -74,25 +90,10 @@ def test_chaos_faults_are_survived_and_reported() -> None:
     assert evidence["zap_death"]["restarts_counted"] >= 1
     assert result["nonfinite_updates_applied"] == 0
     assert result["acknowledged_lost"] >= 0 and result["acknowledged"] > 0
-
-
-@pytest.mark.slow
-def test_chaos_full_disk_is_survived_and_cleaned_up() -> None:
-    # Probed here, in a folder of its own, not at import: every xdist worker imports this
-    # file at the same time, and their probes would share /tmp/probe.img and /tmp/probe.
-    with tempfile.TemporaryDirectory() as probe:
-        if not loop_mounts_work(Path(probe)):
-            pytest.skip("cannot mount a loop filesystem here (needs root and loop devices)")
-    code, result, out = bench("chaos", "--faults", "1", "--duration", "1", "--actors", "1",
-                              "--kinds", "disk_full", "--disk-full-s", "12", "--loop-mb", "160",
-                              "--json", *FAST, "--set", "replay.capacity=40000")
-    assert code == 0, out
-    assert result["loop_filesystem"] is True
-    fault = result["faults"][0]
-    assert fault["survived"], fault
-    assert fault["evidence"]["write_errors_counted"] >= 1  # checkpoints/snapshots refused
-    mounts = Path("/proc/mounts").read_text()
-    assert "colloidnav-chaos-" not in mounts  # unmounted again
+    assert result["loop_filesystem"] is loop
+    if loop:
+        assert evidence["disk_full"]["write_errors_counted"] >= 1  # checkpoints refused
+        assert "colloidnav-chaos-" not in Path("/proc/mounts").read_text()  # unmounted again
 
 
 def test_chaos_unknown_kind_is_a_usage_error() -> None:

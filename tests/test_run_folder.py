@@ -1,5 +1,5 @@
-"""The run folder read back: `colloidnav status` and `colloidnav plot`, on made-up runs and on a
-short real one."""
+"""The run folder read back: `colloidnav status` and `colloidnav plot`, on made-up runs (a
+real one: tests/test_readme.py's walk-through)."""
 
 from __future__ import annotations
 
@@ -13,8 +13,6 @@ import pytest
 from colloidnav.common.runfolder import ProgressWriter, progress_columns, read_progress
 from colloidnav.services.plot import plot_run, success_curves
 from colloidnav.services.status import format_status, run_status
-
-from conftest import run_until
 
 MAPS = ["FreeSpace", "Moon"]
 
@@ -102,48 +100,3 @@ def test_plot_writes_pngs(tmp_path):
     assert [p.name for p in written] == ["success.png", "training.png"]
     for path in written:
         assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and path.stat().st_size > 10_000
-
-
-@pytest.mark.slow
-def test_a_short_training_run_writes_progress_status_and_plots(tmp_path):
-    run_dir = tmp_path / "run"
-    sets = ["actor.maps=FreeSpace", "actor.map_weights=1.0", "actor.num_envs=8",
-            "evaluator.maps=FreeSpace", "evaluator.interval_s=5", "evaluator.episodes=4",
-            "replay.min_size=200", "learner.batch_size=32"]
-    cmd = [sys.executable, "-m", "colloidnav", "train", "--actors", "1", "--duration", "300",
-           "--run-dir", str(run_dir), "--progress-interval", "1", "--max-restarts", "0"]
-    for s in sets:
-        cmd += ["--set", s]
-
-    def ready() -> bool:  # what the checks below need, rather than a fixed 25 s
-        rows = read_progress(run_dir / "progress.csv")
-        return len(rows) >= 10 and rows[-1]["updates"] > 0 and rows[-1]["loss"] is not None \
-            and any(r["success_FreeSpace"] is not None for r in rows)
-
-    code, out = run_until(cmd, ready, tmp_path / "train.log", timeout=240)
-    assert code == 0, out
-    rows = read_progress(run_dir / "progress.csv")
-    assert len(rows) >= 10
-    header = (run_dir / "progress.csv").read_text().splitlines()[0].split(",")
-    assert header == progress_columns(["FreeSpace"])
-    last = rows[-1]
-    assert last["env_steps"] > 0 and last["updates"] > 0 and last["replay_size"] > 0
-    assert last["loss"] is not None and last["mean_q"] is not None and last["epsilon"] > 0
-    steps = [r["env_steps"] for r in rows]
-    assert steps == sorted(steps) and rows[-1]["time_s"] > rows[0]["time_s"]
-    assert any(r["success_FreeSpace"] is not None for r in rows)
-    st = run_status(run_dir)
-    assert st["state"] == "finished" and st["exit_code"] == 0
-    assert st["counters"]["env_steps"] == int(last["env_steps"])
-    assert st["last_evaluation"] and not any(p["alive"] for p in st["processes"])
-    assert len(plot_run(run_dir)) == 2
-    # Every process talked CURVE with the run's own keys, within its role.
-    keys = run_dir / "keys"
-    assert sorted(p.name for p in keys.glob("*.key_secret")) == [
-        "actor.key_secret", "evaluator.key_secret", "learner.key_secret",
-        "replay-server.key_secret", "weights-server.key_secret"]
-    assert all(p.stat().st_mode & 0o077 == 0 for p in keys.glob("*.key_secret"))
-    assert f"--keys {keys}" in json.loads((run_dir / "run.json").read_text())["join"]
-    replay_log = (run_dir / "logs" / "replay.log").read_text()
-    assert "keys=curve" in replay_log
-    assert "forbidden" not in replay_log and "refused" not in replay_log, replay_log

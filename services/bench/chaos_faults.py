@@ -114,13 +114,23 @@ def kill(ctx: Chaos, service: Service) -> Evidence:
         wait_for(lambda: ctx.run.metrics(ctx.run.service(service.name)) is not None, 30)
         evidence.update(size_before=total(before, size),
                         size_after=ctx.counter(service.name, size))
+    if service.role == "learner" and new:  # the resumed learner's versions go on above
+        version = "colloidnav_learner_weights_version"
+        evidence["version_before"] = total(before, version)
+        wait_for(lambda: ctx.counter(service.name, version) > evidence["version_before"], 60)
+        evidence["version_after"] = ctx.counter(service.name, version)
     return evidence
 
 
 def kill_service(role: str) -> Callable[[Chaos], tuple[bool, Evidence]]:
     def fault(ctx: Chaos) -> tuple[bool, Evidence]:
         evidence = kill(ctx, ctx.pick(role))
-        return evidence["new_pid"] is not None, evidence
+        survived = evidence["new_pid"] is not None
+        if role == "learner":  # a learner that resumed below the versions actors have seen
+            survived = survived and evidence["version_after"] > evidence["version_before"]
+        if role == "replay":  # every acknowledged transition comes back from the log
+            survived = survived and evidence["size_after"] >= evidence["size_before"]
+        return survived, evidence
     fault.__doc__ = f"kill -9 of the {role}; the launcher restarts it"
     return fault
 

@@ -40,6 +40,11 @@ LEAD = 20
 second: they are still ahead of it when they arrive)."""
 
 
+LIVE_WAIT_S = 20.0
+"""How long, after the first 2 s, the fault waits for a stream to grow before it finds no
+live victim."""
+
+
 def _streams(ctx: Chaos) -> list[dict]:
     """The replay's chunk streams, as the learner (the one role shown them) reads them."""
     from colloidnav.common.wire.keys import load_client
@@ -62,14 +67,20 @@ def stream_spoofing(ctx: Chaos) -> tuple[bool, Evidence]:
 
     name = f"spoofer-{int(ctx.rng.integers(1 << 30))}"
     add_actor_key(ctx.keys_dir, name)
-    earlier = {(r["sender"], r["stream"]): r["seq_low"] for r in _streams(ctx)}
+    earlier = {(r["sender"], r["stream"]): r["seq_high"] for r in _streams(ctx)}
     time.sleep(2.0)  # the replay re-reads the key folder about once a second
-    live = [r for r in _streams(ctx)  # streams still growing: a killed actor's is not
-            if r["seq_low"] > earlier.get((r["sender"], r["stream"]), r["seq_low"])]
+    deadline = time.monotonic() + LIVE_WAIT_S
+    while True:  # streams still growing: a killed actor's is not (one waiting for credits,
+        live = [r for r in _streams(ctx)  # or reconnecting, sends nothing for a while)
+                if r["seq_high"] > earlier.get((r["sender"], r["stream"]), r["seq_high"])]
+        if live or time.monotonic() >= deadline:
+            break
+        time.sleep(1.0)
     if not live:
         return False, {"error": "no live actor stream to spoof"}
     victim = max(live, key=lambda r: r["chunks"])
-    low = int(victim["seq_low"])
+    low = int(victim["seq_high"])  # (not seq_low: a chunk destroyed by an earlier fault
+    # leaves a gap that holds seq_low below the stream's newest seq for good)
     dups = ctx.counter("replay", DUPLICATES)
     sock = raw_client(ctx, zmq.DEALER, ctx.replay_address,
                       load_client(ctx.keys_dir, "actor", "replay", name=name))
@@ -90,11 +101,11 @@ def stream_spoofing(ctx: Chaos) -> tuple[bool, Evidence]:
     finally:
         sock.close(0)
     ctx.extra_acknowledged += acked
-    def victim_low() -> int:
+    def victim_high() -> int:
         row = _victim(_streams(ctx), victim["sender"], victim["stream"])
-        return int(row["seq_low"]) if row else 0
+        return int(row["seq_high"]) if row else 0
 
-    passed = wait_for(lambda: victim_low() >= low + LEAD + SPOOFED_CHUNKS, 90)
+    passed = wait_for(lambda: victim_high() >= low + LEAD + SPOOFED_CHUNKS, 90)
     dropped = int(ctx.counter("replay", DUPLICATES) - dups)
     ctx.victim_chunks_dropped += dropped
     return passed and dropped == 0, {

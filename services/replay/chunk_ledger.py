@@ -80,11 +80,13 @@ class ChunkLedger:
             self.evicted += 1
 
     def rows(self, limit: int = 1000) -> list[dict]:
-        """The newest streams as info-reply rows (`sender`: the key's name, "" without keys)."""
+        """The newest streams as info-reply rows (`sender`: the key's name, "" without keys;
+        `seq_high`: the highest seq held, above `seq_low` when a seq below it never came)."""
         items = list(self._streams.items())[-limit:]
         return [
             {"stream": k, "sender": sender, "actor_id": s.actor_id, "seq_low": s.low,
-             "seqs_ahead": len(s.ahead), "chunks": s.chunks, "transitions": s.transitions}
+             "seq_high": max(s.ahead, default=s.low), "seqs_ahead": len(s.ahead),
+             "chunks": s.chunks, "transitions": s.transitions}
             for (sender, k), s in items
         ]
 

@@ -112,24 +112,25 @@ def kill(ctx: Chaos, service: Service) -> Evidence:
     if service.role == "replay" and new:  # what the restore brought back
         size = "colloidnav_replay_size"
         wait_for(lambda: ctx.run.metrics(ctx.run.service(service.name)) is not None, 30)
-        evidence.update(size_before=total(before, size),
-                        size_after=ctx.counter(service.name, size))
+        size_before, size_after = total(before, size), ctx.counter(service.name, size)
+        evidence.update(size_before=size_before, size_after=size_after,
+                        went_on=size_after >= size_before)
     if service.role == "learner" and new:  # the resumed learner's versions go on above
         version = "colloidnav_learner_weights_version"
-        evidence["version_before"] = total(before, version)
-        wait_for(lambda: ctx.counter(service.name, version) > evidence["version_before"], 60)
-        evidence["version_after"] = ctx.counter(service.name, version)
+        version_before = total(before, version)
+        wait_for(lambda: ctx.counter(service.name, version) > version_before, 60)
+        version_after = ctx.counter(service.name, version)
+        evidence.update(version_before=version_before, version_after=version_after,
+                        went_on=version_after > version_before)
     return evidence
 
 
 def kill_service(role: str) -> Callable[[Chaos], tuple[bool, Evidence]]:
     def fault(ctx: Chaos) -> tuple[bool, Evidence]:
         evidence = kill(ctx, ctx.pick(role))
-        survived = evidence["new_pid"] is not None
-        if role == "learner":  # a learner that resumed below the versions actors have seen
-            survived = survived and evidence["version_after"] > evidence["version_before"]
-        if role == "replay":  # every acknowledged transition comes back from the log
-            survived = survived and evidence["size_after"] >= evidence["size_before"]
+        # a restarted learner that resumed below the versions actors have seen, or a
+        # replay that did not restore its size from its log, did not survive
+        survived = evidence["new_pid"] is not None and evidence.get("went_on", True) is True
         return survived, evidence
     fault.__doc__ = f"kill -9 of the {role}; the launcher restarts it"
     return fault

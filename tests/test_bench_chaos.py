@@ -12,7 +12,7 @@ import pytest
 
 from colloidnav.services.bench.loopfs import loop_mounts_work
 
-FAST = ["--set", "replay.min_size=500"]
+FAST = ["--set", "replay.min_size=500", "--set", "evaluator.episodes=8"]
 
 
 def bench(*args: str, timeout: float = 400.0) -> tuple[int, dict | None, str]:

@@ -108,6 +108,8 @@ def main(argv: list[str] | None = None) -> int:
     try:
         args = build_parser(command).parse_args(argv)
         return int(importlib.import_module(args._module).run(args) or 0)
+    except SystemExit:  # --help, --version, argparse's usage errors: before the clause below
+        raise  # imports (numba, scipy) to name the types it catches
     except user_error_types() as e:
         if os.environ.get("COLLOIDNAV_TRACEBACK"):
             raise

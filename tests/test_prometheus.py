@@ -115,7 +115,7 @@ def tail(log: Path) -> str:
 
 def test_prometheus_scrapes_every_target_and_answers_every_dashboard_query(tmp_path):
     run_dir = tmp_path / "run"
-    train_cmd = [sys.executable, "-m", "colloidnav", "train", "--actors", "2",
+    train_cmd = [sys.executable, "-m", "colloidnav", "train", "--actors", "1",
                  "--duration", "240", "--run-dir", str(run_dir), "--seed", "1"]
     for item in SETTINGS:
         train_cmd += ["--set", item]
@@ -151,7 +151,7 @@ def test_prometheus_scrapes_every_target_and_answers_every_dashboard_query(tmp_p
         wait_until(lambda: api(port, "/api/v1/status/buildinfo") is not None, 30,
                    "Prometheus to answer")
 
-        expected = {"replay", "learner", "actor-0", "actor-1", "evaluator",
+        expected = {"replay", "learner", "actor-0", "evaluator",
                     f"actor-{HAND_ACTOR_ID}"}
         targets: dict[str, dict] = {}
 

@@ -101,6 +101,10 @@ class Context:
     """a second trained agent (`--baseline`) scored beside the policy on the success maps."""
     baseline_method: str | None = None
 
+    def save(self, fig: Any, name: str) -> None:
+        """Write `fig` as OUT/name (at screen resolution for --quick: half the time)."""
+        save_figure(fig, self.path(name), dpi=60 if self.quick else 130)
+
     @property
     def q_policy(self) -> Any | None:
         """The policy if it has Q-values (a `QNetworkPolicy`), else None."""
@@ -162,10 +166,10 @@ def new_figure(*args: Any, **kw: Any):  # type: ignore[no-untyped-def]
     return plt.subplots(*args, **kw)
 
 
-def save_figure(fig: Any, path: Path) -> None:
+def save_figure(fig: Any, path: Path, dpi: int = 130) -> None:
     import matplotlib.pyplot as plt
 
-    fig.savefig(path, dpi=130)
+    fig.savefig(path, dpi=dpi)
     plt.close(fig)
 
 

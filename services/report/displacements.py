@@ -15,7 +15,6 @@ from colloidnav.services.report.context import (
     Context,
     finite_or_none,
     new_figure,
-    save_figure,
     write_csv,
 )
 from colloidnav.services.report.tasks import pick_task
@@ -121,7 +120,7 @@ def build(ctx: Context) -> dict[str, Any]:
             ax.legend(fontsize=8)
     fig.suptitle(f"Fig. 2e-h: displacements w.r.t. the start-target line ({ctx.label}, "
                  f"{ctx.sizes.displacement_runs} runs per map)", fontsize=11)
-    save_figure(fig, ctx.path("fig2_displacements.png"))
+    ctx.save(fig, "fig2_displacements.png")
     write_csv(ctx.path("fig2_displacements.csv"),
               ("map", "t_tau", "parallel_a", "perpendicular_a"), rows)
     return summary

@@ -19,7 +19,6 @@ from colloidnav.services.report.context import (
     draw_map,
     finite_or_none,
     new_figure,
-    save_figure,
     write_csv,
 )
 from colloidnav.services.report.references import REFERENCE_LABELS, REFERENCES, reference_policy
@@ -185,7 +184,7 @@ def _draw_runs(ctx: Context, m: ObstacleMap, goal: np.ndarray,
         ax.set_title(f"L_s = {entry['L_s'][i]:.0f} a{vs_mdp}", fontsize=9)
     fig.suptitle(f"{RUNS_DRAWN} {ctx.label} runs from each start on {m.name} (red ON, gold OFF)",
                  fontsize=11)
-    save_figure(fig, ctx.path("fig3_obstacle_runs.png"))
+    ctx.save(fig, "fig3_obstacle_runs.png")
     return out
 
 
@@ -241,4 +240,4 @@ def _draw(ctx: Context, summary: dict[str, Any], example: dict[str, Any]) -> Non
         fig.legend(handles, labels, loc="outside lower center", ncol=4, fontsize=8)
     fig.suptitle("Fig. 3: performance across length scales, free space (f) and obstacles (o)",
                  fontsize=11)
-    save_figure(fig, ctx.path("fig3_length_time.png"))
+    ctx.save(fig, "fig3_length_time.png")

@@ -16,7 +16,6 @@ from colloidnav.services.report.context import (
     Context,
     finite_or_none,
     new_figure,
-    save_figure,
     write_csv,
 )
 from colloidnav.services.report.msd_stats import (
@@ -160,7 +159,7 @@ def build(ctx: Context) -> dict[str, Any]:
     ax_traj.set_title(f"(b) {shown} trajectories of {ctx.sizes.msd_time:g} tau, PeriodicDense "
                       "(obstacles not shown)", fontsize=10)
     ax_traj.legend(fontsize=8)
-    save_figure(fig, ctx.path("fig4_msd.png"))
+    ctx.save(fig, "fig4_msd.png")
     write_csv(ctx.path("fig4_msd.csv"), ("map", "who", "t_tau", "msd_a2"), rows)
     np.savez_compressed(ctx.path("fig4_trajectories.npz"), allow_pickle=False, **data)
     return summary

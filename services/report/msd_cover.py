@@ -11,7 +11,7 @@ import numpy as np
 from colloidnav.common.baselines.policies import RulePolicy
 from colloidnav.common.sim.maps import ObstacleMap
 from colloidnav.common.sim.shapes import ellipse
-from colloidnav.services.report.context import Context, new_figure, save_figure, write_csv
+from colloidnav.services.report.context import Context, new_figure, write_csv
 from colloidnav.services.report.msd import directed_runs, measure
 from colloidnav.services.report.msd_stats import LEVEL
 
@@ -82,5 +82,5 @@ def build(ctx: Context) -> dict[str, Any]:
     ax2.legend(fontsize=7)
     for a in (ax, ax2):
         a.grid(alpha=0.3, which="both")
-    save_figure(fig, ctx.path("fig4_cover.png"))
+    ctx.save(fig, "fig4_cover.png")
     return out

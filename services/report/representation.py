@@ -18,7 +18,6 @@ from colloidnav.services.report.context import (
     draw_map,
     finite_or_none,
     new_figure,
-    save_figure,
 )
 from colloidnav.services.report.field_stats import angle_to_target, axis_correlations
 
@@ -101,7 +100,7 @@ def tsne(ctx: Context) -> dict[str, Any]:
     ax_map.plot(*goal, "*", color="red", ms=15, mec="k", mew=0.5)
     fig.colorbar(vxy, ax=ax_map, label="V (sampled states, orientations overlaid)")
     ax_map.set_title("the single-obstacle task", fontsize=10)
-    save_figure(fig, ctx.path("fig5_tsne.png"))
+    ctx.save(fig, "fig5_tsne.png")
     np.savez_compressed(ctx.path("fig5_tsne.npz"), states=states, embedding=emb, value=v)
     dist = np.hypot(*(states[:, :2] - goal).T)
     geo = geodesic_distance(m.grid, (int(goal[1]), int(goal[0])))

@@ -18,7 +18,6 @@ from colloidnav.services.report.context import (
     Context,
     finite_or_none,
     new_figure,
-    save_figure,
 )
 
 PAPER_D_C_VMAX_TAU = 0.4
@@ -96,7 +95,7 @@ def build(ctx: Context) -> dict[str, Any]:
                  f"fitted rule agrees on {agreement:.1%}, the paper's on {paper:.1%}",
                  fontsize=10)
     ax.legend(fontsize=7, loc="lower left")
-    save_figure(fig, ctx.path("fig_rule.png"))
+    ctx.save(fig, "fig_rule.png")
     np.savez_compressed(ctx.path("fig_rule.npz"), offsets=offsets, actions=actions)
     return {**reference_fits(ctx), "d_c_a": d_c, "d_c_vmax_tau": d_c / ctx.vmax_tau,
             "alpha_c_deg": math.degrees(alpha_c), "agreement": finite_or_none(agreement),

@@ -15,7 +15,6 @@ from colloidnav.services.report.context import (
     draw_map,
     finite_or_none,
     new_figure,
-    save_figure,
     write_csv,
 )
 from colloidnav.services.report.references import REFERENCE_LABELS, REFERENCES, reference_policy
@@ -121,4 +120,4 @@ def _failure_figure(ctx: Context, failures: dict[str, Any], summary: dict[str, A
         ax.set_ylim(0, m.height)
     fig.suptitle(f"failed runs ({ctx.label}): start o, target *, "
                  f"the whole {ctx.sizes.success_max_steps}-step path")
-    save_figure(fig, ctx.path("fig_success_failures.png"))
+    ctx.save(fig, "fig_success_failures.png")

@@ -7,7 +7,7 @@ from pathlib import Path
 from typing import Any
 
 from colloidnav.common import runfolder
-from colloidnav.services.report.context import Context, new_figure, save_figure
+from colloidnav.services.report.context import Context, new_figure
 
 
 def read_eval_log(path: Path) -> list[dict[str, Any]]:
@@ -53,7 +53,7 @@ def build(ctx: Context, run_dir: Path) -> dict[str, Any]:
               if isinstance(last.get(k), int) and last[k] >= 0]  # -1: not known to the log
     fig.suptitle(f"Training curve: {len(records)} greedy evaluations"
                  + (f", the last at {', '.join(counts)}" if counts else ""), fontsize=11)
-    save_figure(fig, ctx.path("fig_training.png"))
+    ctx.save(fig, "fig_training.png")
     return {"evaluations": len(records), "final_success_rate": final,
             "env_steps": last.get("env_steps"), "updates": last.get("updates"),
             "time_s": last.get("time_s")}

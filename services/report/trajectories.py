@@ -16,7 +16,6 @@ from colloidnav.services.report.context import (
     draw_map,
     finite_or_none,
     new_figure,
-    save_figure,
 )
 from colloidnav.services.report.tasks import pick_task
 
@@ -74,6 +73,6 @@ def build(ctx: Context) -> dict[str, Any]:
                *axes[0].get_legend_handles_labels()[0]]
     axes[0].legend(handles=handles, fontsize=7, loc="best")
     fig.suptitle(f"Fig. 2a-d: navigation by the {ctx.label} policy", fontsize=11)
-    save_figure(fig, ctx.path("fig2_trajectories.png"))
+    ctx.save(fig, "fig2_trajectories.png")
     np.savez_compressed(ctx.path("fig2_trajectories.npz"), allow_pickle=False, **data)
     return summary

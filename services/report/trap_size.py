@@ -16,7 +16,7 @@ from colloidnav.common.baselines.policies import run_episodes
 from colloidnav.common.params import SENSOR_WIDTH
 from colloidnav.common.sim.mapgen import trap_family_map
 from colloidnav.common.sim.tasks import sample_tasks
-from colloidnav.services.report.context import Context, new_figure, save_figure, write_csv
+from colloidnav.services.report.context import Context, new_figure, write_csv
 from colloidnav.services.report.success import DISTANCE
 
 KINDS = {"u": "U-shaped rectangles (sides)", "moon": "moons (diameter)"}
@@ -64,4 +64,4 @@ def _figure(ctx: Context, out: dict[str, Any]) -> None:
     ax.set_ylabel(f"greedy success (%), {ctx.label}")
     ax.set_title("success against trap size (tasks 20-40 a)")
     ax.legend(fontsize=8)
-    save_figure(fig, ctx.path("fig_trap_size.png"))
+    ctx.save(fig, "fig_trap_size.png")

@@ -11,7 +11,7 @@ import numpy as np
 
 from colloidnav.common.params import PROXY_RADIUS
 from colloidnav.common.sim.mapgen import get_map
-from colloidnav.services.report.context import Context, finite_or_none, new_figure, save_figure
+from colloidnav.services.report.context import Context, finite_or_none, new_figure
 from colloidnav.services.report.field_stats import arrow_shares, filled, unit_gradient
 from colloidnav.services.report.representation import features_and_values, geodesic_distance
 
@@ -89,7 +89,7 @@ def value_field(ctx: Context) -> dict[str, Any]:
     ax.set_ylim(0, m.height)
     ax.set_title(f"Fig. 5b: normalised gradient of V_XY (Eq. 5), Rectangles\n{share:.0%} "
                  "of the arrows descend the geodesic distance to the target", fontsize=9)
-    save_figure(fig, ctx.path("fig5_value_field.png"))
+    ctx.save(fig, "fig5_value_field.png")
     arrays: dict[str, np.ndarray] = {"x": gx, "y": gy, "v_xy": vxy, "u": u, "w": w,
                                      "geodesic": geo, "target": goal}
     if mdp_v is not None:

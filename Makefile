@@ -19,7 +19,7 @@ $(STAMP): pyproject.toml
 		$(if $(TORCH_INDEX),--extra-index-url $(TORCH_INDEX)) \
 		|| $(PY) -m pip install -q torch==$(TORCH_VERSION)
 	$(PY) -m pip install -q -e '.[dev]'
-	$(PY) -m colloidnav.common.sim.precompile
+	$(PY) -m colloidnav.precompile
 	touch $(STAMP)
 
 venv: $(STAMP)

@@ -55,7 +55,7 @@ def installed(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
     work = tmp / "work"
     work.mkdir()
     # The wheel's kernels are compiled into its own site-packages: once, before its processes.
-    run([str(venv / "bin" / "python"), "-m", "colloidnav.common.sim.precompile"], cwd=work)
+    run([str(venv / "bin" / "python"), "-m", "colloidnav.precompile"], cwd=work)
     return venv / "bin", work
 
 

@@ -1,19 +1,11 @@
-"""Compile the simulator's numba kernels once, into numba's on-disk cache.
+"""The simulator's numba kernels as the actors and the evaluator call them, in one process.
 
-Every kernel is compiled on its first call and cached (`cache=True`: beside its module, or in
-numba's user cache where that folder is read-only). On a fresh install nothing is cached, and
-processes started together (the actors and the evaluator of `colloidnav train`, or a test
-suite) would each compile the same kernels at once: about 15 CPU-seconds a process, minutes
-on 2 cores before the first transition. `precompile()` runs the paths the actors and the
-evaluator take, with their argument types, in one process first; the others then load the
-cache. Once it is warm a call costs the loading only.
-
-`python -m colloidnav.common.sim.precompile` (`make venv` runs it) prints the seconds taken.
+`colloidnav.precompile` (`python -m colloidnav.precompile`) calls this, and the replay's and
+the references' kernels, so that processes started together load numba's cache instead of
+each compiling the same kernels at once.
 """
 
 from __future__ import annotations
-
-import time
 
 import numpy as np
 
@@ -33,10 +25,8 @@ STEPS = 40
 """Control steps of the actor-like rollout: each kernel is called at least once."""
 
 
-def precompile(config: Config | None = None) -> float:
-    """Call every kernel an actor and the evaluator call; the seconds it took."""
-    t0 = time.monotonic()
-    config = config or Config()
+def call_sim_kernels(config: Config) -> None:
+    """Call every kernel an actor and the evaluator call, with their argument types."""
     cfg, env_cfg = config.actor, config.env
     env = ColloidNavVectorEnv(
         4, list(cfg.maps), map_weights=list(cfg.map_weights), physics=env_cfg.physics,
@@ -60,8 +50,3 @@ def precompile(config: Config | None = None) -> float:
                                       proxy=env_cfg.proxy)
     run_episodes(policy, obstacle_map, starts, goals,
                  resolve_physics(env_cfg.physics), rng, max_steps=4)
-    return time.monotonic() - t0
-
-
-if __name__ == "__main__":
-    print(f"numba kernels compiled or loaded from the cache in {precompile():.1f} s")
